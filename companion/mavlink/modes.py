@@ -8,6 +8,9 @@ Both autopilots set MAV_MODE_FLAG_CUSTOM_MODE_ENABLED in ``base_mode`` whenever
 ``custom_mode`` is meaningful; DO_SET_MODE (176) carries the same numbers: PX4 as
 param1 = base mode, param2 = main mode, param3 = sub mode; ArduPilot as param1 = base mode,
 param2 = mode number.
+
+The mode numbers themselves are pymavlink's tables (``mavutil.PX4_CUSTOM_*``,
+``mavutil.mode_mapping_acm``), not copies.
 """
 
 from __future__ import annotations
@@ -15,28 +18,21 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import IntEnum
 
-
-class Px4MainMode(IntEnum):
-    MANUAL = 1
-    ALTCTL = 2
-    POSCTL = 3
-    AUTO = 4
-    ACRO = 5
-    OFFBOARD = 6
-    STABILIZED = 7
-    RATTITUDE = 8
+from pymavlink import mavutil
 
 
-class Px4AutoSubMode(IntEnum):
-    READY = 1
-    TAKEOFF = 2
-    LOITER = 3
-    MISSION = 4
-    RTL = 5
-    LAND = 6
-    RTGS = 7
-    FOLLOW_TARGET = 8
-    PRECLAND = 9
+def _enum_from_prefix(name: str, prefix: str) -> type:
+    """An IntEnum of pymavlink's ``PREFIX_NAME = value`` constants, named without the prefix."""
+    members = {key[len(prefix):]: getattr(mavutil, key) for key in dir(mavutil) if key.startswith(prefix)}
+    return IntEnum(name, members)
+
+
+#: PX4 main modes (MANUAL, ALTCTL, POSCTL, AUTO, ACRO, OFFBOARD, STABILIZED, RATTITUDE), from
+#: pymavlink's PX4_CUSTOM_MAIN_MODE_* constants.
+Px4MainMode = _enum_from_prefix("Px4MainMode", "PX4_CUSTOM_MAIN_MODE_")
+#: PX4 AUTO sub modes (READY, TAKEOFF, LOITER, MISSION, RTL, LAND, RTGS, FOLLOW_TARGET, ...),
+#: from pymavlink's PX4_CUSTOM_SUB_MODE_AUTO_* constants.
+Px4AutoSubMode = _enum_from_prefix("Px4AutoSubMode", "PX4_CUSTOM_SUB_MODE_AUTO_")
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:
@@ -99,34 +95,9 @@ PX4_RTL = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.RTL)
 PX4_MISSION = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.MISSION)
 
 
-class CopterMode(IntEnum):
-    """ArduPilot Copter flight-mode numbers (HEARTBEAT.custom_mode, DO_SET_MODE param2)."""
-
-    STABILIZE = 0
-    ACRO = 1
-    ALT_HOLD = 2
-    AUTO = 3
-    GUIDED = 4
-    LOITER = 5
-    RTL = 6
-    CIRCLE = 7
-    LAND = 9
-    DRIFT = 11
-    SPORT = 13
-    FLIP = 14
-    AUTOTUNE = 15
-    POSHOLD = 16
-    BRAKE = 17
-    THROW = 18
-    AVOID_ADSB = 19
-    GUIDED_NOGPS = 20
-    SMART_RTL = 21
-    FLOWHOLD = 22
-    FOLLOW = 23
-    ZIGZAG = 24
-    SYSTEMID = 25
-    AUTOROTATE = 26
-    AUTO_RTL = 27
+#: ArduPilot Copter flight-mode numbers (HEARTBEAT.custom_mode, DO_SET_MODE param2), from
+#: pymavlink's ``mode_mapping_acm`` (STABILIZE 0, ..., GUIDED 4, LOITER 5, LAND 9, BRAKE 17, ...).
+CopterMode = IntEnum("CopterMode", {name: number for number, name in sorted(mavutil.mode_mapping_acm.items())})
 
 
 def copter_mode_name(number: int) -> str:

@@ -17,43 +17,34 @@ from dataclasses import dataclass
 from enum import IntFlag
 from typing import Any, Tuple
 
-MAV_FRAME_LOCAL_NED = 1
-MAV_FRAME_LOCAL_OFFSET_NED = 7
-MAV_FRAME_BODY_NED = 8
-MAV_FRAME_BODY_OFFSET_NED = 9
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+MAV_FRAME_LOCAL_NED = mavlink2.MAV_FRAME_LOCAL_NED
+MAV_FRAME_LOCAL_OFFSET_NED = mavlink2.MAV_FRAME_LOCAL_OFFSET_NED
+MAV_FRAME_BODY_NED = mavlink2.MAV_FRAME_BODY_NED
+MAV_FRAME_BODY_OFFSET_NED = mavlink2.MAV_FRAME_BODY_OFFSET_NED
 
 NAN = float("nan")
 Vec3 = Tuple[float, float, float]
 
-
-class PositionTargetTypeMask(IntFlag):
-    """POSITION_TARGET_TYPEMASK: a set bit means the field is ignored."""
-
-    X_IGNORE = 1
-    Y_IGNORE = 2
-    Z_IGNORE = 4
-    VX_IGNORE = 8
-    VY_IGNORE = 16
-    VZ_IGNORE = 32
-    AX_IGNORE = 64
-    AY_IGNORE = 128
-    AZ_IGNORE = 256
-    FORCE_SET = 512  # afx..afz are a force, not an acceleration (PX4 and ArduPilot ignore such)
-    YAW_IGNORE = 1024
-    YAW_RATE_IGNORE = 2048
-
+_PREFIX = "POSITION_TARGET_TYPEMASK_"
+#: POSITION_TARGET_TYPEMASK (a set bit means the field is ignored), from pymavlink's generated
+#: constants: X_IGNORE .. AZ_IGNORE, FORCE_SET (afx..afz are a force: PX4 and ArduPilot
+#: multicopters ignore such setpoints), YAW_IGNORE, YAW_RATE_IGNORE.
+PositionTargetTypeMask = IntFlag("PositionTargetTypeMask", {
+    key[len(_PREFIX):]: getattr(mavlink2, key) for key in dir(mavlink2)
+    if key.startswith(_PREFIX) and key != _PREFIX + "ENUM_END"})
 
 M = PositionTargetTypeMask
-POSITION_IGNORE = M.X_IGNORE | M.Y_IGNORE | M.Z_IGNORE
-VELOCITY_IGNORE = M.VX_IGNORE | M.VY_IGNORE | M.VZ_IGNORE
-ACCEL_IGNORE = M.AX_IGNORE | M.AY_IGNORE | M.AZ_IGNORE
 
-#: Ready-made masks (yaw used, yaw rate ignored), the combinations PX4 and ArduPilot accept.
-MASK_POSITION = int(VELOCITY_IGNORE | ACCEL_IGNORE | M.YAW_RATE_IGNORE)
-MASK_VELOCITY = int(POSITION_IGNORE | ACCEL_IGNORE | M.YAW_RATE_IGNORE)
-MASK_POS_VEL = int(ACCEL_IGNORE | M.YAW_RATE_IGNORE)
+#: Position, velocity and acceleration used, yaw used, yaw rate ignored.
 MASK_POS_VEL_ACC = int(M.YAW_RATE_IGNORE)
-MASK_ACCELERATION = int(POSITION_IGNORE | VELOCITY_IGNORE | M.YAW_RATE_IGNORE)
+#: What the daemon streams: position + velocity + acceleration used, yaw ignored and yaw
+#: RATE used, sent as 0: both autopilots then hold their heading (PX4: yaw NaN -> current yaw,
+#: PositionControl::update; ArduPilot: a yaw rate of 0, ModeGuided::set_yaw_state_rad). With
+#: both ignored ArduPilot falls back to WP_YAW_BEHAVIOR and may turn to face the travel
+#: direction. The planner does not plan heading.
+MASK_TRAJECTORY = int(M.YAW_IGNORE)
 
 
 def _pick(value: float, ignored: bool) -> float:
@@ -129,5 +120,54 @@ def type_mask_for(sp: LocalSetpoint) -> int:
     return int(mask)
 
 
-def zero_if_nan(values: Vec3) -> Vec3:
-    return tuple(v if math.isfinite(v) else 0.0 for v in values)  # type: ignore[return-value]
+# ---------------------------------------------------------------------------------------------
+# The guard at the socket: what the daemon refuses to put on the wire.
+# ---------------------------------------------------------------------------------------------
+
+#: MAVLink carries float32; beyond this distance from the local origin, float32 positions are
+#: coarser than a centimetre and nothing a quadcopter mission flies is that far out.
+MAX_SETPOINT_DISTANCE_M = 1.0e5
+#: Relative slack on the speed and thrust bounds: the plan meets them to ~1e-6 relative, and
+#: the exact between-node sampling to the same; this absorbs float rounding, nothing more.
+LIMIT_SLACK = 1.0e-3
+
+
+@dataclass(frozen=True)
+class SetpointLimits:
+    """Bounds a setpoint must respect: those of the mission vehicle it is sent to.
+
+    ``max_thrust_accel`` bounds the SPECIFIC thrust ``a = acceleration - g`` (NED, g along +z),
+    which is what the planner bounds; ``gravity`` is g in m/s^2, passed in by the caller.
+    """
+
+    max_speed: float
+    max_thrust_accel: float
+    gravity: float
+    max_distance: float = MAX_SETPOINT_DISTANCE_M
+
+
+def setpoint_problem(position: Any, velocity: Any, acceleration: Any,
+                     limits: SetpointLimits) -> "str | None":
+    """Why this setpoint must not be sent (None if it may). ``acceleration`` is kinematic."""
+    values = []
+    for label, vec in (("position", position), ("velocity", velocity), ("acceleration", acceleration)):
+        try:
+            comps = [float(c) for c in vec]
+        except (TypeError, ValueError):
+            return f"{label} is not a vector of numbers"
+        if len(comps) != 3:
+            return f"{label} has {len(comps)} components, not 3"
+        if not all(math.isfinite(c) for c in comps):
+            return f"{label} {comps} is not finite"
+        values.append(comps)
+    p, v, acc = values
+    if math.sqrt(sum(c * c for c in p)) > limits.max_distance:
+        return f"position {p} is more than {limits.max_distance:g} m from the local origin"
+    speed = math.sqrt(sum(c * c for c in v))
+    if speed > limits.max_speed * (1 + LIMIT_SLACK):
+        return f"speed {speed:.3f} m/s exceeds max_speed {limits.max_speed:g} m/s"
+    thrust = math.sqrt(acc[0] ** 2 + acc[1] ** 2 + (acc[2] - limits.gravity) ** 2)
+    if thrust > limits.max_thrust_accel * (1 + LIMIT_SLACK):
+        return (f"specific thrust |a - g| = {thrust:.3f} m/s^2 exceeds max_thrust_accel "
+                f"{limits.max_thrust_accel:g} m/s^2")
+    return None
