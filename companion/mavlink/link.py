@@ -245,8 +245,8 @@ class UdpLink:
         return min(a, b)
 
     def _decode(self, data: bytes) -> List[MAVLinkMessage]:
-        if self.tlog is not None:
-            self.tlog.write(data)
+        # A datagram may carry several packets (PX4, ArduPilot and this simulator batch):
+        # the tlog gets one record per decoded message, which is what tlog readers expect.
         try:
             msgs = self.mav.parse_buffer(data)
         except Exception:  # pymavlink raises on some malformed input even when robust
@@ -260,6 +260,8 @@ class UdpLink:
                 self.stats.bad_data += 1
             else:
                 good.append(m)
+                if self.tlog is not None:
+                    self.tlog.write(m.get_msgbuf())
         self.stats.messages_in += len(good)
         return good
 
