@@ -1,0 +1,286 @@
+"""One autopilot as the daemon sees it: its telemetry, its commands and its setpoint stream.
+
+:class:`VehicleLink` sits on a :class:`~companion.mavlink.connection.MavConnection` and keeps
+a :class:`Telemetry` snapshot up to date from the reader thread. Everything it offers is
+non-blocking, so one executor loop can drive many vehicles at the setpoint rate:
+
+* :meth:`VehicleLink.command` sends a COMMAND_LONG and returns a :class:`PendingCommand`;
+  :meth:`VehicleLink.service` re-sends it (confirmation + 1, as MAVLink's command protocol
+  says) until a COMMAND_ACK arrives or the attempts run out;
+* :meth:`VehicleLink.send_setpoint` sends SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED,
+  position + velocity + acceleration, yaw ignored) after the guard in
+  :mod:`companion.mavlink.setpoint` has passed it: nothing non-finite or out of limits is ever
+  put on the wire.
+
+Nothing here knows about the flavor (PX4 or ArduPilot): that is :mod:`companion.mavlink.flavors`.
+Units: SI; positions and velocities in the vehicle's local NED frame.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Deque, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from .connection import MavConnection
+from .setpoint import MASK_TRAJECTORY, MAV_FRAME_LOCAL_NED, SetpointLimits, setpoint_problem
+
+AUTOPILOT_COMPONENT = mav.MAV_COMP_ID_AUTOPILOT1  # 1
+
+#: Command retry: the MAVLink command protocol's usual 1 s timeout, a few attempts.
+COMMAND_RETRY_S = 1.0
+COMMAND_ATTEMPTS = 4
+
+
+@dataclass
+class Telemetry:
+    """The latest of everything the daemon needs from one autopilot (vehicle local NED)."""
+
+    system_id: Optional[int] = None
+    last_message: float = 0.0  # time.monotonic()
+    heartbeat_time: float = 0.0
+    base_mode: int = 0
+    custom_mode: int = 0
+    system_status: int = 0
+    heartbeats: int = 0
+    position: Optional[np.ndarray] = None  # LOCAL_POSITION_NED, m
+    velocity: Optional[np.ndarray] = None  # m/s
+    position_time: float = 0.0  # monotonic receive time
+    position_boot_ms: int = 0
+    altitude_amsl: Optional[float] = None  # GLOBAL_POSITION_INT.alt, m
+    altitude_above_home: Optional[float] = None  # GLOBAL_POSITION_INT.relative_alt, m
+    origin: Optional[Tuple[float, float, float]] = None  # GPS_GLOBAL_ORIGIN (lat, lon deg, alt m AMSL)
+    home: Optional[Tuple[float, float, float]] = None  # HOME_POSITION (lat, lon deg, alt m AMSL)
+    landed_state: int = mav.MAV_LANDED_STATE_UNDEFINED
+    sensors_present: int = 0
+    sensors_health: int = 0
+    statustexts: Deque[Tuple[float, int, str]] = field(default_factory=lambda: deque(maxlen=50))
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    @property
+    def prearm_ok(self) -> bool:
+        """SYS_STATUS says the pre-arm checks pass (PX4 and ArduPilot both set this bit)."""
+        bit = mav.MAV_SYS_STATUS_PREARM_CHECK
+        return bool(self.sensors_present & bit) and bool(self.sensors_health & bit)
+
+
+@dataclass
+class PendingCommand:
+    command: int
+    params: Tuple[float, ...]
+    sent_at: float
+    attempts: int = 1
+    result: Optional[int] = None  # MAV_RESULT once acknowledged
+    progress: int = 0
+
+    @property
+    def done(self) -> bool:
+        return self.result is not None and self.result != mav.MAV_RESULT_IN_PROGRESS
+
+    @property
+    def accepted(self) -> bool:
+        return self.result == mav.MAV_RESULT_ACCEPTED
+
+    @property
+    def timed_out(self) -> bool:
+        return self.result is None and self.attempts >= COMMAND_ATTEMPTS and \
+            time.monotonic() - self.sent_at > COMMAND_RETRY_S
+
+    def describe(self) -> str:
+        name = mav.enums["MAV_CMD"][self.command].name if self.command in mav.enums["MAV_CMD"] else str(self.command)
+        if self.result is None:
+            return f"{name}: no answer after {self.attempts} attempts"
+        result = mav.enums["MAV_RESULT"][self.result].name if self.result in mav.enums["MAV_RESULT"] else str(self.result)
+        return f"{name}: {result}"
+
+
+class SetpointRefused(ValueError):
+    """The setpoint guard refused a setpoint; nothing was sent."""
+
+
+class VehicleLink:
+    """Telemetry, commands and setpoints of one autopilot over one connection."""
+
+    def __init__(self, name: str, url: str, *, source_system: int, source_component: int,
+                 system_id: Optional[int] = None, tlog=None) -> None:
+        self.name = name
+        self.configured_system_id = system_id
+        self.telemetry = Telemetry(system_id=system_id)
+        self.lock = threading.Lock()
+        self._commands: Dict[int, PendingCommand] = {}
+        self.setpoints_sent = 0
+        self.setpoints_refused = 0
+        self.connection = MavConnection(url, source_system=source_system,
+                                        source_component=source_component,
+                                        on_message=self._handle, tlog=tlog, name=name)
+
+    def start(self) -> "VehicleLink":
+        self.connection.start()
+        return self
+
+    def close(self) -> None:
+        self.connection.close()
+
+    @property
+    def system_id(self) -> Optional[int]:
+        return self.telemetry.system_id
+
+    def snapshot(self) -> Telemetry:
+        """A consistent copy of the telemetry (arrays copied)."""
+        with self.lock:
+            t = self.telemetry
+            copy = Telemetry(**{k: getattr(t, k) for k in t.__dataclass_fields__})
+            copy.statustexts = deque(t.statustexts, maxlen=50)
+            if t.position is not None:
+                copy.position = t.position.copy()
+                copy.velocity = t.velocity.copy()
+            return copy
+
+    # ------------------------------------------------------------------ receiving
+    def _handle(self, msg) -> None:
+        src_system, src_component = msg.get_srcSystem(), msg.get_srcComponent()
+        mtype = msg.get_type()
+        with self.lock:
+            tel = self.telemetry
+            if tel.system_id is None:
+                # Not configured: adopt the first autopilot heartbeat (not a GCS, not ourselves).
+                if mtype == "HEARTBEAT" and src_component == AUTOPILOT_COMPONENT and \
+                        msg.autopilot != mav.MAV_AUTOPILOT_INVALID:
+                    tel.system_id = src_system
+                else:
+                    return
+            if src_system != tel.system_id or src_component != AUTOPILOT_COMPONENT:
+                return
+            now = time.monotonic()
+            tel.last_message = now
+            handler = _HANDLERS.get(mtype)
+            if handler is not None:
+                handler(self, tel, msg, now)
+
+    def _on_heartbeat(self, tel: Telemetry, msg, now: float) -> None:
+        tel.heartbeat_time = now
+        tel.base_mode = int(msg.base_mode)
+        tel.custom_mode = int(msg.custom_mode)
+        tel.system_status = int(msg.system_status)
+        tel.heartbeats += 1
+
+    def _on_local_position(self, tel: Telemetry, msg, now: float) -> None:
+        p = np.array([msg.x, msg.y, msg.z], dtype=float)
+        v = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
+        if np.all(np.isfinite(p)) and np.all(np.isfinite(v)):
+            tel.position, tel.velocity = p, v
+            tel.position_time = now
+            tel.position_boot_ms = int(msg.time_boot_ms)
+
+    def _on_global_position(self, tel: Telemetry, msg, now: float) -> None:
+        tel.altitude_amsl = msg.alt / 1000.0
+        tel.altitude_above_home = msg.relative_alt / 1000.0
+
+    def _on_origin(self, tel: Telemetry, msg, now: float) -> None:
+        tel.origin = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+
+    def _on_home(self, tel: Telemetry, msg, now: float) -> None:
+        tel.home = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+
+    def _on_extended_sys_state(self, tel: Telemetry, msg, now: float) -> None:
+        tel.landed_state = int(msg.landed_state)
+
+    def _on_sys_status(self, tel: Telemetry, msg, now: float) -> None:
+        tel.sensors_present = int(msg.onboard_control_sensors_present)
+        tel.sensors_health = int(msg.onboard_control_sensors_health)
+
+    def _on_statustext(self, tel: Telemetry, msg, now: float) -> None:
+        tel.statustexts.append((now, int(msg.severity), str(msg.text)))
+
+    def _on_command_ack(self, tel: Telemetry, msg, now: float) -> None:
+        pending = self._commands.get(int(msg.command))
+        if pending is not None:
+            pending.result = int(msg.result)
+            pending.progress = int(getattr(msg, "progress", 0) or 0)
+
+    # ------------------------------------------------------------------ commands
+    def command(self, command: int, params: Sequence[float] = ()) -> PendingCommand:
+        """Send COMMAND_LONG to the autopilot; the returned handle fills in with its ACK.
+        A new command of the same id replaces the old one's handle (MAVLink ACKs carry only
+        the command id)."""
+        p = tuple(float(x) for x in params) + (0.0,) * (7 - len(params))
+        pending = PendingCommand(command, p, time.monotonic())
+        with self.lock:
+            self._commands[command] = pending
+        self._send_command(pending, confirmation=0)
+        return pending
+
+    def _send_command(self, pending: PendingCommand, confirmation: int) -> None:
+        target = self.telemetry.system_id or 0
+        self.connection.send(self.connection.mav.command_long_encode(
+            target, AUTOPILOT_COMPONENT, pending.command, confirmation, *pending.params))
+
+    def service(self) -> None:
+        """Re-send unacknowledged commands (call every executor tick)."""
+        now = time.monotonic()
+        with self.lock:
+            due = [c for c in self._commands.values()
+                   if c.result is None and c.attempts < COMMAND_ATTEMPTS and now - c.sent_at > COMMAND_RETRY_S]
+            for c in due:
+                c.attempts += 1
+                c.sent_at = now
+        for c in due:
+            self._send_command(c, confirmation=c.attempts - 1)
+
+    def request_message_interval(self, message_id: int, rate_hz: float) -> PendingCommand:
+        return self.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, (message_id, 1e6 / rate_hz))
+
+    def request_message(self, message_id: int) -> PendingCommand:
+        return self.command(mav.MAV_CMD_REQUEST_MESSAGE, (message_id,))
+
+    def set_mode(self, params: Sequence[float]) -> PendingCommand:
+        """MAV_CMD_DO_SET_MODE with the flavor's parameters (see flavors.ModeSpec)."""
+        return self.command(mav.MAV_CMD_DO_SET_MODE, params)
+
+    def arm(self) -> PendingCommand:
+        return self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1,))
+
+    # ------------------------------------------------------------------ setpoints
+    def send_setpoint(self, position: np.ndarray, velocity: np.ndarray,
+                      acceleration: np.ndarray, limits: SetpointLimits) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED (this vehicle's local frame).
+
+        ``acceleration`` is KINEMATIC (0 at hover): for a plan, ``thrust_accel + g``.
+        Raises :class:`SetpointRefused` (and sends nothing) if the guard refuses it.
+        """
+        problem = setpoint_problem(position, velocity, acceleration, limits)
+        if problem is not None:
+            self.setpoints_refused += 1
+            raise SetpointRefused(f"{self.name}: setpoint refused: {problem}")
+        target = self.telemetry.system_id or 0
+        boot_ms = int(time.monotonic() * 1000) & 0xFFFFFFFF
+        self.connection.send(self.connection.mav.set_position_target_local_ned_encode(
+            boot_ms, target, AUTOPILOT_COMPONENT, MAV_FRAME_LOCAL_NED, MASK_TRAJECTORY,
+            *(float(x) for x in position), *(float(x) for x in velocity),
+            *(float(x) for x in acceleration), 0.0, 0.0))  # yaw (ignored), yaw rate 0: hold heading
+        self.setpoints_sent += 1
+
+    def statustexts_since(self, since: float) -> List[str]:
+        with self.lock:
+            return [text for t, _, text in self.telemetry.statustexts if t >= since]
+
+
+_HANDLERS = {
+    "HEARTBEAT": VehicleLink._on_heartbeat,
+    "LOCAL_POSITION_NED": VehicleLink._on_local_position,
+    "GLOBAL_POSITION_INT": VehicleLink._on_global_position,
+    "GPS_GLOBAL_ORIGIN": VehicleLink._on_origin,
+    "HOME_POSITION": VehicleLink._on_home,
+    "EXTENDED_SYS_STATE": VehicleLink._on_extended_sys_state,
+    "SYS_STATUS": VehicleLink._on_sys_status,
+    "STATUSTEXT": VehicleLink._on_statustext,
+    "COMMAND_ACK": VehicleLink._on_command_ack,
+}
