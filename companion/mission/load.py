@@ -1022,8 +1022,10 @@ def _check_mission(raw: Dict[str, Any], rd: _Reader) -> Optional[Mission]:
 # ---------------------------------------------------------------------------------------------
 
 
-def _compose(text: str, rd: _Reader) -> Optional[yaml.Node]:
+def _compose(text: str, rd: _Reader, schema: "Record" = None, what: str = "a mission",
+             needs: str = "name, origin and vehicles") -> Optional[yaml.Node]:
     """The YAML node tree, or None after reporting why there is none."""
+    schema = SCHEMA if schema is None else schema
     try:
         root = yaml.compose(text, Loader=yaml.SafeLoader)
     except yaml.MarkedYAMLError as exc:
@@ -1043,12 +1045,12 @@ def _compose(text: str, rd: _Reader) -> Optional[yaml.Node]:
         rd.report(None, _DOCUMENT, "YAML nesting is too deep")
         return None
     if root is None:
-        rd.report(None, _DOCUMENT, "the file is empty: a mission needs name, origin and vehicles")
+        rd.report(None, _DOCUMENT, f"the file is empty: {what} needs {needs}")
         return None
     if not isinstance(root, yaml.MappingNode):
         rd.report(
             _line(root), _DOCUMENT,
-            f"a mission must be a mapping with keys {', '.join(SCHEMA.names())}, got {_what(root)}",
+            f"{what} must be a mapping with keys {', '.join(schema.names())}, got {_what(root)}",
         )
         return None
     return root
@@ -1086,3 +1088,27 @@ def load_mission(path: Union[str, Path]) -> Mission:
         reason = f"cannot read: {exc.strerror or exc}"
         raise MissionError.single(source, None, _FILE, reason) from None
     return parse_mission(text, source)
+
+
+def read_document(path: Union[str, Path], schema: Record, what: str, needs: str) -> Dict[str, Any]:
+    """Read any YAML file against a schema table with this module's rules and messages (the
+    daemon's config uses it): the dict of values read, or :class:`MissionError` listing every
+    problem as ``FILE:LINE: FIELD: REASON``. ``what``/``needs`` name the document in messages."""
+    source = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise MissionError.single(source, None, _FILE, "no such file") from None
+    except UnicodeDecodeError as exc:
+        raise MissionError.single(source, None, _FILE, f"not UTF-8 text ({exc.reason})") from None
+    except OSError as exc:
+        raise MissionError.single(source, None, _FILE, f"cannot read: {exc.strerror or exc}") from None
+    rd = _Reader(source)
+    root = _compose(text, rd, schema, what, needs)
+    raw: Dict[str, Any] = {}
+    if root is not None:
+        rd.lines[""] = _line(root)
+        raw = schema.read(root, rd, "")
+    if rd.problems:
+        raise MissionError(sorted(rd.problems, key=lambda p: p.line or 0))
+    return raw
