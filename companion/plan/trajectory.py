@@ -19,6 +19,7 @@ from typing import Iterable
 
 import numpy as np
 
+from companion.mission.frames import mission_to_vehicle_ned, mission_to_vehicle_rotation
 from companion.scvx.problems.trajectory import G_NED
 
 
@@ -70,3 +71,22 @@ def dense_times(trajectories: Iterable[VehicleTrajectory], rate_hz: float) -> np
     horizon = max(tr.final_time for tr in tracks)
     grid = np.arange(0.0, horizon, 1.0 / rate_hz)
     return np.unique(np.concatenate([grid, [horizon], *[tr.t for tr in tracks]]))
+
+
+def in_vehicle_frame(trajectory: VehicleTrajectory, mission_origin, vehicle_origin) -> VehicleTrajectory:
+    """The same flight in a vehicle's local NED frame (origin: its GPS_GLOBAL_ORIGIN).
+
+    Positions map exactly through ECEF (:func:`companion.mission.frames.mission_to_vehicle_ned`);
+    velocities and the KINEMATIC acceleration ``a + g`` rotate with the tangent planes. The
+    specific thrust is stored as ``R (a + g) - g`` so that :meth:`VehicleTrajectory.sample` of
+    the result is exactly the rotated, shifted sample of the original (the motion between
+    nodes is affine in the kinematic acceleration).
+    """
+    rotation = mission_to_vehicle_rotation(mission_origin, vehicle_origin)
+    return VehicleTrajectory(
+        trajectory.name,
+        trajectory.t.copy(),
+        mission_to_vehicle_ned(trajectory.position, mission_origin, vehicle_origin),
+        trajectory.velocity @ rotation.T,
+        (trajectory.thrust_accel + G_NED) @ rotation.T - G_NED,
+    )

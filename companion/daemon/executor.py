@@ -1,0 +1,573 @@
+"""The mission executor: one explicit state machine per vehicle, one for the mission, one loop.
+
+Every tick of a deadline schedule (tick k at ``base + k / rate``, never ``sleep(1/rate)``
+drift) the executor reads each vehicle's telemetry snapshot, runs the monitors, advances each
+vehicle's :class:`Phase`, advances the mission's :class:`MissionState`, and then sends every
+streaming vehicle its setpoint back to back, so the vehicles of one mission get theirs within
+microseconds of each other. Commands (mode, arm, takeoff) are non-blocking
+(:class:`~companion.mavlink.vehicle.PendingCommand`), so one slow autopilot never stalls the
+others.
+
+Vehicle phases, in order (flavor differences come from :mod:`companion.mavlink.flavors`)::
+
+    WAITING (heartbeat, GPS_GLOBAL_ORIGIN, position, pre-arm checks)
+    -> [ArduPilot: ENTERING_GUIDED] -> ARMING -> TAKING_OFF (climb measured from the vehicle's
+    own estimate) -> [PX4: PRE_STREAMING (hold setpoints) -> ENTERING_OFFBOARD]
+    -> TO_START (minimum-jerk move) -> AT_START
+    == every vehicle AT_START: one shared start time t0 ==
+    -> FLYING (plan sampled at t - t0) -> AT_GOAL -> HOLDING (the autopilot's hold mode,
+    commanded) -> [on command, or hold_then_land_s after a fault] LANDING -> LANDED
+
+Faults (link lost, a mode change the daemon did not make, tracking error over the bound, a
+refused setpoint, a timeout) on any vehicle: every vehicle of the mission holds — commanded,
+never left to the autopilot's setpoint-loss failsafe — and lands after ``hold_then_land_s``.
+A lost vehicle cannot be commanded (it is left to its own failsafe); a vehicle whose pilot
+took over is left to the pilot.
+
+Frames: the plan is in the mission frame; each vehicle flies it shifted into its own local NED
+frame (origin GPS_GLOBAL_ORIGIN), see :func:`companion.plan.trajectory.in_vehicle_frame`.
+The acceleration streamed is kinematic, ``a + g``.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Dict, List, Optional
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from companion.mavlink.flavors import ONE_SHOT, STREAMS, Flavor
+from companion.mavlink.setpoint import SetpointLimits
+from companion.mavlink.vehicle import PendingCommand, SetpointRefused, Telemetry, VehicleLink
+from companion.mission.model import GRAVITY, GeoPoint, Mission
+from companion.plan.planner import Plan
+from companion.plan.trajectory import VehicleTrajectory, in_vehicle_frame
+from companion.scvx.geometry import clip_segments_to_band, segment_point_distance
+
+from .config import DaemonConfig
+from .events import EventLog
+from .monitors import link_lost, mode_changed, origin_moved, tracking_error
+from .moves import Hold, StraightMove
+
+#: Pre-stream this long before asking PX4 for OFFBOARD (PX4 wants a recent setpoint; older
+#: releases wanted > 2 Hz over the last second).
+PRE_STREAM_S = 1.0
+#: Mode and takeoff requests that are not confirmed in this time are a fault.
+MODE_TIMEOUT_S = 8.0
+#: Speed below which a vehicle counts as settled at its start or goal.
+SETTLED_SPEED_M_S = 0.3
+#: The shared start is this far after the tick on which every vehicle is at its start.
+START_LEAD_S = 0.2
+#: A vehicle must reach its goal within this long after its plan ends.
+ARRIVAL_GRACE_S = 15.0
+#: Minimum climb for a takeoff: a start point less than this above the vehicle is refused.
+MIN_CLIMB_M = 1.0
+#: Takeoff counts as done within this much of the target height.
+TAKEOFF_TOLERANCE_M = 0.5
+
+
+class Phase(str, Enum):
+    WAITING = "waiting"
+    ENTERING_GUIDED = "entering_guided"
+    ARMING = "arming"
+    TAKING_OFF = "taking_off"
+    PRE_STREAMING = "pre_streaming"
+    ENTERING_OFFBOARD = "entering_offboard"
+    TO_START = "to_start"
+    AT_START = "at_start"
+    FLYING = "flying"
+    AT_GOAL = "at_goal"
+    HOLDING = "holding"
+    LANDING = "landing"
+    LANDED = "landed"
+    GROUNDED = "grounded"  # never took off (mission failed before its arming)
+    LOST = "lost"  # link lost: left to the autopilot's own failsafe
+    PILOT = "pilot"  # a pilot (or the autopilot) took over: hands off
+
+
+#: Phases in which the daemon's setpoints are what the vehicle follows.
+GUIDED_PHASES = {Phase.TO_START, Phase.AT_START, Phase.FLYING, Phase.AT_GOAL}
+#: Phases after which nothing more is done for a vehicle.
+FINAL_PHASES = {Phase.LANDED, Phase.GROUNDED, Phase.LOST, Phase.PILOT}
+
+
+class MissionState(str, Enum):
+    PREPARING = "preparing"
+    FLYING = "flying"
+    COMPLETE = "complete"  # every vehicle at its goal, holding
+    ABORTED = "aborted"  # a fault: every vehicle holding, then landing
+    LANDING = "landing"
+    FINISHED = "finished"  # every vehicle landed (or out of reach)
+    FAILED = "failed"  # ended before any vehicle armed: nothing flew
+
+
+@dataclass
+class VehicleRun:
+    """One vehicle's part in a mission and its state machine's memory."""
+
+    name: str
+    link: VehicleLink
+    flavor: Flavor
+    limits: SetpointLimits
+    plan: VehicleTrajectory  # mission frame
+    phase: Phase = Phase.WAITING
+    since: float = 0.0  # monotonic time the phase began
+    plan_local: Optional[VehicleTrajectory] = None  # vehicle frame, once the origin is known
+    origin: Optional[GeoPoint] = None
+    source: object = None  # Hold / StraightMove / None; what is streamed outside FLYING
+    source_t0: float = 0.0
+    streaming: bool = False
+    setpoint: Optional[np.ndarray] = None  # position of the last setpoint computed
+    pending: Optional[PendingCommand] = None
+    takeoff_target_z: float = math.nan
+    requested_at: float = 0.0  # last time streams / one-shot messages were requested
+    fault: Optional[str] = None
+    max_tracking_error: float = 0.0
+
+    @property
+    def start_local(self) -> np.ndarray:
+        return self.plan_local.position[0]
+
+    @property
+    def goal_local(self) -> np.ndarray:
+        return self.plan_local.position[-1]
+
+
+@dataclass
+class MissionOutcome:
+    state: MissionState
+    reason: str = ""
+    t0_mono: Optional[float] = None
+    t0_unix: Optional[float] = None
+    completed_unix: Optional[float] = None
+    phases: Dict[str, str] = field(default_factory=dict)
+    max_tracking_error_m: float = 0.0
+    ticks: int = 0
+    late_ticks: int = 0
+
+
+class MissionExecutor:
+    """Flies one planned mission (see module docstring). Run :meth:`run` in its own thread."""
+
+    def __init__(self, mission: Mission, plan: Plan, links: Dict[str, VehicleLink],
+                 flavors: Dict[str, Flavor], config: DaemonConfig, events: EventLog) -> None:
+        if not plan.feasible:
+            # The planner's verdict is final: an unconverged or infeasible plan is never flown.
+            raise ValueError(f"mission {mission.name!r}: the plan is not feasible, it will not be flown: "
+                             + "; ".join(plan.reasons))
+        self.mission = mission
+        self.plan = plan
+        self.config = config
+        self.events = events
+        self.period = 1.0 / config.setpoint_rate_hz
+        self.runs: Dict[str, VehicleRun] = {}
+        for v in mission.vehicles:
+            limits = SetpointLimits(v.limits.max_speed, v.limits.max_thrust_accel, GRAVITY)
+            self.runs[v.name] = VehicleRun(v.name, links[v.name], flavors[v.name], limits,
+                                           plan.trajectories[v.name])
+        self.transfer_speed = min(config.transfer_speed_m_s,
+                                  0.5 * min(v.limits.max_speed for v in mission.vehicles))
+        self.state = MissionState.PREPARING
+        self.outcome = MissionOutcome(MissionState.PREPARING)
+        self._started = 0.0
+        self._t0: Optional[float] = None
+        self._fault_time: Optional[float] = None
+        self._stop = threading.Event()
+        self._requests: List[tuple] = []
+        self._request_lock = threading.Lock()
+        self.finished = threading.Event()
+
+    # ------------------------------------------------------------------ requests (any thread)
+    def abort(self, reason: str = "abort requested") -> None:
+        with self._request_lock:
+            self._requests.append(("abort", reason))
+
+    def land(self) -> None:
+        with self._request_lock:
+            self._requests.append(("land", ""))
+
+    def stop(self) -> None:
+        """Stop the loop (daemon shutdown). Vehicles keep whatever mode they are in."""
+        self._stop.set()
+
+    # ------------------------------------------------------------------ the loop
+    def run(self) -> MissionOutcome:
+        now = time.monotonic()
+        self._started = now
+        for run in self.runs.values():
+            self._enter(run, Phase.WAITING, now)
+        self.events.emit("mission_executing", mission=self.mission.name,
+                         vehicles=list(self.runs), rate_hz=self.config.setpoint_rate_hz)
+        base, k = time.monotonic(), 0
+        try:
+            while not self._stop.is_set() and self.state not in (MissionState.FINISHED, MissionState.FAILED):
+                tick = base + k * self.period
+                delay = tick - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                late = time.monotonic() - tick
+                if late > self.period:  # overran: skip the missed ticks, keep the grid
+                    self.outcome.late_ticks += 1
+                    k = int(math.ceil((time.monotonic() - base) / self.period))
+                    tick = base + k * self.period
+                self._tick(tick)
+                self.outcome.ticks += 1
+                k += 1
+        finally:
+            self.outcome.state = self.state
+            self.outcome.phases = {n: r.phase.value for n, r in self.runs.items()}
+            self.outcome.max_tracking_error_m = max((r.max_tracking_error for r in self.runs.values()), default=0.0)
+            self.events.emit("mission_ended", mission=self.mission.name, state=self.state.value,
+                             reason=self.outcome.reason, phases=self.outcome.phases)
+            self.finished.set()
+        return self.outcome
+
+    def _tick(self, now: float) -> None:
+        with self._request_lock:
+            requests, self._requests = self._requests, []
+        for kind, reason in requests:
+            if kind == "abort":
+                self._fault(None, reason, now)
+            elif kind == "land":
+                self._land_all(now, "land requested")
+        for run in self.runs.values():
+            run.link.service()
+            tel = run.link.snapshot()
+            self._monitor(run, tel, now)
+            self._step(run, tel, now)
+        self._step_mission(now)
+        # Setpoints last and back to back: one shared instant for the whole fleet.
+        for run in self.runs.values():
+            if run.streaming:
+                self._send_setpoint(run, now)
+
+    # ------------------------------------------------------------------ phases
+    def _enter(self, run: VehicleRun, phase: Phase, now: float, **info) -> None:
+        previous = run.phase
+        run.phase, run.since, run.pending = phase, now, None
+        self.events.emit("vehicle_phase", vehicle=run.name, phase=phase.value,
+                         previous=previous.value, **info)
+
+    def _stream(self, run: VehicleRun, source, now: float) -> None:
+        run.source, run.source_t0, run.streaming = source, now, True
+
+    def _step(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
+        phase, age = run.phase, now - run.since
+        flavor = run.flavor
+        if phase is Phase.WAITING:
+            self._wait_ready(run, tel, now)
+        elif phase is Phase.ENTERING_GUIDED:
+            if self._mode_reached(run, tel, flavor.offboard, now):
+                self._after_guided(run, tel, now)
+        elif phase is Phase.ARMING:
+            if tel.armed:
+                climb = tel.position[2] - run.start_local[2]  # NED: up is -z
+                run.takeoff_target_z = float(run.start_local[2])
+                try:
+                    params = flavor.takeoff_params(tel, climb)
+                except ValueError as err:
+                    self._fault(run, f"cannot take off: {err}", now)
+                    return
+                self._enter(run, Phase.TAKING_OFF, now, climb_m=round(float(climb), 3), param7=params[6])
+                run.pending = run.link.command(mav.MAV_CMD_NAV_TAKEOFF, params)
+            elif run.pending is not None and run.pending.done and not run.pending.accepted:
+                self._fault(run, f"arming refused ({run.pending.describe()}){self._texts(run)}", now)
+            elif run.pending is not None and run.pending.timed_out or age > MODE_TIMEOUT_S:
+                self._fault(run, f"arming not confirmed in {MODE_TIMEOUT_S:g} s{self._texts(run)}", now)
+        elif phase is Phase.TAKING_OFF:
+            if run.pending is not None and run.pending.done and not run.pending.accepted:
+                self._fault(run, f"takeoff refused ({run.pending.describe()}){self._texts(run)}", now)
+            elif tel.position is not None and tel.position[2] <= run.takeoff_target_z + TAKEOFF_TOLERANCE_M \
+                    and tel.landed_state != mav.MAV_LANDED_STATE_ON_GROUND:
+                if flavor.offboard_before_arming:
+                    self._to_start(run, tel, now)
+                else:
+                    self._enter(run, Phase.PRE_STREAMING, now)
+                    self._stream(run, Hold(tel.position.copy()), now)
+            elif age > self.config.takeoff_timeout_s:
+                self._fault(run, f"takeoff not complete after {self.config.takeoff_timeout_s:g} s", now)
+        elif phase is Phase.PRE_STREAMING:
+            if age >= PRE_STREAM_S:
+                self._enter(run, Phase.ENTERING_OFFBOARD, now)
+                run.pending = run.link.set_mode(flavor.offboard.set_mode_params)
+        elif phase is Phase.ENTERING_OFFBOARD:
+            if self._mode_reached(run, tel, flavor.offboard, now):
+                self._to_start(run, tel, now)
+        elif phase is Phase.TO_START:
+            if now - run.source_t0 >= run.source.duration and self._settled_at(tel, run.start_local):
+                self._enter(run, Phase.AT_START, now)
+                self._stream(run, Hold(run.start_local.copy()), now)
+            elif age > self.config.takeoff_timeout_s + run.source.duration:
+                self._fault(run, "did not reach its start point", now)
+        elif phase is Phase.FLYING:
+            t = now - self._t0
+            if t >= run.plan_local.final_time and self._settled_at(tel, run.goal_local):
+                self._enter(run, Phase.AT_GOAL, now, flight_time_s=round(t, 3))
+            elif t > run.plan_local.final_time + ARRIVAL_GRACE_S:
+                self._fault(run, f"did not reach its goal {ARRIVAL_GRACE_S:g} s after its plan ended", now)
+        elif phase is Phase.HOLDING:
+            self._keep_mode(run, tel, flavor.hold, now)
+        elif phase is Phase.LANDING:
+            self._keep_mode(run, tel, flavor.land, now)
+            if not tel.armed or tel.landed_state == mav.MAV_LANDED_STATE_ON_GROUND:
+                run.streaming = False
+                self._enter(run, Phase.LANDED, now)
+        elif phase is Phase.LOST:
+            pass  # left to its failsafe; the mission already reacted
+
+    def _wait_ready(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
+        if tel.system_id is not None and now - run.requested_at > 2.0:
+            # Ask for what we need (ArduPilot sends nothing unasked), and again every 2 s
+            # until it comes: commands on a lossy link may be lost.
+            run.requested_at = now
+            for message_id, rate in STREAMS.items():
+                run.link.request_message_interval(message_id, rate)
+            for message_id in ONE_SHOT:
+                if message_id != mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN or tel.origin is None:
+                    run.link.request_message(message_id)
+        missing = self._not_ready(tel, now)
+        if run.plan_local is not None and origin_moved(run.origin, tel.origin):
+            self.events.emit("vehicle_origin_changed", vehicle=run.name, origin=tel.origin)
+            run.plan_local = None  # not armed yet: re-anchor the plan on the new origin
+        if not missing and run.plan_local is None:
+            run.origin = GeoPoint(*tel.origin)
+            run.plan_local = in_vehicle_frame(run.plan, self.mission.origin, run.origin)
+            self.events.emit("vehicle_origin", vehicle=run.name, system_id=tel.system_id,
+                             origin={"lat": run.origin.lat, "lon": run.origin.lon, "alt": run.origin.alt},
+                             position=tel.position, start_local=run.start_local)
+            problem = self._takeoff_problem(run, tel)
+            if problem:
+                self._fault(run, problem, now)
+                return
+        if missing:
+            if now - self._started > self.config.health_timeout_s:
+                self._fault(run, f"not ready to fly after {self.config.health_timeout_s:g} s: {missing}", now)
+            return
+        if run.phase is Phase.WAITING and all(r.plan_local is not None for r in self.runs.values()) \
+                and self.state is MissionState.PREPARING:
+            # Every vehicle ready before any arms: a vehicle that never becomes healthy
+            # keeps the whole mission on the ground.
+            if tel.armed and tel.landed_state == mav.MAV_LANDED_STATE_IN_AIR:
+                self.events.emit("vehicle_airborne_already", vehicle=run.name)
+            if run.flavor.offboard_before_arming:
+                self._enter(run, Phase.ENTERING_GUIDED, now)
+                run.pending = run.link.set_mode(run.flavor.offboard.set_mode_params)
+            else:
+                self._after_guided(run, tel, now)
+
+    def _not_ready(self, tel: Telemetry, now: float) -> str:
+        missing = []
+        if tel.system_id is None or tel.heartbeats == 0:
+            missing.append("no heartbeat")
+        if tel.origin is None:
+            missing.append("no GPS_GLOBAL_ORIGIN")
+        if tel.position is None or now - tel.position_time > 1.0:
+            missing.append("no LOCAL_POSITION_NED")
+        if tel.altitude_amsl is None:
+            missing.append("no GLOBAL_POSITION_INT")
+        airborne = tel.armed and tel.landed_state == mav.MAV_LANDED_STATE_IN_AIR
+        if not tel.prearm_ok and not airborne:
+            missing.append("pre-arm checks not passing (SYS_STATUS)")
+        return ", ".join(missing)
+
+    def _takeoff_problem(self, run: VehicleRun, tel: Telemetry) -> Optional[str]:
+        """Refuse, before anything arms, a start point the vehicle cannot reach safely: less
+        than MIN_CLIMB_M above it, or a climb-and-transfer path through an obstacle."""
+        airborne = tel.armed and tel.landed_state == mav.MAV_LANDED_STATE_IN_AIR
+        climb = tel.position[2] - run.start_local[2]
+        if not airborne and climb < MIN_CLIMB_M:
+            return (f"start point is {climb:.2f} m above the vehicle (its own estimate); "
+                    f"at least {MIN_CLIMB_M:g} m needed to take off")
+        # The path in the mission frame: straight up to the start height, then across.
+        from companion.mission.frames import mission_to_vehicle_ned
+        here = mission_to_vehicle_ned(tel.position, run.origin, self.mission.origin)
+        start = run.plan.position[0]
+        above = np.array([here[0], here[1], start[2]])
+        for k, cyl in enumerate(self.mission.obstacles):
+            for a, b in ((here, above), (above, start)):
+                pa, pb = clip_segments_to_band(a[None, :], b[None, :], cyl.z_range)
+                if pa is None:
+                    continue
+                gap = float(segment_point_distance(pa[:, :2], pb[:, :2], np.asarray(cyl.center)).min()) - cyl.keep_out
+                if gap < 0:
+                    return (f"the way from the vehicle ({here[0]:.1f}, {here[1]:.1f}) to its start point passes "
+                            f"{-gap:.2f} m inside obstacles[{k}]'s keep-out")
+        return None
+
+    def _after_guided(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
+        if tel.armed and tel.landed_state == mav.MAV_LANDED_STATE_IN_AIR:
+            if run.flavor.offboard_before_arming:
+                self._to_start(run, tel, now)
+            else:
+                self._enter(run, Phase.PRE_STREAMING, now)
+                self._stream(run, Hold(tel.position.copy()), now)
+            return
+        self._enter(run, Phase.ARMING, now)
+        run.pending = run.link.arm()
+
+    def _to_start(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
+        move = StraightMove.with_peak_speed(tel.position.copy(), run.start_local, self.transfer_speed)
+        self._enter(run, Phase.TO_START, now, duration_s=round(move.duration, 3))
+        self._stream(run, move, now)
+
+    def _mode_reached(self, run: VehicleRun, tel: Telemetry, mode, now: float) -> bool:
+        if tel.custom_mode == mode.custom_mode:
+            return True
+        if now - run.since > MODE_TIMEOUT_S:
+            why = run.pending.describe() if run.pending is not None else "no answer"
+            self._fault(run, f"mode {mode.name} not entered in {MODE_TIMEOUT_S:g} s ({why}){self._texts(run)}", now)
+        elif run.pending is None or run.pending.timed_out or (run.pending.done and now - run.pending.sent_at > 1.0):
+            run.pending = run.link.set_mode(mode.set_mode_params)  # ask again
+        return False
+
+    def _keep_mode(self, run: VehicleRun, tel: Telemetry, mode, now: float) -> None:
+        """Get the vehicle into ``mode`` and keep a hold setpoint streaming until it is there
+        (a PX4 in OFFBOARD must never see the stream stop before it has left OFFBOARD)."""
+        if tel.custom_mode == mode.custom_mode:
+            if run.streaming:
+                run.streaming = False
+                self.events.emit("vehicle_mode", vehicle=run.name, mode=mode.name)
+            return
+        if run.pending is None or run.pending.timed_out or (run.pending.done and now - run.pending.sent_at > 1.0):
+            run.pending = run.link.set_mode(mode.set_mode_params)
+
+    @staticmethod
+    def _settled_at(tel: Telemetry, point: np.ndarray, tolerance: float = 0.3) -> bool:
+        return tel.position is not None and float(np.linalg.norm(tel.position - point)) <= tolerance \
+            and float(np.linalg.norm(tel.velocity)) <= SETTLED_SPEED_M_S
+
+    def _texts(self, run: VehicleRun) -> str:
+        texts = run.link.statustexts_since(run.since - 1.0)
+        return f"; autopilot said: {' | '.join(texts[-3:])}" if texts else ""
+
+    # ------------------------------------------------------------------ monitors and faults
+    def _monitor(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
+        if run.phase in FINAL_PHASES or run.phase is Phase.WAITING:
+            return
+        lost = link_lost(now, max(tel.last_message, run.since), self.config.link_timeout_s)
+        if lost:
+            run.streaming = False
+            self._enter(run, Phase.LOST, now, reason=lost)
+            self._fault(run, lost, now)
+            return
+        moved = origin_moved(run.origin, tel.origin)
+        if moved and run.phase not in (Phase.HOLDING, Phase.LANDING):
+            self._fault(run, moved, now)  # the plan's anchor moved: flying on would fly elsewhere
+            return
+        if run.phase in GUIDED_PHASES:
+            changed = mode_changed(run.flavor.mode_name(tel.custom_mode), run.flavor.offboard.name,
+                                   tel.custom_mode, run.flavor.offboard.custom_mode)
+            if changed:
+                run.streaming = False
+                self._enter(run, Phase.PILOT, now, reason=changed)
+                self._fault(run, changed, now)
+                return
+            if run.setpoint is not None and tel.position is not None:
+                error = float(np.linalg.norm(tel.position - run.setpoint))
+                run.max_tracking_error = max(run.max_tracking_error, error) if run.phase is Phase.FLYING \
+                    else run.max_tracking_error
+                far = tracking_error(tel.position, run.setpoint, self.config.tracking_limit_m)
+                if far:
+                    self._fault(run, far, now)
+
+    def _fault(self, run: Optional[VehicleRun], reason: str, now: float) -> None:
+        who = f"{run.name}: " if run is not None else ""
+        if run is not None and run.fault is None:
+            run.fault = reason
+        if self.state in (MissionState.ABORTED, MissionState.LANDING, MissionState.FINISHED, MissionState.FAILED):
+            self.events.emit("fault", vehicle=run.name if run else None, reason=reason, action="already holding")
+            return
+        anyone_flying = any(r.phase not in (Phase.WAITING, Phase.ENTERING_GUIDED, Phase.GROUNDED)
+                            for r in self.runs.values())
+        self.outcome.reason = who + reason
+        if not anyone_flying:
+            self.state = MissionState.FAILED
+            self.events.emit("fault", vehicle=run.name if run else None, reason=reason, action="mission failed, nothing armed")
+            for r in self.runs.values():
+                if r.phase not in FINAL_PHASES:
+                    self._enter(r, Phase.GROUNDED, now)
+            return
+        self.state = MissionState.ABORTED
+        self._fault_time = now
+        self.events.emit("fault", vehicle=run.name if run else None, reason=reason, action="all vehicles hold")
+        for r in self.runs.values():
+            self._hold(r, now)
+
+    def _hold(self, run: VehicleRun, now: float) -> None:
+        if run.phase in FINAL_PHASES or run.phase in (Phase.HOLDING, Phase.LANDING):
+            return
+        if run.phase in (Phase.WAITING, Phase.ENTERING_GUIDED):
+            self._enter(run, Phase.GROUNDED, now)
+            return
+        tel = run.link.snapshot()
+        if run.phase is Phase.ARMING or (tel.landed_state == mav.MAV_LANDED_STATE_ON_GROUND and not run.streaming):
+            self._enter(run, Phase.LANDING, now)  # armed on the ground: land = disarm
+            return
+        here = tel.position.copy() if tel.position is not None else run.setpoint
+        self._enter(run, Phase.HOLDING, now)
+        if here is not None and (run.streaming or run.phase in GUIDED_PHASES):
+            self._stream(run, Hold(here), now)  # hold by setpoint until the hold mode is in
+        run.pending = run.link.set_mode(run.flavor.hold.set_mode_params)
+
+    def _land_all(self, now: float, why: str) -> None:
+        if self.state in (MissionState.FINISHED, MissionState.FAILED):
+            return
+        self.events.emit("landing", reason=why)
+        self.state = MissionState.LANDING
+        for r in self.runs.values():
+            if r.phase in FINAL_PHASES or r.phase is Phase.LANDING:
+                continue
+            if r.phase in (Phase.WAITING, Phase.ENTERING_GUIDED):
+                self._enter(r, Phase.GROUNDED, now)
+                continue
+            self._enter(r, Phase.LANDING, now)
+            r.pending = r.link.set_mode(r.flavor.land.set_mode_params)
+
+    # ------------------------------------------------------------------ the mission
+    def _step_mission(self, now: float) -> None:
+        runs = list(self.runs.values())
+        if self.state is MissionState.PREPARING:
+            if all(r.phase is Phase.AT_START for r in runs):
+                # One shared start time for every vehicle, on the tick grid.
+                self._t0 = now + math.ceil(START_LEAD_S / self.period) * self.period
+                self.outcome.t0_mono = self._t0
+                self.outcome.t0_unix = time.time() + (self._t0 - time.monotonic())
+                self.state = MissionState.FLYING
+                self.events.emit("mission_start", mission=self.mission.name, t0_mono=self._t0,
+                                 t0_unix=self.outcome.t0_unix, final_time_s=self.plan.final_time)
+                for r in runs:
+                    self._enter(r, Phase.FLYING, now)
+                    r.streaming = True
+        elif self.state is MissionState.FLYING:
+            if all(r.phase is Phase.AT_GOAL for r in runs):
+                self.state = MissionState.COMPLETE
+                self.outcome.completed_unix = time.time()
+                self.events.emit("mission_complete", mission=self.mission.name,
+                                 flight_time_s=now - self._t0,
+                                 max_tracking_error_m=max(r.max_tracking_error for r in runs))
+                for r in runs:
+                    self._hold(r, now)
+        elif self.state is MissionState.ABORTED:
+            if self._fault_time is not None and now - self._fault_time >= self.config.hold_then_land_s:
+                self._land_all(now, f"holding for {self.config.hold_then_land_s:g} s after the fault")
+        if self.state is MissionState.LANDING and all(r.phase in FINAL_PHASES for r in runs):
+            self.state = MissionState.FINISHED
+
+    # ------------------------------------------------------------------ setpoints
+    def _send_setpoint(self, run: VehicleRun, now: float) -> None:
+        if run.phase is Phase.FLYING:
+            s = run.plan_local.sample(now - self._t0)
+            p, v, a = s.position[0], s.velocity[0], s.accel_setpoint[0]  # a + g: kinematic
+        else:
+            p, v, a = run.source.at(now - run.source_t0)
+        run.setpoint = p
+        try:
+            run.link.send_setpoint(p, v, a, run.limits)
+        except SetpointRefused as err:
+            run.streaming = False
+            self._fault(run, str(err), now)

@@ -1,0 +1,52 @@
+"""Simple setpoint sources besides the plan: holding a point, and a smooth straight move.
+
+Each gives (position, velocity, kinematic acceleration) at a time, in one vehicle's local NED
+frame, SI units. The straight move is the minimum-jerk quintic (Flash & Hogan): zero velocity
+and acceleration at both ends, peak speed 1.875 * distance / duration at mid-way, peak
+acceleration 5.774 * distance / duration^2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Tuple
+
+import numpy as np
+
+State = Tuple[np.ndarray, np.ndarray, np.ndarray]  # position, velocity, kinematic acceleration
+
+#: Peak speed of the min-jerk profile, in units of distance / duration.
+MIN_JERK_PEAK_SPEED = 1.875
+#: Peak |acceleration| of the min-jerk profile, in units of distance / duration^2.
+MIN_JERK_PEAK_ACCEL = 5.7735
+
+
+@dataclass(frozen=True)
+class Hold:
+    position: np.ndarray
+
+    def at(self, t: float) -> State:
+        return self.position.copy(), np.zeros(3), np.zeros(3)
+
+
+@dataclass(frozen=True)
+class StraightMove:
+    """Minimum-jerk move from ``start`` to ``end`` over ``duration`` seconds; holds after."""
+
+    start: np.ndarray
+    end: np.ndarray
+    duration: float
+
+    @classmethod
+    def with_peak_speed(cls, start, end, peak_speed: float, min_duration: float = 1.0) -> "StraightMove":
+        start, end = np.asarray(start, float), np.asarray(end, float)
+        distance = float(np.linalg.norm(end - start))
+        return cls(start, end, max(MIN_JERK_PEAK_SPEED * distance / peak_speed, min_duration))
+
+    def at(self, t: float) -> State:
+        tau = min(max(t / self.duration, 0.0), 1.0)
+        delta = self.end - self.start
+        s = tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
+        ds = 30 * tau ** 2 * (1 - tau) ** 2 / self.duration
+        dds = 60 * tau * (1 - tau) * (1 - 2 * tau) / self.duration ** 2
+        return self.start + s * delta, ds * delta, dds * delta

@@ -1,0 +1,217 @@
+"""The onboard daemon: a MAVLink component that plans missions and flies them.
+
+It is MAV_TYPE_ONBOARD_CONTROLLER, component 191 (MAV_COMP_ID_ONBOARD_COMPUTER), with the
+system id of its config (default 1), sending HEARTBEAT at 1 Hz on every link: each vehicle's,
+and the ground-station link (``gcs``) where ground stations and ``companion upload`` reach it.
+Every message in and out of every link goes to one ``.tlog`` per run, every state change and
+decision to a JSON-lines event log beside it; important events also go out as STATUSTEXT on
+the ground-station link.
+
+A mission is validated against the config (every mission vehicle must be configured), planned
+(SCvx, in the caller's thread), and flown by a :class:`MissionExecutor` in its own thread; an
+unconverged or infeasible plan is reported and never flown. One mission flies at a time.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Dict, Optional
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from companion.mavlink.connection import MavConnection
+from companion.mavlink.flavors import FLAVORS, Flavor
+from companion.mavlink.tlog import TlogWriter
+from companion.mavlink.vehicle import VehicleLink
+from companion.mission.model import Mission
+from companion.plan.planner import Plan, plan_mission
+
+from .config import DAEMON_COMPONENT_ID, DaemonConfig
+from .events import EventLog
+from .executor import MissionExecutor, MissionState
+
+log = logging.getLogger("companion.daemon")
+
+HEARTBEAT_PERIOD_S = 1.0
+#: Events that also go out as STATUSTEXT, with their severity.
+_STATUSTEXT_EVENTS = {
+    "mission_received": mav.MAV_SEVERITY_INFO,
+    "plan_ready": mav.MAV_SEVERITY_INFO,
+    "plan_rejected": mav.MAV_SEVERITY_ERROR,
+    "mission_start": mav.MAV_SEVERITY_NOTICE,
+    "mission_complete": mav.MAV_SEVERITY_NOTICE,
+    "fault": mav.MAV_SEVERITY_CRITICAL,
+    "landing": mav.MAV_SEVERITY_WARNING,
+    "mission_ended": mav.MAV_SEVERITY_INFO,
+}
+STATUSTEXT_MAX = 50  # characters in one STATUSTEXT
+
+
+class MissionRejected(Exception):
+    """The mission cannot be flown (reason in the message); nothing was armed."""
+
+
+@dataclass
+class MissionRun:
+    mission: Mission
+    plan: Plan
+    executor: MissionExecutor
+    thread: threading.Thread
+
+
+class Daemon:
+    """See module docstring. Use as a context manager, or call :meth:`close`."""
+
+    def __init__(self, config: DaemonConfig, run_name: Optional[str] = None) -> None:
+        self.config = config
+        stamp = run_name or time.strftime("companion-%Y%m%d-%H%M%S")
+        config.log_dir.mkdir(parents=True, exist_ok=True)
+        self.tlog_path = config.log_dir / f"{stamp}.tlog"
+        self.events_path = config.log_dir / f"{stamp}.events.jsonl"
+        self.tlog = TlogWriter(self.tlog_path)
+        self.events = EventLog(self.events_path)
+        self.events.subscribe(self._statustext_for)
+        self.flavors: Dict[str, Flavor] = {v.name: FLAVORS[v.flavor] for v in config.vehicles}
+        self.links: Dict[str, VehicleLink] = {}
+        self.gcs: Optional[MavConnection] = None
+        self.current: Optional[MissionRun] = None
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        try:
+            for v in config.vehicles:
+                self.links[v.name] = VehicleLink(v.name, v.url, source_system=config.system_id,
+                                                 source_component=DAEMON_COMPONENT_ID,
+                                                 system_id=v.system_id, tlog=self.tlog).start()
+            if config.gcs:
+                self.gcs = MavConnection(config.gcs, source_system=config.system_id,
+                                         source_component=DAEMON_COMPONENT_ID,
+                                         on_message=self._on_gcs_message, tlog=self.tlog, name="gcs").start()
+        except Exception:
+            self.close()
+            raise
+        if config.signing.key_file is None:
+            log.warning("no signing key configured (signing.key_file): MAVLink traffic is unsigned")
+        self._heartbeat = threading.Thread(target=self._heartbeats, name="heartbeat", daemon=True)
+        self._heartbeat.start()
+        self.events.emit("daemon_started", system_id=config.system_id, component_id=DAEMON_COMPONENT_ID,
+                         vehicles={v.name: {"url": v.url, "flavor": v.flavor} for v in config.vehicles},
+                         gcs=config.gcs, tlog=str(self.tlog_path))
+
+    # ------------------------------------------------------------------ MAVLink component
+    def _connections(self):
+        out = [link.connection for link in self.links.values()]
+        return out + ([self.gcs] if self.gcs is not None else [])
+
+    def _heartbeats(self) -> None:
+        next_beat = time.monotonic()
+        while not self._stop.is_set():
+            state = mav.MAV_STATE_ACTIVE if self.busy else mav.MAV_STATE_STANDBY
+            for conn in self._connections():
+                conn.send(conn.mav.heartbeat_encode(mav.MAV_TYPE_ONBOARD_CONTROLLER,
+                                                    mav.MAV_AUTOPILOT_INVALID, 0, 0, state))
+            next_beat += HEARTBEAT_PERIOD_S
+            self._stop.wait(max(0.0, next_beat - time.monotonic()))
+
+    def _on_gcs_message(self, msg) -> None:
+        """Ground-station traffic. Mission commands and FTP arrive here (issue: upload)."""
+
+    def _statustext_for(self, record) -> None:
+        severity = _STATUSTEXT_EVENTS.get(record["event"])
+        if severity is None or self.gcs is None:
+            return
+        self.statustext(_event_text(record), severity)
+
+    def statustext(self, text: str, severity: int = mav.MAV_SEVERITY_INFO) -> None:
+        if self.gcs is None:
+            return
+        for start in range(0, max(len(text), 1), STATUSTEXT_MAX):
+            chunk = text[start:start + STATUSTEXT_MAX]
+            self.gcs.send(self.gcs.mav.statustext_encode(severity, chunk.encode("ascii", "replace")))
+
+    # ------------------------------------------------------------------ missions
+    @property
+    def busy(self) -> bool:
+        run = self.current
+        return run is not None and not run.executor.finished.is_set()
+
+    def plan(self, mission: Mission) -> Plan:
+        """Check the mission against the config and plan it; raises MissionRejected."""
+        missing = [v.name for v in mission.vehicles if v.name not in self.links]
+        if missing:
+            raise MissionRejected(f"mission {mission.name!r}: vehicle(s) {', '.join(missing)} not in the "
+                                  f"daemon config ({self.config.source})")
+        self.events.emit("mission_received", mission=mission.name, source=mission.source)
+        plan = plan_mission(mission)
+        if not plan.feasible:
+            reason = "; ".join(plan.reasons) or "not feasible"
+            self.events.emit("plan_rejected", mission=mission.name, reason=reason,
+                             converged=plan.converged, iterations=plan.iterations)
+            raise MissionRejected(f"mission {mission.name!r}: plan failed, nothing will fly: {reason}")
+        self.events.emit("plan_ready", mission=mission.name, final_time_s=plan.final_time,
+                         iterations=plan.iterations, plan_time_s=plan.plan_time_s)
+        return plan
+
+    def fly(self, mission: Mission, plan: Optional[Plan] = None) -> MissionRun:
+        """Plan (if not given) and start flying; returns at once with the running mission."""
+        with self._lock:
+            if self.busy:
+                raise MissionRejected(f"mission {self.current.mission.name!r} is in flight: "
+                                      f"{mission.name!r} was not started")
+            plan = plan if plan is not None else self.plan(mission)
+            links = {v.name: self.links[v.name] for v in mission.vehicles}
+            flavors = {v.name: self.flavors[v.name] for v in mission.vehicles}
+            executor = MissionExecutor(mission, plan, links, flavors, self.config, self.events)
+            thread = threading.Thread(target=executor.run, name=f"mission-{mission.name}", daemon=True)
+            self.current = MissionRun(mission, plan, executor, thread)
+            thread.start()
+            return self.current
+
+    def wait(self, states=(MissionState.COMPLETE, MissionState.ABORTED, MissionState.FINISHED,
+                           MissionState.FAILED), timeout: float = 120.0) -> MissionState:
+        """Block until the current mission reaches one of ``states`` (or the timeout)."""
+        deadline = time.monotonic() + timeout
+        run = self.current
+        while run is not None and time.monotonic() < deadline:
+            if run.executor.state in states:
+                break
+            time.sleep(0.02)
+        return run.executor.state if run is not None else MissionState.FAILED
+
+    # ------------------------------------------------------------------ lifetime
+    def close(self) -> None:
+        self._stop.set()
+        if self.current is not None:
+            self.current.executor.stop()
+            self.current.thread.join(timeout=2.0)
+        for conn in self._connections():
+            conn.close()
+        self.events.emit("daemon_stopped")
+        self.events.close()
+        self.tlog.close()
+
+    def __enter__(self) -> "Daemon":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _event_text(record) -> str:
+    event = record["event"]
+    name = record.get("mission", "")
+    if event == "fault":
+        who = f"{record['vehicle']}: " if record.get("vehicle") else ""
+        return f"FAULT {who}{record.get('reason', '')} -> {record.get('action', '')}"
+    if event == "plan_ready":
+        return f"{name}: planned T={record['final_time_s']:.2f}s in {record['iterations']} it"
+    if event == "plan_rejected":
+        return f"{name}: plan failed: {record.get('reason', '')}"
+    if event == "mission_ended":
+        return f"{name}: ended {record.get('state')} {record.get('reason', '')}".strip()
+    if event == "landing":
+        return f"landing: {record.get('reason', '')}"
+    return f"{name}: {event.replace('_', ' ')}"
