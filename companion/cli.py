@@ -81,6 +81,18 @@ def cmd_plan(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_daemon(args: argparse.Namespace) -> int:
+    from companion.daemon.run import run_daemon
+
+    return run_daemon(args.config, args.fly)
+
+
+def cmd_demo(argv: List[str]) -> int:
+    from companion.demo import main as demo_main
+
+    return demo_main(argv)
+
+
 def cmd_sim(argv: List[str]) -> int:
     from companion.sim.cli import main as sim_main
 
@@ -99,6 +111,12 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("validate", help="check a mission file")
     v.add_argument("mission", help="mission YAML file")
     v.set_defaults(func=cmd_validate)
+    d = sub.add_parser("daemon", help="the onboard daemon: connect to the vehicles, plan and fly missions")
+    d.add_argument("--config", default="companion.yaml", help="daemon config (default: %(default)s)")
+    d.add_argument("--fly", metavar="MISSION.yaml", help="plan and fly this mission as soon as the vehicles are ready")
+    d.set_defaults(func=cmd_daemon)
+    sub.add_parser("demo", help="fly the demo mission on simulated vehicles (see `companion demo --help`)",
+                   add_help=False)
     sub.add_parser("sim", help="run simulated vehicles (see `companion sim --help`)", add_help=False)
     return parser
 
@@ -107,6 +125,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] == "sim":
         return cmd_sim(argv[1:])
+    if argv and argv[0] == "demo":
+        return cmd_demo(argv[1:])
     args = build_parser().parse_args(argv)
     return args.func(args)
 

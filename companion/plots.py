@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import List
+from typing import TYPE_CHECKING, List, Mapping
 
 import matplotlib
 
@@ -17,6 +17,10 @@ import numpy as np  # noqa: E402
 
 from companion.mission.model import Mission  # noqa: E402
 from companion.plan.planner import Plan, plan_mission  # noqa: E402
+from companion.plan.trajectory import VehicleTrajectory  # noqa: E402
+
+if TYPE_CHECKING:  # types only: plots need nothing else from the daemon
+    from companion.daemon.flight_report import FlightReport, FlownTrack
 
 PAIR_COLOURS = ("tab:red", "tab:blue")
 
@@ -35,8 +39,13 @@ def _dense(plan: Plan, name: str, rate: float = 50.0):
 
 
 def _draw_rods(ax, plan: Plan, mission: Mission, three_d: bool) -> None:
+    _draw_rod_segments(ax, {n: tr.position for n, tr in plan.trajectories.items()}, mission, three_d)
+
+
+def _draw_rod_segments(ax, positions: Mapping[str, np.ndarray], mission: Mission, three_d: bool) -> None:
+    """A black segment per link at each row of the vehicles' positions (NED, row-paired)."""
     for link in mission.links:
-        a, b = (plan.trajectories[n].position for n in link.between)
+        a, b = (positions[n] for n in link.between)
         for pa, pb in zip(a, b):
             if three_d:
                 ax.plot([pa[1], pb[1]], [pa[0], pb[0]], [-pa[2], -pb[2]], color="k", lw=0.8)
@@ -45,8 +54,13 @@ def _draw_rods(ax, plan: Plan, mission: Mission, three_d: bool) -> None:
 
 
 def _draw_cylinders(ax, plan: Plan, mission: Mission, three_d: bool) -> None:
-    theta = np.linspace(0, 2 * np.pi, 60)
     zs = np.concatenate([tr.position[:, 2] for tr in plan.trajectories.values()])
+    _draw_cylinder_shapes(ax, mission, zs, three_d)
+
+
+def _draw_cylinder_shapes(ax, mission: Mission, zs: np.ndarray, three_d: bool) -> None:
+    """Pillars in green (keep-out margin dashed in 2-D); ``zs`` (NED z, m) sizes unbounded ones in 3-D."""
+    theta = np.linspace(0, 2 * np.pi, 60)
     for ob in mission.obstacles:
         n, e = ob.center
         if three_d:
@@ -152,6 +166,73 @@ def write_plots(plan: Plan, mission: Mission, out_dir: str | Path) -> List[Path]
     ]
     if len(mission.vehicles) == 1 and not mission.links and plan.free_time:
         written.append(plot_fixed_times(mission, plan.final_time, out / "fixed_final_times.png"))
+    return written
+
+
+# ------------------------------------------------------------------ flown vs planned (post-flight)
+def _flown_at(track: "FlownTrack", t: np.ndarray) -> np.ndarray:
+    """A flown track's positions at times t (linear interpolation), NED m."""
+    return np.stack([np.interp(t, track.t, track.position[:, k]) for k in range(3)], axis=-1)
+
+
+def plot_flight_xy(mission: Mission, trajectories: Mapping[str, VehicleTrajectory],
+                   tracks: Mapping[str, "FlownTrack"], report: "FlightReport", path: Path,
+                   rod_instants: int = 6) -> Path:
+    """Horizontal view like trajectory_xy: planned dashed, flown solid, flown rods in black."""
+    fig, ax = plt.subplots(figsize=(7, 6))
+    zs = np.concatenate([tr.position[:, 2] for tr in tracks.values()])
+    _draw_cylinder_shapes(ax, mission, zs, False)
+    if mission.links:
+        # Over the flight proper, not the hover at the goal that the log may go on recording.
+        horizon = report.flight_time_s if report.flight_time_s is not None else report.t_end_s
+        instants = np.linspace(0.0, min(horizon, report.t_end_s), rod_instants)
+        _draw_rod_segments(ax, {n: _flown_at(tr, instants) for n, tr in tracks.items()}, mission, False)
+    for colour, v in zip(_colours(len(mission.vehicles)), mission.vehicles):
+        tr = trajectories[v.name]
+        planned = tr.sample(np.linspace(0.0, tr.final_time, max(int(tr.final_time * 50), 2))).position
+        flown = tracks[v.name].position[tracks[v.name].t >= 0.0]
+        ax.plot(planned[:, 1], planned[:, 0], "--", color=colour, lw=1, label=f"{v.name} planned")
+        ax.plot(flown[:, 1], flown[:, 0], "-", color=colour, label=f"{v.name} flown")
+    ax.set_xlabel("east [m]"), ax.set_ylabel("north [m]"), ax.set_aspect("equal"), ax.legend(fontsize=8)
+    ax.set_title(f"{mission.name}: planned (dashed) vs flown, max tracking error {report.max_tracking_error_m:.3f} m")
+    return _save(fig, path)
+
+
+def plot_rod_length(report: "FlightReport", path: Path, band_rel: float = 0.05) -> Path:
+    """Flown rod length per link against time, nominal length and a ±band_rel band."""
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for colour, link in zip(_colours(len(report.links)), report.links):
+        label = f"{link.between[0]}-{link.between[1]}"
+        ax.plot(link.t, link.flown_length_m, color=colour, label=label)
+        ax.axhline(link.length_m, color=colour, ls="--", lw=0.8)
+        ax.axhspan(link.length_m * (1 - band_rel), link.length_m * (1 + band_rel), color=colour, alpha=0.1)
+    ax.set_xlabel("t [s]"), ax.set_ylabel("rod length [m]"), ax.legend(fontsize=8)
+    ax.set_title(f"flown rod length (nominal dashed, ±{100 * band_rel:g} % shaded)")
+    return _save(fig, path)
+
+
+def plot_tracking_error(mission: Mission, report: "FlightReport", path: Path) -> Path:
+    """|flown - planned| per vehicle against time."""
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for colour, v in zip(_colours(len(mission.vehicles)), mission.vehicles):
+        r = report.vehicles[v.name]
+        ax.plot(r.t, r.tracking_error_m, color=colour, label=v.name)
+    ax.axvline(report.planned_final_time_s, color="k", ls=":", lw=0.8, label="planned final time")
+    ax.set_xlabel("t [s]"), ax.set_ylabel("tracking error [m]"), ax.legend(fontsize=8)
+    ax.set_title("tracking error |flown - planned|")
+    return _save(fig, path)
+
+
+def write_flight_plots(mission: Mission, trajectories: Mapping[str, VehicleTrajectory],
+                       tracks: Mapping[str, "FlownTrack"], report: "FlightReport",
+                       out_dir: str | Path) -> List[Path]:
+    """flight_xy.png, rod_length.png (only with links) and tracking_error.png in out_dir."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = [plot_flight_xy(mission, trajectories, tracks, report, out / "flight_xy.png")]
+    if report.links:
+        written.append(plot_rod_length(report, out / "rod_length.png"))
+    written.append(plot_tracking_error(mission, report, out / "tracking_error.png"))
     return written
 
 

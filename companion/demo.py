@@ -1,0 +1,147 @@
+"""`companion demo`: the main job end to end on this machine, headless.
+
+Starts one simulated vehicle per mission vehicle (each on the ground below its start point,
+so each has its own home and its own local NED origin), starts the daemon with a config that
+points at them over loopback UDP, hands it the mission, flies it, lands, and then measures the
+flight from the telemetry the daemon recorded: planned final time, SCvx iterations, plan time,
+flight time, worst tracking error, worst rod-length error, minimum obstacle clearance. It
+writes into one folder: the .tlog, the event log, and PNG plots.
+"""
+
+from __future__ import annotations
+
+import random
+import socket
+import sys
+import time
+from pathlib import Path
+from typing import List, Optional
+
+from companion.daemon.config import DaemonConfig, VehicleConfig
+from companion.daemon.executor import MissionState
+from companion.daemon.flight_report import flight_report, read_tracks, summary_lines
+from companion.daemon.service import Daemon, MissionRejected
+from companion.mission import GeoPoint, Mission, MissionError, load_mission
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+DEFAULT_MISSION = Path(__file__).resolve().parent.parent / "mission_configs" / "rod_around_pillar.yaml"
+#: The demo's limits on each stage (s): generous against the ~25 s a flight takes.
+FLIGHT_TIMEOUT_S = 90.0
+LANDING_TIMEOUT_S = 45.0
+
+
+def free_udp_ports(count: int) -> int:
+    """The first of ``count`` consecutive loopback UDP ports that are free now."""
+    rng = random.Random()
+    for _ in range(200):
+        base = rng.randrange(20000, 60000 - count)
+        socks = []
+        try:
+            for port in range(base, base + count):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", port))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free block of UDP ports on 127.0.0.1")
+
+
+def sim_specs(mission: Mission, flavor: str):
+    """One simulated vehicle per mission vehicle, on the ground below its start point."""
+    from companion.sim import VehicleSpec
+    from companion.sim.geo import GeoPoint as SimGeoPoint, offset
+
+    origin = SimGeoPoint(mission.origin.lat, mission.origin.lon, mission.origin.alt)
+    specs = [VehicleSpec(name=v.name, flavor=flavor,
+                         home=offset(origin, north=v.start.position[0], east=v.start.position[1]))
+             for v in mission.vehicles]
+    return origin, specs
+
+
+def _progress(record) -> None:
+    event = record["event"]
+    if event == "vehicle_phase":
+        print(f"  {record['vehicle']}: {record['phase']}", file=sys.stderr, flush=True)
+    elif event in ("mission_start", "mission_complete", "fault", "landing", "plan_ready", "plan_rejected"):
+        fields = {k: v for k, v in record.items() if k not in ("time", "mono", "event")}
+        print(f"{event}: {fields}", file=sys.stderr, flush=True)
+
+
+def run_demo(mission_path: Path, flavor: str, out: Path) -> int:
+    try:
+        mission = load_mission(mission_path)
+    except MissionError as err:
+        print(err, file=sys.stderr)
+        return EXIT_BAD_INPUT
+    from companion.sim import SimFleet
+
+    out.mkdir(parents=True, exist_ok=True)
+    origin, specs = sim_specs(mission, flavor)
+    base = free_udp_ports(len(specs))
+    config = DaemonConfig(
+        vehicles=tuple(VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", flavor)
+                       for i, v in enumerate(mission.vehicles)),
+        log_dir=out, mission_dir=out, hold_then_land_s=3.0, source="<demo>")
+    print(f"demo: {mission.name} on {len(specs)} simulated {flavor} vehicle(s), output in {out}/",
+          file=sys.stderr)
+    with SimFleet(specs, api_port_base=base, gcs_port=0, mission_origin=origin) as _fleet, \
+            Daemon(config, run_name="flight") as daemon:
+        daemon.events.subscribe(_progress)
+        try:
+            run = daemon.fly(mission)
+        except MissionRejected as err:
+            print(f"demo: {err}", file=sys.stderr)
+            return EXIT_FAILED
+        state = daemon.wait(timeout=FLIGHT_TIMEOUT_S)
+        completed = state is MissionState.COMPLETE
+        if completed:
+            run.executor.land()
+        final = daemon.wait(states=(MissionState.FINISHED, MissionState.FAILED), timeout=LANDING_TIMEOUT_S)
+        outcome = run.executor.outcome
+    lines = [f"mission {mission.name}: {'completed' if completed else 'NOT completed: ' + (outcome.reason or state.value)}"
+             f", {'landed' if final is MissionState.FINISHED else 'not landed'}",
+             f"plan: final time {run.plan.final_time:.3f} s, {run.plan.iterations} SCvx iterations, "
+             f"plan time {run.plan.plan_time_s * 1e3:.0f} ms"]
+    measured = _measure(daemon, mission, run)
+    if measured is not None:
+        report, tracks = measured
+        lines += summary_lines(report)
+        from companion.plots import write_flight_plots
+        for path in write_flight_plots(mission, run.plan.trajectories, tracks, report, out):
+            print(f"wrote {path}", file=sys.stderr)
+    lines += [f"tlog: {daemon.tlog_path}", f"events: {daemon.events_path}"]
+    text = "\n".join(lines)
+    print(text)
+    (out / "summary.txt").write_text(text + "\n")
+    return EXIT_OK if completed and final is MissionState.FINISHED else EXIT_FAILED
+
+
+def _measure(daemon: Daemon, mission: Mission, run):
+    """(report, tracks): the flight measured from the tlog, between the shared start and the
+    mission's end (complete, or the first fault); None if it never started."""
+    events = daemon.events
+    starts = events.find("mission_start")
+    if not starts:
+        return None
+    ends = events.find("mission_complete") or events.find("fault")
+    system_ids = {r["vehicle"]: r["system_id"] for r in events.find("vehicle_origin")}
+    origins = {r["vehicle"]: GeoPoint(**r["origin"]) for r in events.find("vehicle_origin")}
+    tracks = read_tracks(daemon.tlog_path, system_ids, mission.origin, starts[0]["t0_unix"],
+                         origins=origins, t_end_unix=ends[0]["time"] if ends else None)
+    return flight_report(mission, run.plan.trajectories, tracks), tracks
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="companion demo", description=__doc__.splitlines()[0])
+    parser.add_argument("--mission", type=Path, default=DEFAULT_MISSION, help="mission YAML (default: %(default)s)")
+    parser.add_argument("--flavor", choices=("px4", "ardupilot"), default="px4")
+    parser.add_argument("--out", type=Path, help="output folder (default: ./demo-YYYYmmdd-HHMMSS)")
+    args = parser.parse_args(argv)
+    out = args.out or Path(time.strftime("demo-%Y%m%d-%H%M%S"))
+    return run_demo(args.mission, args.flavor, out)
