@@ -235,6 +235,7 @@ ABOVE_GRAVITY = Check(
 )
 ACCEPTANCE_RATIO = Check("in [0, 1)", lambda x: 0 <= x < 1)
 SLOPE_DEG = Check("in (0, 90]", lambda x: 0 < x <= 90)
+TILT_DEG = Check("in (0, 90)", lambda x: 0 < x < 90)
 _IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_-]*")
 IDENTIFIER = Check(
     "identifier-like (a letter or _, then letters, digits, _ or -)",
@@ -594,8 +595,13 @@ LIMITS = Record(
         Field("max_speed", NUMBER, check=POSITIVE, doc="bound on |velocity|, m/s"),
         Field("max_thrust_accel", NUMBER, check=ABOVE_GRAVITY,
               doc="bound on |specific thrust|, m/s^2; must exceed g to hover"),
+        Field("max_tilt_deg", NUMBER, check=TILT_DEG,
+              doc="bound on the thrust's tilt from vertical, deg (the autopilot's own limit: "
+                  "PX4 MPC_TILTMAX_AIR, ArduPilot ANGLE_MAX); default: none"),
     )
 )
+#: Limits a vehicle may leave unset (then None): everything else must be given somewhere.
+OPTIONAL_LIMITS = ("max_tilt_deg",)
 
 DEFAULTS = Record(
     (Field("limits", LIMITS, doc="limits for every vehicle that does not set its own"),)
@@ -794,6 +800,8 @@ def _resolve_limits(own: Any, shared: Any, rd: _Reader, path: str) -> Any:
         value = own.get(name, ABSENT) if _ok(own) else INVALID
         if value is ABSENT:
             value = shared.get(name, ABSENT) if _ok(shared) else INVALID
+        if value is ABSENT and name in OPTIONAL_LIMITS:
+            value = None
         if value is ABSENT:
             rd.report(
                 rd.line_of(f"{path}.limits"), f"{path}.limits.{name}",
@@ -801,7 +809,7 @@ def _resolve_limits(own: Any, shared: Any, rd: _Reader, path: str) -> Any:
             )
             value = INVALID
         values[name] = value
-    if not all(_ok(v) for v in values.values()):
+    if not all(v is None or _ok(v) for v in values.values()):
         return INVALID
     return Limits(**values)
 
@@ -1090,10 +1098,14 @@ def load_mission(path: Union[str, Path]) -> Mission:
     return parse_mission(text, source)
 
 
-def read_document(path: Union[str, Path], schema: Record, what: str, needs: str) -> Dict[str, Any]:
+def read_document(path: Union[str, Path], schema: Record, what: str, needs: str,
+                  check: Optional[Callable[[Dict[str, Any], Callable[[str, str], None]], None]] = None
+                  ) -> Dict[str, Any]:
     """Read any YAML file against a schema table with this module's rules and messages (the
     daemon's config uses it): the dict of values read, or :class:`MissionError` listing every
-    problem as ``FILE:LINE: FIELD: REASON``. ``what``/``needs`` name the document in messages."""
+    problem as ``FILE:LINE: FIELD: REASON``. ``what``/``needs`` name the document in messages.
+    ``check(raw, report)``, run when the schema read cleanly, adds cross-field problems with
+    ``report(field_path, reason)`` (reported at that field's line)."""
     source = str(path)
     try:
         text = Path(path).read_text(encoding="utf-8-sig")
@@ -1109,6 +1121,8 @@ def read_document(path: Union[str, Path], schema: Record, what: str, needs: str)
     if root is not None:
         rd.lines[""] = _line(root)
         raw = schema.read(root, rd, "")
+        if not rd.problems and check is not None:
+            check(raw, rd.report_at)
     if rd.problems:
         raise MissionError(sorted(rd.problems, key=lambda p: p.line or 0))
     return raw

@@ -30,6 +30,9 @@ class GeoPoint:
 class Limits:
     max_speed: float  # m/s, bound on |v|
     max_thrust_accel: float  # m/s^2, bound on |a| (specific thrust); always > GRAVITY
+    #: deg, bound on the thrust's angle from vertical (the autopilot's own tilt limit: PX4
+    #: MPC_TILTMAX_AIR, ArduPilot ANGLE_MAX); None = no bound (the seed's model).
+    max_tilt_deg: Optional[float] = None
 
 
 @dataclass(frozen=True)

@@ -86,6 +86,7 @@ def vehicle_spec(v: Vehicle) -> VehicleSpec:
         goal_velocity=np.array(v.goal.velocity, float),
         max_speed=v.limits.max_speed,
         max_thrust_accel=v.limits.max_thrust_accel,
+        max_tilt=None if v.limits.max_tilt_deg is None else math.radians(v.limits.max_tilt_deg),
     )
 
 

@@ -88,6 +88,11 @@ def _check_vehicle(c: _Checker, v, tr: VehicleTrajectory, tol: Tolerances) -> No
         c.fail(f"{v.name}: speed {speed:.6f} m/s exceeds max_speed {vmax:g}")
     if thrust > amax * (1 + tol.limit_rel):
         c.fail(f"{v.name}: thrust {thrust:.6f} m/s^2 exceeds max_thrust_accel {amax:g}")
+    if v.limits.max_tilt_deg is not None:
+        tilt = float(np.degrees(np.arctan2(np.linalg.norm(a[:, :2], axis=1), -a[:, 2])).max())
+        c.worst("tilt_margin_deg", v.limits.max_tilt_deg - tilt)
+        if tilt > v.limits.max_tilt_deg * (1 + tol.limit_rel):
+            c.fail(f"{v.name}: thrust tilt {tilt:.4f} deg exceeds max_tilt_deg {v.limits.max_tilt_deg:g}")
     bc = max(np.abs(p[0] - v.start.position).max(), np.abs(vel[0] - v.start.velocity).max(),
              np.abs(p[-1] - v.goal.position).max(), np.abs(vel[-1] - v.goal.velocity).max())
     c.worst("boundary_error", bc, smaller_is_worse=False)

@@ -61,6 +61,9 @@ class VehicleSpec:
     goal_velocity: np.ndarray
     max_speed: float
     max_thrust_accel: float
+    #: rad, bound on the angle of the thrust a from straight up (-z): |a_xy| <= tan(tilt) (-a_z),
+    #: a convex second-order cone. None: no bound.
+    max_tilt: Optional[float] = None
 
 
 @dataclass(frozen=True)
@@ -119,6 +122,8 @@ def time_estimate(vehicle: VehicleSpec) -> float:
     d = np.asarray(vehicle.goal_position, float) - np.asarray(vehicle.start_position, float)
     dist = float(np.linalg.norm(d))
     amax, vmax = vehicle.max_thrust_accel, vehicle.max_speed
+    # A tilt bound caps the horizontal thrust at g tan(tilt) while holding altitude.
+    horizontal = math.inf if vehicle.max_tilt is None else GRAVITY * math.tan(vehicle.max_tilt)
     if dist < 1e-9:
         dv = float(np.linalg.norm(np.asarray(vehicle.goal_velocity) - np.asarray(vehicle.start_velocity)))
         return dv / max(amax - GRAVITY, 1e-3)
@@ -126,6 +131,9 @@ def time_estimate(vehicle: VehicleSpec) -> float:
     ug = float(u @ G_NED)
     root = math.sqrt(max(ug * ug + amax * amax - GRAVITY * GRAVITY, 0.0))
     acc, dec = ug + root, -ug + root  # kinematic accel available along +u and -u
+    along_h = math.hypot(u[0], u[1])
+    if along_h > 1e-9:
+        acc, dec = min(acc, horizontal / along_h), min(dec, horizontal / along_h)
     u0 = float(np.clip(u @ vehicle.start_velocity, -vmax, vmax))
     uf = float(np.clip(u @ vehicle.goal_velocity, -vmax, vmax))
     # peak speed of accelerate-then-brake: dist = (vp^2-u0^2)/(2acc) + (vp^2-uf^2)/(2dec)
@@ -224,6 +232,7 @@ class TrajectoryProblem(ScvxProblem):
         return ("trajectory", self.K, self.N, spec.free_time,
                 tuple((r.i, r.j, r.max_height_difference is not None) for r in spec.rods),
                 len(spec.cylinders), tuple((q.i, q.j) for q in spec.separations), len(self.path_keep_out_terms),
+                tuple(v.max_tilt is not None for v in spec.vehicles),
                 spec.state_trust_factor, spec.time_trust_factor)  # trust groups and their factors
 
     def data(self) -> dict:
@@ -237,6 +246,9 @@ class TrajectoryProblem(ScvxProblem):
             "max_speed": np.repeat([v.max_speed / self.Vs for v in vs], self.N),
             "max_thrust": np.repeat([v.max_thrust_accel / self.As for v in vs], self.N),
         }
+        tilted = [v for v in vs if v.max_tilt is not None]
+        if tilted:
+            d["tan_tilt"] = np.repeat([math.tan(v.max_tilt) for v in tilted], self.N)
         slopes = [r.max_height_difference / self.L for r in self.spec.rods if r.max_height_difference is not None]
         if slopes:
             d["max_height_difference"] = np.array(slopes)
@@ -276,6 +288,11 @@ class TrajectoryProblem(ScvxProblem):
             cp.norm(V_all, 2, axis=1) <= data["max_speed"],
             cp.norm(A_all, 2, axis=1) <= data["max_thrust"],
         ]
+        tilted = [k for k, v in enumerate(self.spec.vehicles) if v.max_tilt is not None]
+        if tilted:  # thrust inside the tilt cone (convex: exact in every subproblem)
+            A_tilt = cp.reshape(z[np.concatenate([lay.block(k, "a") for k in tilted]).ravel()],
+                                (len(tilted) * self.N, 3), order="C")
+            cons.append(cp.norm(A_tilt[:, :2], 2, axis=1) <= cp.multiply(data["tan_tilt"], -A_tilt[:, 2]))
         sloped = [r for r in self.spec.rods if r.max_height_difference is not None]
         for n, rod in enumerate(sloped):  # the seed's convex slope bound, interior nodes
             zi = self._mat(z, rod.i, "p")[1:self.N - 1, 2]
@@ -427,6 +444,9 @@ class TrajectoryProblem(ScvxProblem):
         # inside the convex bounds, so that the first trust region meets the feasible set
         v = _clip_norm(v, np.array([veh.max_speed for veh in vs])[:, None])
         a = _clip_norm(a, np.array([veh.max_thrust_accel for veh in vs])[:, None])
+        for k, veh in enumerate(vs):
+            if veh.max_tilt is not None:
+                a[k] = _into_tilt_cone(a[k], veh.max_tilt)
         return self.pack(p, v, a, dt)
 
     def _rigid_clusters(self) -> List[List[int]]:
@@ -461,6 +481,17 @@ def _closest_chord(path: np.ndarray, centre: np.ndarray) -> tuple[int, float]:
     dist = np.linalg.norm(a + u[:, None] * d - centre, axis=1)
     i = int(np.argmin(dist))
     return i, float(u[i])
+
+
+def _into_tilt_cone(a: np.ndarray, tilt: float) -> np.ndarray:
+    """Thrust vectors (M, 3) moved inside |a_xy| <= tan(tilt) (-a_z), keeping the vertical part
+    (at least a little upward) and shortening the horizontal one: norms only shrink."""
+    a = a.copy()
+    a[:, 2] = np.minimum(a[:, 2], -1e-3)
+    horizontal = np.linalg.norm(a[:, :2], axis=1)
+    cap = math.tan(tilt) * -a[:, 2]
+    a[:, :2] *= np.minimum(1.0, cap / np.maximum(horizontal, 1e-300))[:, None]
+    return a
 
 
 def _clip_norm(x: np.ndarray, limit: np.ndarray) -> np.ndarray:
