@@ -49,12 +49,17 @@ class VehicleTrajectory:
         return self.thrust_accel + G_NED
 
     def sample(self, times) -> Sample:
-        """Exact state at the given times, clamped to [0, final_time] (holds the ends)."""
-        t = np.clip(np.atleast_1d(np.asarray(times, dtype=float)), self.t[0], self.t[-1])
+        """Exact state at the given times; outside [0, final_time] the vehicle HOLDS the end
+        it is nearer: its boundary position and velocity, hover thrust (a = -g, kinematic
+        acceleration 0). A hold must not carry the first or last interval's acceleration: a
+        setpoint stream before the start or after the end would feed it forward for ever."""
+        asked = np.atleast_1d(np.asarray(times, dtype=float))
+        outside = (asked < self.t[0]) | (asked > self.t[-1])
+        t = np.clip(asked, self.t[0], self.t[-1])
         if self.t[-1] <= self.t[0]:  # zero-duration plan: the vehicle holds its start
             n = t.size
             return Sample(t, np.tile(self.position[0], (n, 1)), np.tile(self.velocity[0], (n, 1)),
-                          np.tile(self.thrust_accel[0], (n, 1)), np.tile(self.thrust_accel[0] + G_NED, (n, 1)))
+                          np.tile(-G_NED, (n, 1)), np.zeros((n, 3)))
         # interval index i in 1..N-1 with t[i-1] <= t <= t[i]
         i = np.clip(np.searchsorted(self.t, t, side="right"), 1, self.t.size - 1)
         s = (t - self.t[i - 1])[:, None]
@@ -62,6 +67,9 @@ class VehicleTrajectory:
         acc = a + G_NED
         p = self.position[i - 1] + self.velocity[i - 1] * s + acc * s * s / 2
         v = self.velocity[i - 1] + acc * s
+        if outside.any():
+            a, acc = a.copy(), acc.copy()
+            a[outside], acc[outside] = -G_NED, 0.0
         return Sample(t, p, v, a, acc)
 
 
