@@ -25,6 +25,15 @@ from companion.mission import GeoPoint, Mission, MissionError, load_mission
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 DEFAULT_MISSION = Path(__file__).resolve().parent.parent / "mission_configs" / "rod_around_pillar.yaml"
+def _sim_drag() -> float:
+    from companion.sim import AirframeParams
+
+    return AirframeParams().drag
+
+
+#: The simulated airframe's linear drag (PX4 SIH's), given to the daemon as a real airframe's
+#: identified drag would be (config `drag_per_s`).
+SIM_DRAG_PER_S = _sim_drag()
 #: The demo's limits on each stage (s): generous against the ~25 s a flight takes.
 FLIGHT_TIMEOUT_S = 90.0
 LANDING_TIMEOUT_S = 45.0
@@ -83,7 +92,7 @@ def run_demo(mission_path: Path, flavor: str, out: Path) -> int:
     origin, specs = sim_specs(mission, flavor)
     base = free_udp_ports(len(specs))
     config = DaemonConfig(
-        vehicles=tuple(VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", flavor)
+        vehicles=tuple(VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", flavor, drag_per_s=SIM_DRAG_PER_S)
                        for i, v in enumerate(mission.vehicles)),
         log_dir=out, mission_dir=out, hold_then_land_s=3.0, source="<demo>")
     print(f"demo: {mission.name} on {len(specs)} simulated {flavor} vehicle(s), output in {out}/",

@@ -21,7 +21,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Dict, Optional, Tuple, Union
 
-from companion.mission.errors import MissionError, Problem
 from companion.mission.load import (IDENTIFIER, NOT_BLANK, NOT_EMPTY_LIST, NUMBER, POSITIVE, Check,
                                     Choice, Field, Integer, ListOf, Record, Text, read_document)
 
@@ -31,6 +30,7 @@ FLAVOR_NAMES = ("px4", "ardupilot")
 SYSTEM_ID = Check("in [1, 255]", lambda n: 1 <= n <= 255)
 #: The component id DESIGN.md fixes for the daemon: MAV_COMP_ID_ONBOARD_COMPUTER.
 DAEMON_COMPONENT_ID = 191
+NON_NEGATIVE_DRAG = Check("in [0, 5] 1/s", lambda x: 0 <= x <= 5)
 SETPOINT_RATE = Check("in [5, 200] Hz", lambda r: 5 <= r <= 200)
 
 
@@ -40,6 +40,10 @@ class VehicleConfig:
     url: str  # pymavlink connection string
     flavor: str  # "px4" | "ardupilot"
     system_id: Optional[int] = None  # None: the first autopilot heartbeat's
+    #: 1/s, the airframe's linear drag (identified from a flight log: drag acceleration / air
+    #: speed). The plan is a point mass without drag; the daemon adds drag_per_s * v to the
+    #: acceleration feed-forward so the autopilot does not lag by drag/position-gain at speed.
+    drag_per_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -61,7 +65,7 @@ class DaemonConfig:
     health_timeout_s: float = 60.0  # a vehicle not ready to arm by then: the mission fails
     takeoff_timeout_s: float = 60.0  # airborne and at the start point by then, or fail
     transfer_speed_m_s: float = 1.0  # peak speed flying from the takeoff point to the start
-    arrival_tolerance_m: float = 0.3  # at start / at goal within this distance
+    arrival_tolerance_m: float = 0.2  # at start / at goal within this distance (and settled)
     signing: SigningConfig = SigningConfig()
     source: str = "<config>"
 
@@ -81,6 +85,7 @@ VEHICLE = Record(
               doc="pymavlink connection: `udpin:0.0.0.0:14540`, `tcp:127.0.0.1:5760`, `/dev/ttyACM0,921600`"),
         Field("flavor", Choice(FLAVOR_NAMES), required=True, doc="autopilot: px4 or ardupilot"),
         Field("system_id", Integer(), check=SYSTEM_ID, doc="the autopilot's system id (default: the first heartbeat's)"),
+        Field("drag_per_s", NUMBER, check=NON_NEGATIVE_DRAG, doc="linear drag, 1/s, fed forward (default 0)"),
     ),
     make=VehicleConfig,
 )
@@ -119,23 +124,18 @@ def _resolve(base: Path, value: Optional[str], default: Path) -> Path:
     return path if path.is_absolute() else (base / path)
 
 
-def _cross_checks(raw: Dict[str, Any], source: str) -> None:
-    problems = []
+def _cross_checks(raw: Dict[str, Any], report) -> None:
     seen: Dict[str, int] = {}
     for i, v in enumerate(raw["vehicles"]):
         if v.name in seen:
-            problems.append(Problem(source, None, f"vehicles[{i}].name",
-                                    f"duplicate vehicle name {v.name!r} (also vehicles[{seen[v.name]}])"))
+            report(f"vehicles[{i}].name", f"duplicate vehicle name {v.name!r} (also vehicles[{seen[v.name]}])")
         seen.setdefault(v.name, i)
-    if problems:
-        raise MissionError(problems)
 
 
 def load_config(path: Union[str, Path]) -> DaemonConfig:
     """Read and validate ``companion.yaml``; raises MissionError (every problem, with lines)."""
-    raw = read_document(path, SCHEMA, "a daemon config", "vehicles")
+    raw = read_document(path, SCHEMA, "a daemon config", "vehicles", check=_cross_checks)
     source = str(path)
-    _cross_checks(raw, source)
     base = Path(path).resolve().parent
     signing = raw.get("signing") or {}
     key = signing.get("key_file")

@@ -67,6 +67,9 @@ START_LEAD_S = 0.2
 ARRIVAL_GRACE_S = 15.0
 #: Minimum climb for a takeoff: a start point less than this above the vehicle is refused.
 MIN_CLIMB_M = 1.0
+#: Telemetry older than this is not judged by the tracking monitor (LOCAL_POSITION_NED
+#: streams at 30 Hz; a few lost messages are normal).
+TRACKING_MAX_AGE_S = 0.25
 #: Takeoff counts as done within this much of the target height.
 TAKEOFF_TOLERANCE_M = 0.5
 
@@ -115,6 +118,7 @@ class VehicleRun:
     flavor: Flavor
     limits: SetpointLimits
     plan: VehicleTrajectory  # mission frame
+    drag_per_s: float = 0.0  # fed forward: acceleration setpoint + drag * velocity
     phase: Phase = Phase.WAITING
     since: float = 0.0  # monotonic time the phase began
     plan_local: Optional[VehicleTrajectory] = None  # vehicle frame, once the origin is known
@@ -167,9 +171,13 @@ class MissionExecutor:
         self.period = 1.0 / config.setpoint_rate_hz
         self.runs: Dict[str, VehicleRun] = {}
         for v in mission.vehicles:
-            limits = SetpointLimits(v.limits.max_speed, v.limits.max_thrust_accel, GRAVITY)
+            drag = {c.name: c.drag_per_s for c in config.vehicles}.get(v.name, 0.0)
+            # The guard bounds what is sent: the planned thrust plus the drag fed forward at
+            # the highest speed (the autopilot needs that much thrust to fly the plan).
+            limits = SetpointLimits(v.limits.max_speed, v.limits.max_thrust_accel + drag * v.limits.max_speed,
+                                    GRAVITY)
             self.runs[v.name] = VehicleRun(v.name, links[v.name], flavors[v.name], limits,
-                                           plan.trajectories[v.name])
+                                           plan.trajectories[v.name], drag_per_s=drag)
         self.transfer_speed = min(config.transfer_speed_m_s,
                                   0.5 * min(v.limits.max_speed for v in mission.vehicles))
         self.state = MissionState.PREPARING
@@ -308,6 +316,7 @@ class MissionExecutor:
             t = now - self._t0
             if t >= run.plan_local.final_time and self._settled_at(tel, run.goal_local):
                 self._enter(run, Phase.AT_GOAL, now, flight_time_s=round(t, 3))
+                self._stream(run, Hold(run.goal_local.copy()), now)
             elif t > run.plan_local.final_time + ARRIVAL_GRACE_S:
                 self._fault(run, f"did not reach its goal {ARRIVAL_GRACE_S:g} s after its plan ended", now)
         elif phase is Phase.HOLDING:
@@ -436,8 +445,8 @@ class MissionExecutor:
         if run.pending is None or run.pending.timed_out or (run.pending.done and now - run.pending.sent_at > 1.0):
             run.pending = run.link.set_mode(mode.set_mode_params)
 
-    @staticmethod
-    def _settled_at(tel: Telemetry, point: np.ndarray, tolerance: float = 0.3) -> bool:
+    def _settled_at(self, tel: Telemetry, point: np.ndarray) -> bool:
+        tolerance = self.config.arrival_tolerance_m
         return tel.position is not None and float(np.linalg.norm(tel.position - point)) <= tolerance \
             and float(np.linalg.norm(tel.velocity)) <= SETTLED_SPEED_M_S
 
@@ -467,7 +476,10 @@ class MissionExecutor:
                 self._enter(run, Phase.PILOT, now, reason=changed)
                 self._fault(run, changed, now)
                 return
-            if run.setpoint is not None and tel.position is not None:
+            # Only fresh telemetry is judged: a stale position against a moving setpoint is a
+            # link problem (reported by link_lost), not a tracking error.
+            fresh = now - tel.position_time <= min(TRACKING_MAX_AGE_S, self.config.link_timeout_s / 2)
+            if run.setpoint is not None and tel.position is not None and fresh:
                 error = float(np.linalg.norm(tel.position - run.setpoint))
                 run.max_tracking_error = max(run.max_tracking_error, error) if run.phase is Phase.FLYING \
                     else run.max_tracking_error
@@ -563,6 +575,9 @@ class MissionExecutor:
         if run.phase is Phase.FLYING:
             s = run.plan_local.sample(now - self._t0)
             p, v, a = s.position[0], s.velocity[0], s.accel_setpoint[0]  # a + g: kinematic
+            # The autopilot's controller has no drag model: feed the drag forward, or it lags
+            # until its velocity integrator catches up (PX4 SIH: ~1.5 m at 5 m/s).
+            a = a + run.drag_per_s * v
         else:
             p, v, a = run.source.at(now - run.source_t0)
         run.setpoint = p

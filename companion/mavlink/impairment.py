@@ -21,7 +21,7 @@ T = TypeVar("T")
 class Impairment:
     """Per-direction link impairment.
 
-    loss:    probability in [0, 1) that a datagram is dropped.
+    loss:    probability in [0, 1] that a datagram is dropped (1: the link is cut).
     latency: fixed one-way delay added to every datagram, s.
     jitter:  standard deviation of a Gaussian added to the delay, s (the total delay is
              clipped at 0). Datagrams can therefore be reordered, as on a real network.
@@ -32,8 +32,8 @@ class Impairment:
     jitter: float = 0.0
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.loss < 1.0:
-            raise ValueError(f"loss must be in [0, 1), got {self.loss}")
+        if not 0.0 <= self.loss <= 1.0:
+            raise ValueError(f"loss must be in [0, 1], got {self.loss}")
         if self.latency < 0.0 or self.jitter < 0.0:
             raise ValueError("latency and jitter must be >= 0")
 

@@ -147,6 +147,15 @@ class UdpLink:
         signing.sign_outgoing = sign_outgoing
         signing.allow_unsigned_callback = allow_unsigned
 
+    def set_impairment(self, outbound: Optional[Impairment] = None,
+                       inbound: Optional[Impairment] = None) -> None:
+        """Change the impairment of either direction while running (e.g. loss=1.0: a cut link)."""
+        with self._send_lock:
+            if outbound is not None:
+                self._out.impairment = outbound
+            if inbound is not None:
+                self._in.impairment = inbound
+
     # ------------------------------------------------------------------ sending
     def send(self, msg: MAVLinkMessage) -> None:
         """Encode (sequence number, signature) and send one message."""
