@@ -2,7 +2,8 @@
 name: rod_around_pillar
 origin: {lat: 47.397742, lon: 8.545594, alt: 488.0}  # mission frame: NED metres from here
 defaults:
-  limits: {max_speed: 5.0, max_thrust_accel: 15.0}    # m/s, m/s^2 (specific thrust, > g)
+  # 3 m/s and 35 deg of tilt: what a PX4 with default MPC_* limits and SIH drag tracks to < 1 m
+  limits: {max_speed: 3.0, max_thrust_accel: 15.0, max_tilt_deg: 35}  # m/s, m/s^2 (specific thrust, > g), deg
 planner:
   final_time: free
   nodes: 40

@@ -3,7 +3,7 @@
 name: swap4
 origin: {lat: 47.397742, lon: 8.545594, alt: 488.0}
 defaults:
-  limits: {max_speed: 4.0, max_thrust_accel: 14.0}
+  limits: {max_speed: 3.0, max_thrust_accel: 14.0, max_tilt_deg: 35}  # flyable by a default-parameter PX4
 planner: {final_time: free, nodes: 40}
 vehicles:
   - name: v1
