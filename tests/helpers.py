@@ -69,3 +69,28 @@ def bisect_min_time(v: Vehicle, nodes: int, rel_tol: float = 1e-4) -> float:
         else:
             lo = mid
     return hi
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that is free right now (the kernel's pick, above 1024)."""
+    import socket
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+    finally:
+        s.close()
+
+
+def wait_until(condition, timeout_s: float = 3.0, poll_s: float = 0.005) -> bool:
+    """Poll ``condition()`` until it is true or ``timeout_s`` passes; returns its last value."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if condition():
+            return True
+        if time.monotonic() > deadline:
+            return bool(condition())
+        time.sleep(poll_s)

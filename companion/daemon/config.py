@@ -125,8 +125,12 @@ def _resolve(base: Path, value: Optional[str], default: Path) -> Path:
 
 
 def _cross_checks(raw: Dict[str, Any], report) -> None:
+    """Problems across entries (run even when some entries are bad: those are skipped)."""
     seen: Dict[str, int] = {}
-    for i, v in enumerate(raw["vehicles"]):
+    vehicles = raw.get("vehicles")
+    for i, v in enumerate(vehicles if isinstance(vehicles, list) else []):
+        if not isinstance(v, VehicleConfig):
+            continue
         if v.name in seen:
             report(f"vehicles[{i}].name", f"duplicate vehicle name {v.name!r} (also vehicles[{seen[v.name]}])")
         seen.setdefault(v.name, i)

@@ -19,6 +19,8 @@ State = Tuple[np.ndarray, np.ndarray, np.ndarray]  # position, velocity, kinemat
 MIN_JERK_PEAK_SPEED = 1.875
 #: Peak |acceleration| of the min-jerk profile, in units of distance / duration^2.
 MIN_JERK_PEAK_ACCEL = 5.7735
+#: A move never takes less than this (a zero-length move is a hold, not a division by zero).
+MIN_DURATION_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -41,10 +43,12 @@ class StraightMove:
     def with_peak_speed(cls, start, end, peak_speed: float, min_duration: float = 1.0) -> "StraightMove":
         start, end = np.asarray(start, float), np.asarray(end, float)
         distance = float(np.linalg.norm(end - start))
-        return cls(start, end, max(MIN_JERK_PEAK_SPEED * distance / peak_speed, min_duration))
+        return cls(start, end, max(MIN_JERK_PEAK_SPEED * distance / peak_speed, min_duration, MIN_DURATION_S))
 
     def at(self, t: float) -> State:
-        tau = min(max(t / self.duration, 0.0), 1.0)
+        if t >= self.duration:  # arrived: exactly the end, at rest
+            return self.end.copy(), np.zeros(3), np.zeros(3)
+        tau = max(t / self.duration, 0.0)
         delta = self.end - self.start
         s = tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
         ds = 30 * tau ** 2 * (1 - tau) ** 2 / self.duration

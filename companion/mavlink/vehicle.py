@@ -201,6 +201,10 @@ class VehicleLink:
         tel.statustexts.append((now, int(msg.severity), str(msg.text)))
 
     def _on_command_ack(self, tel: Telemetry, msg, now: float) -> None:
+        # On a link shared with a ground station, an ACK addressed to someone else is not ours.
+        target = getattr(msg, "target_system", 0)
+        if target not in (0, self.connection.mav.srcSystem):
+            return
         pending = self._commands.get(int(msg.command))
         if pending is not None:
             pending.result = int(msg.result)
@@ -214,6 +218,9 @@ class VehicleLink:
         p = tuple(float(x) for x in params) + (0.0,) * (7 - len(params))
         pending = PendingCommand(command, p, time.monotonic())
         with self.lock:
+            replaced = self._commands.get(command)
+            if replaced is not None and replaced.result is None:
+                replaced.attempts = COMMAND_ATTEMPTS  # superseded: it times out, never waits for ever
             self._commands[command] = pending
         self._send_command(pending, confirmation=0)
         return pending

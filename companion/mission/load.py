@@ -1104,8 +1104,9 @@ def read_document(path: Union[str, Path], schema: Record, what: str, needs: str,
     """Read any YAML file against a schema table with this module's rules and messages (the
     daemon's config uses it): the dict of values read, or :class:`MissionError` listing every
     problem as ``FILE:LINE: FIELD: REASON``. ``what``/``needs`` name the document in messages.
-    ``check(raw, report)``, run when the schema read cleanly, adds cross-field problems with
-    ``report(field_path, reason)`` (reported at that field's line)."""
+    ``check(raw, report)`` adds cross-field problems with ``report(field_path, reason)``
+    (reported at that field's line); it runs even when other fields were bad, so it must skip
+    values that are not of their kind (those read as INVALID)."""
     source = str(path)
     try:
         text = Path(path).read_text(encoding="utf-8-sig")
@@ -1121,8 +1122,8 @@ def read_document(path: Union[str, Path], schema: Record, what: str, needs: str,
     if root is not None:
         rd.lines[""] = _line(root)
         raw = schema.read(root, rd, "")
-        if not rd.problems and check is not None:
-            check(raw, rd.report_at)
+        if check is not None and isinstance(raw, dict):
+            check(raw, rd.report_at)  # even with other problems: all of them at once
     if rd.problems:
         raise MissionError(sorted(rd.problems, key=lambda p: p.line or 0))
     return raw
