@@ -187,3 +187,21 @@ def test_origin_moved_thresholds():
         reason = origin_moved(anchored, moved)
         assert reason is not None and reason.startswith("local origin moved from (47.3977420, 8.5455940, 488.00)")
     assert origin_moved(anchored, (47.3977430, 8.5455940, 488.0)).endswith("to (47.3977430, 8.5455940, 488.00)")
+
+
+def test_an_executor_bug_becomes_a_fault_not_a_dead_loop():
+    """An exception inside one tick is caught: the mission aborts (every vehicle holds) and the
+    loop keeps ticking, so hold setpoints keep flowing."""
+    from companion.daemon.executor import MissionExecutor, MissionState
+
+    ex = MissionExecutor.__new__(MissionExecutor)  # only what _isolated and _fault touch
+    ex.internal_errors = 0
+    ex.state = MissionState.PREPARING
+    ex.runs = {}
+    faults = []
+    ex._fault = lambda run, reason, now: faults.append(reason)
+    for _ in range(3):
+        with ex._isolated(None, 0.0):
+            raise RuntimeError("boom")
+    assert ex.internal_errors == 3
+    assert faults == ["internal error: RuntimeError('boom')"]

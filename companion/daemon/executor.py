@@ -31,9 +31,11 @@ The acceleration streamed is kinematic, ``a + g``.
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Dict, List, Optional
@@ -53,6 +55,8 @@ from .config import DaemonConfig
 from .events import EventLog
 from .monitors import link_lost, mode_changed, origin_moved, tracking_error
 from .moves import Hold, StraightMove
+
+log = logging.getLogger("companion.daemon")
 
 #: Pre-stream this long before asking PX4 for OFFBOARD (PX4 wants a recent setpoint; older
 #: releases wanted > 2 Hz over the last second).
@@ -186,6 +190,7 @@ class MissionExecutor:
         self._t0: Optional[float] = None
         self._fault_time: Optional[float] = None
         self._stop = threading.Event()
+        self.internal_errors = 0
         self._requests: List[tuple] = []
         self._request_lock = threading.Lock()
         self.finished = threading.Event()
@@ -244,15 +249,30 @@ class MissionExecutor:
             elif kind == "land":
                 self._land_all(now, "land requested")
         for run in self.runs.values():
-            run.link.service()
-            tel = run.link.snapshot()
-            self._monitor(run, tel, now)
-            self._step(run, tel, now)
-        self._step_mission(now)
+            with self._isolated(run, now):
+                run.link.service()
+                tel = run.link.snapshot()
+                self._monitor(run, tel, now)
+                self._step(run, tel, now)
+        with self._isolated(None, now):
+            self._step_mission(now)
         # Setpoints last and back to back: one shared instant for the whole fleet.
         for run in self.runs.values():
             if run.streaming:
-                self._send_setpoint(run, now)
+                with self._isolated(run, now):
+                    self._send_setpoint(run, now)
+
+    @contextmanager
+    def _isolated(self, run: Optional[VehicleRun], now: float):
+        """A bug must not stop the loop (and with it every vehicle's stream): the first
+        unexpected error is a fault — every vehicle holds — and later ones are counted."""
+        try:
+            yield
+        except Exception as err:  # noqa: BLE001 - deliberately broad: the loop must go on
+            self.internal_errors += 1
+            if self.internal_errors == 1:
+                log.exception("executor error")
+                self._fault(run, f"internal error: {err!r}", now)
 
     # ------------------------------------------------------------------ phases
     def _enter(self, run: VehicleRun, phase: Phase, now: float, **info) -> None:
