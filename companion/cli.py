@@ -87,6 +87,12 @@ def cmd_daemon(args: argparse.Namespace) -> int:
     return run_daemon(args.config, args.fly)
 
 
+def cmd_upload(argv: List[str]) -> int:
+    from companion.upload import main as upload_main
+
+    return upload_main(argv)
+
+
 def cmd_demo(argv: List[str]) -> int:
     from companion.demo import main as demo_main
 
@@ -117,6 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.set_defaults(func=cmd_daemon)
     sub.add_parser("demo", help="fly the demo mission on simulated vehicles (see `companion demo --help`)",
                    add_help=False)
+    sub.add_parser("upload", help="upload a mission to the daemon, optionally start it (see `companion upload --help`)",
+                   add_help=False)
     sub.add_parser("sim", help="run simulated vehicles (see `companion sim --help`)", add_help=False)
     return parser
 
@@ -127,6 +135,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         return cmd_sim(argv[1:])
     if argv and argv[0] == "demo":
         return cmd_demo(argv[1:])
+    if argv and argv[0] == "upload":
+        return cmd_upload(argv[1:])
     args = build_parser().parse_args(argv)
     return args.func(args)
 

@@ -2,7 +2,9 @@
 
 Starts one simulated vehicle per mission vehicle (each on the ground below its start point,
 so each has its own home and its own local NED origin), starts the daemon with a config that
-points at them over loopback UDP, hands it the mission, flies it, lands, and then measures the
+points at them over loopback UDP, uploads the mission as a ground station does (`companion
+upload --start`: MAVLink FTP, MAV_CMD_MISSION_START), follows it, lands it (MAV_CMD_NAV_LAND),
+and then measures the
 flight from the telemetry the daemon recorded: planned final time, SCvx iterations, plan time,
 flight time, worst tracking error, worst rod-length error, minimum obstacle clearance. It
 writes into one folder: the .tlog, the event log, and PNG plots.
@@ -20,8 +22,10 @@ from typing import List, Optional
 from companion.daemon.config import DaemonConfig, VehicleConfig
 from companion.daemon.executor import MissionState
 from companion.daemon.flight_report import flight_report, read_tracks, summary_lines
-from companion.daemon.service import Daemon, MissionRejected
+from companion.daemon.service import Daemon
 from companion.mission import GeoPoint, Mission, MissionError, load_mission
+from companion.upload import DaemonSession, UploadFailed, upload_mission
+from pymavlink.dialects.v20 import ardupilotmega as mav
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 DEFAULT_MISSION = Path(__file__).resolve().parent.parent / "mission_configs" / "rod_around_pillar.yaml"
@@ -35,7 +39,6 @@ def _sim_drag() -> float:
 #: identified drag would be (config `drag_per_s`).
 SIM_DRAG_PER_S = _sim_drag()
 #: The demo's limits on each stage (s): generous against the ~25 s a flight takes.
-FLIGHT_TIMEOUT_S = 90.0
 LANDING_TIMEOUT_S = 45.0
 
 
@@ -91,26 +94,32 @@ def run_demo(mission_path: Path, flavor: str, out: Path) -> int:
     out.mkdir(parents=True, exist_ok=True)
     origin, specs = sim_specs(mission, flavor)
     base = free_udp_ports(len(specs))
+    gcs_port = free_udp_ports(1)
     config = DaemonConfig(
         vehicles=tuple(VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", flavor, drag_per_s=SIM_DRAG_PER_S)
                        for i, v in enumerate(mission.vehicles)),
-        log_dir=out, mission_dir=out, hold_then_land_s=3.0, source="<demo>")
+        gcs=f"udpout:127.0.0.1:{gcs_port}", log_dir=out, mission_dir=out / "missions",
+        hold_then_land_s=3.0, source="<demo>")
+    ground_url = f"udpin:127.0.0.1:{gcs_port}"
     print(f"demo: {mission.name} on {len(specs)} simulated {flavor} vehicle(s), output in {out}/",
           file=sys.stderr)
     with SimFleet(specs, api_port_base=base, gcs_port=0, mission_origin=origin) as _fleet, \
             Daemon(config, run_name="flight") as daemon:
-        daemon.events.subscribe(_progress)
+        # The ground station's path: upload by MAVLink FTP, MISSION_START, follow, then land.
         try:
-            run = daemon.fly(mission)
-        except MissionRejected as err:
+            upload_mission(mission_path, ground_url, start=True, key=None)
+            completed = True
+        except UploadFailed as err:
             print(f"demo: {err}", file=sys.stderr)
+            completed = False
+        run = daemon.current
+        if run is None:
             return EXIT_FAILED
-        state = daemon.wait(timeout=FLIGHT_TIMEOUT_S)
-        completed = state is MissionState.COMPLETE
         if completed:
-            run.executor.land()
+            land_over_mavlink(ground_url)
         final = daemon.wait(states=(MissionState.FINISHED, MissionState.FAILED), timeout=LANDING_TIMEOUT_S)
         outcome = run.executor.outcome
+        state = run.executor.state
     lines = [f"mission {mission.name}: {'completed' if completed else 'NOT completed: ' + (outcome.reason or state.value)}"
              f", {'landed' if final is MissionState.FINISHED else 'not landed'}",
              f"plan: final time {run.plan.final_time:.3f} s, {run.plan.iterations} SCvx iterations, "
@@ -127,6 +136,22 @@ def run_demo(mission_path: Path, flavor: str, out: Path) -> int:
     print(text)
     (out / "summary.txt").write_text(text + "\n")
     return EXIT_OK if completed and final is MissionState.FINISHED else EXIT_FAILED
+
+
+def land_over_mavlink(url: str) -> None:
+    """MAV_CMD_NAV_LAND to the daemon, as a ground station sends it."""
+    session = DaemonSession(url, None, lambda s: print(s, file=sys.stderr, flush=True))
+    try:
+        session.find_daemon()
+        for _ in range(3):
+            session.command(mav.MAV_CMD_NAV_LAND)
+            event = session.next_event(1.0)
+            while event is not None and not (event[0] == "ack" and event[1].command == mav.MAV_CMD_NAV_LAND):
+                event = session.next_event(1.0)
+            if event is not None:
+                return
+    finally:
+        session.close()
 
 
 def _measure(daemon: Daemon, mission: Mission, run):

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Dict, Optional, Tuple, Union
 
+from companion.mission.errors import MissionError
 from companion.mission.load import (IDENTIFIER, NOT_BLANK, NOT_EMPTY_LIST, NUMBER, POSITIVE, Check,
                                     Choice, Field, Integer, ListOf, Record, Text, read_document)
 
@@ -49,6 +50,22 @@ class VehicleConfig:
 @dataclass(frozen=True)
 class SigningConfig:
     key_file: Optional[Path] = None
+    key: Optional[bytes] = None  # the 32-byte MAVLink 2 secret key read from key_file
+
+
+def read_signing_key(path: Union[str, Path]) -> bytes:
+    """A MAVLink 2 signing key from a file: 64 hexadecimal digits (whitespace ignored), or
+    exactly 32 raw bytes. Raises ValueError saying what is wrong (never shows the key)."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as err:
+        raise ValueError(f"cannot read the key file: {err.strerror or err}") from None
+    text = data.decode("ascii", "replace").strip()
+    if len(text) == 64 and all(c in "0123456789abcdefABCDEF" for c in text):
+        return bytes.fromhex(text)
+    if len(data) == 32:
+        return data
+    raise ValueError(f"a key file holds 64 hex digits or 32 raw bytes; this one holds {len(data)} bytes")
 
 
 @dataclass(frozen=True)
@@ -143,6 +160,13 @@ def load_config(path: Union[str, Path]) -> DaemonConfig:
     base = Path(path).resolve().parent
     signing = raw.get("signing") or {}
     key = signing.get("key_file")
+    key_path = None if key is None else _resolve(base, key, Path(key))
+    secret = None
+    if key_path is not None:
+        try:
+            secret = read_signing_key(key_path)
+        except ValueError as err:
+            raise MissionError.single(source, None, "signing.key_file", f"{key_path}: {err}") from None
     return DaemonConfig(
         vehicles=tuple(raw["vehicles"]),
         gcs=raw.get("gcs"),
@@ -157,6 +181,6 @@ def load_config(path: Union[str, Path]) -> DaemonConfig:
         takeoff_timeout_s=float(raw.get("takeoff_timeout_s", _DEFAULT.takeoff_timeout_s)),
         transfer_speed_m_s=float(raw.get("transfer_speed_m_s", _DEFAULT.transfer_speed_m_s)),
         arrival_tolerance_m=float(raw.get("arrival_tolerance_m", _DEFAULT.arrival_tolerance_m)),
-        signing=SigningConfig(None if key is None else _resolve(base, key, Path(key))),
+        signing=SigningConfig(key_path, secret),
         source=source,
     )

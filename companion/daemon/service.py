@@ -5,7 +5,8 @@ system id of its config (default 1), sending HEARTBEAT at 1 Hz on every link: ea
 and the ground-station link (``gcs``) where ground stations and ``companion upload`` reach it.
 Every message in and out of every link goes to one ``.tlog`` per run, every state change and
 decision to a JSON-lines event log beside it; important events also go out as STATUSTEXT on
-the ground-station link.
+the ground-station link, which also takes missions by MAVLink FTP and mission commands
+(:mod:`companion.daemon.ground`).
 
 A mission is validated against the config (every mission vehicle must be configured), planned
 (SCvx, in the caller's thread), and flown by a :class:`MissionExecutor` in its own thread; an
@@ -23,7 +24,6 @@ from typing import Dict, Optional
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from companion.mavlink.connection import MavConnection
 from companion.mavlink.flavors import FLAVORS, Flavor
 from companion.mavlink.tlog import TlogWriter
 from companion.mavlink.vehicle import VehicleLink
@@ -33,6 +33,8 @@ from companion.plan.planner import Plan, plan_mission
 from .config import DAEMON_COMPONENT_ID, DaemonConfig
 from .events import EventLog
 from .executor import MissionExecutor, MissionState
+from .ground import GroundLink
+from .missions import MissionStore
 
 log = logging.getLogger("companion.daemon")
 
@@ -47,8 +49,8 @@ _STATUSTEXT_EVENTS = {
     "fault": mav.MAV_SEVERITY_CRITICAL,
     "landing": mav.MAV_SEVERITY_WARNING,
     "mission_ended": mav.MAV_SEVERITY_INFO,
+    "vehicle_phase": mav.MAV_SEVERITY_INFO,  # progress: each vehicle's phase
 }
-STATUSTEXT_MAX = 50  # characters in one STATUSTEXT
 
 
 class MissionRejected(Exception):
@@ -77,7 +79,7 @@ class Daemon:
         self.events.subscribe(self._statustext_for)
         self.flavors: Dict[str, Flavor] = {v.name: FLAVORS[v.flavor] for v in config.vehicles}
         self.links: Dict[str, VehicleLink] = {}
-        self.gcs: Optional[MavConnection] = None
+        self.ground: Optional[GroundLink] = None
         self.current: Optional[MissionRun] = None
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -86,15 +88,15 @@ class Daemon:
                 self.links[v.name] = VehicleLink(v.name, v.url, source_system=config.system_id,
                                                  source_component=DAEMON_COMPONENT_ID,
                                                  system_id=v.system_id, tlog=self.tlog).start()
+            self.store = MissionStore(config.mission_dir)
             if config.gcs:
-                self.gcs = MavConnection(config.gcs, source_system=config.system_id,
-                                         source_component=DAEMON_COMPONENT_ID,
-                                         on_message=self._on_gcs_message, tlog=self.tlog, name="gcs").start()
+                self.ground = GroundLink(self, config.gcs, config.signing.key).start()
         except Exception:
             self.close()
             raise
-        if config.signing.key_file is None:
-            log.warning("no signing key configured (signing.key_file): MAVLink traffic is unsigned")
+        if config.signing.key is None:
+            log.warning("no signing key configured (signing.key_file): the ground-station link is unsigned, "
+                        "anyone who can reach it can upload and start missions")
         self._heartbeat = threading.Thread(target=self._heartbeats, name="heartbeat", daemon=True)
         self._heartbeat.start()
         self.events.emit("daemon_started", system_id=config.system_id, component_id=DAEMON_COMPONENT_ID,
@@ -104,7 +106,7 @@ class Daemon:
     # ------------------------------------------------------------------ MAVLink component
     def _connections(self):
         out = [link.connection for link in self.links.values()]
-        return out + ([self.gcs] if self.gcs is not None else [])
+        return out + ([self.ground.connection] if self.ground is not None else [])
 
     def _heartbeats(self) -> None:
         next_beat = time.monotonic()
@@ -116,21 +118,11 @@ class Daemon:
             next_beat += HEARTBEAT_PERIOD_S
             self._stop.wait(max(0.0, next_beat - time.monotonic()))
 
-    def _on_gcs_message(self, msg) -> None:
-        """Ground-station traffic. Mission commands and FTP arrive here (issue: upload)."""
-
     def _statustext_for(self, record) -> None:
         severity = _STATUSTEXT_EVENTS.get(record["event"])
-        if severity is None or self.gcs is None:
+        if severity is None or self.ground is None:
             return
-        self.statustext(_event_text(record), severity)
-
-    def statustext(self, text: str, severity: int = mav.MAV_SEVERITY_INFO) -> None:
-        if self.gcs is None:
-            return
-        for start in range(0, max(len(text), 1), STATUSTEXT_MAX):
-            chunk = text[start:start + STATUSTEXT_MAX]
-            self.gcs.send(self.gcs.mav.statustext_encode(severity, chunk.encode("ascii", "replace")))
+        self.ground.statustext(_event_text(record), severity)
 
     # ------------------------------------------------------------------ missions
     @property
@@ -187,8 +179,10 @@ class Daemon:
         if self.current is not None:
             self.current.executor.stop()
             self.current.thread.join(timeout=2.0)
-        for conn in self._connections():
-            conn.close()
+        for link in self.links.values():
+            link.close()
+        if self.ground is not None:
+            self.ground.close()
         self.events.emit("daemon_stopped")
         self.events.close()
         self.tlog.close()
@@ -212,6 +206,8 @@ def _event_text(record) -> str:
         return f"{name}: plan failed: {record.get('reason', '')}"
     if event == "mission_ended":
         return f"{name}: ended {record.get('state')} {record.get('reason', '')}".strip()
+    if event == "vehicle_phase":
+        return f"{record['vehicle']}: {record['phase']}"
     if event == "landing":
         return f"landing: {record.get('reason', '')}"
     return f"{name}: {event.replace('_', ' ')}"

@@ -55,6 +55,8 @@ class MavConnection:
         self.name = name or url
         self.stats = ConnectionStats()
         self._on_message = on_message
+        #: Called with each BAD_DATA pseudo-message (bad CRC, refused signature), if set.
+        self.on_bad_data: Optional[MessageHandler] = None
         self._tlog = tlog
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
@@ -73,6 +75,24 @@ class MavConnection:
     def start(self) -> "MavConnection":
         self._thread.start()
         return self
+
+    # ------------------------------------------------------------------ signing
+    def enable_signing(self, key: bytes, allow_unsigned: Callable[[int], bool]) -> None:
+        """MAVLink 2 signing with pymavlink's own implementation: everything sent is signed;
+        a received message whose signature is missing or wrong is dropped unless
+        ``allow_unsigned(message_id)`` says it may pass unsigned; replays (a timestamp not
+        newer than the last one of its (link id, system, component) stream) fail the
+        signature check. Counters: :attr:`signing_stats`."""
+        if len(key) != 32:
+            raise ValueError("MAVLink 2 signing keys are 32 bytes")
+        self.conn.setup_signing(key, sign_outgoing=True,
+                                allow_unsigned_callback=lambda _mav, msg_id: bool(allow_unsigned(msg_id)))
+
+    @property
+    def signing_stats(self) -> dict:
+        s = self.conn.mav.signing
+        return {"good": s.goodsig_count, "bad": s.badsig_count, "unsigned_accepted": s.unsigned_count,
+                "rejected": s.reject_count}
 
     # ------------------------------------------------------------------ sending
     def send(self, msg) -> None:
@@ -106,6 +126,11 @@ class MavConnection:
             mtype = msg.get_type()
             if mtype == "BAD_DATA":
                 self.stats.bad_data += 1
+                if self.on_bad_data is not None:  # e.g. to count refused signatures
+                    try:
+                        self.on_bad_data(msg)
+                    except Exception:
+                        self._report_once("bad_data_handler", f"{self.name}: bad-data handler failed")
                 continue
             self.stats.messages_in += 1
             self.stats.last_message = time.monotonic()

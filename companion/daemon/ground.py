@@ -1,0 +1,259 @@
+"""The daemon's ground-station link: mission upload (MAVLink FTP), mission commands, status.
+
+Commands are COMMAND_LONG to component 191, each a standard MAV_CMD, so MAVProxy or any
+ground station can drive the daemon:
+
+================================  ==========================  ===================================
+command                           params                      effect / COMMAND_ACK
+================================  ==========================  ===================================
+MAV_CMD_MISSION_START (300)       —                           fly the selected mission: IN_PROGRESS
+                                                              with progress 0..100, then ACCEPTED
+                                                              (at the goal, holding) or FAILED
+MAV_CMD_DO_PAUSE_CONTINUE (193)   param1 = 0 (pause)          abort: every vehicle holds, lands
+                                                              after hold_then_land_s
+MAV_CMD_NAV_LAND (21)             —                           land every vehicle of the mission
+MAV_CMD_DO_SET_MISSION_CURRENT    param1 = index in the        select a stored, planned mission
+(224)                             sorted mission_dir listing
+MAV_CMD_REQUEST_MESSAGE (512)     param1 = 253 (STATUSTEXT)   a STATUSTEXT with the daemon's status
+================================  ==========================  ===================================
+
+Refusals: TEMPORARILY_REJECTED while a mission flies (start, select), DENIED when there is
+nothing to act on, UNSUPPORTED for anything else; the reason follows as STATUSTEXT.
+
+Signing: with a key, everything sent is signed and every message but HEARTBEAT and
+RADIO_STATUS must arrive correctly signed (pymavlink's check, which also rejects replays per
+(link id, system, component) stream); refused ones are counted and logged, never acted on.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Optional, Tuple
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from companion.mavlink.connection import MavConnection
+from companion.mavlink.ftp import FtpEndpoint, FtpServer
+
+from .config import DAEMON_COMPONENT_ID
+from .executor import MissionState
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .service import Daemon
+
+log = logging.getLogger("companion.daemon")
+
+STATUSTEXT_CHUNK = 50
+#: Messages a ground station may send unsigned to a daemon that has a key.
+UNSIGNED_ALLOWED = frozenset({mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_RADIO_STATUS})
+#: Largest mission file accepted over FTP (the mission loader's own bound is the next issue's).
+MAX_MISSION_BYTES = 256 * 1024
+PROGRESS_PERIOD_S = 1.0
+#: How often a refused (unsigned) sender is told why, at most.
+REFUSAL_HINT_PERIOD_S = 2.0
+
+
+class GroundLink:
+    """FTP, commands and STATUSTEXT on the daemon's ``gcs`` link (see module docstring)."""
+
+    def __init__(self, daemon: "Daemon", url: str, key: Optional[bytes]) -> None:
+        self.daemon = daemon
+        self.system_id = daemon.config.system_id
+        self.connection = MavConnection(url, source_system=self.system_id, source_component=DAEMON_COMPONENT_ID,
+                                        on_message=self._on_message, tlog=daemon.tlog, name="gcs")
+        self.signed = key is not None
+        if key is not None:
+            self.connection.enable_signing(key, lambda msg_id: msg_id in UNSIGNED_ALLOWED)
+        self.connection.on_bad_data = self._on_bad_data
+        self.ftp = FtpServer(daemon.config.mission_dir, max_file_bytes=MAX_MISSION_BYTES,
+                             write_allowed=self._write_refusal, on_file_written=self._on_mission_file)
+        self.ftp_endpoint = FtpEndpoint(self.ftp, self.connection, self.system_id, DAEMON_COMPONENT_ID)
+        self._text_id = 0
+        self._text_lock = threading.Lock()
+        self._starter: Optional[Tuple[int, int]] = None
+        self._last_hint = 0.0
+        self.refused = 0
+        self._stop = threading.Event()
+        self._progress = threading.Thread(target=self._progress_loop, name="gcs-progress", daemon=True)
+
+    def start(self) -> "GroundLink":
+        self.connection.start()
+        self._progress.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        self.connection.close()
+        self.ftp.close()  # an upload still open is discarded, never half-committed
+
+    # ------------------------------------------------------------------ receiving
+    def _on_bad_data(self, msg) -> None:
+        reason = str(getattr(msg, "reason", ""))
+        if "signature" not in reason.lower():
+            return
+        self.refused += 1
+        if self.refused <= 3 or self.refused % 100 == 0:  # logged, not flooded
+            self.daemon.events.emit("signing_refused", count=self.refused, reason=reason)
+        now = time.monotonic()
+        if now - self._last_hint > REFUSAL_HINT_PERIOD_S:
+            self._last_hint = now
+            self.statustext("refused: unsigned or wrongly signed (key?)", mav.MAV_SEVERITY_WARNING)
+
+    def _on_message(self, msg) -> None:
+        mtype = msg.get_type()
+        if mtype == "FILE_TRANSFER_PROTOCOL":
+            self.ftp_endpoint.handle(msg)
+            self.ftp.service()
+        elif mtype in ("COMMAND_LONG", "COMMAND_INT") and msg.target_component in (0, DAEMON_COMPONENT_ID) \
+                and msg.target_system in (0, self.system_id):
+            self._on_command(msg)
+
+    # ------------------------------------------------------------------ missions by FTP
+    def _upload_refusal(self) -> Optional[str]:
+        run = self.daemon.current
+        if self.daemon.busy and run is not None:
+            return f"mission {run.mission.name} is flying"
+        return None
+
+    def _write_refusal(self) -> Optional[str]:
+        """FTP writes are refused while a mission flies; the uploader is told why (the FTP NAK
+        carries only FileProtected)."""
+        reason = self._upload_refusal()
+        now = time.monotonic()
+        if reason and now - self._last_hint > REFUSAL_HINT_PERIOD_S:
+            self._last_hint = now
+            self.statustext(f"upload refused: {reason}", mav.MAV_SEVERITY_WARNING)
+        return reason
+
+    def _on_mission_file(self, path: Path) -> None:
+        if path.suffix not in (".yaml", ".yml"):
+            return
+        threading.Thread(target=self._intake, args=(path,), name=f"intake-{path.name}", daemon=True).start()
+
+    def _intake(self, path: Path) -> None:
+        self.statustext(f"{path.name}: received, planning")
+        entry = self.daemon.store.intake(path, self.daemon.plan)
+        if entry.state == "ready":
+            plan = entry.plan
+            self.statustext(f"{entry.name}: ready T={plan.final_time:.2f}s {plan.iterations}it")
+        else:
+            self.statustext(f"{entry.name}: {entry.state}: {entry.reason}", mav.MAV_SEVERITY_ERROR)
+
+    # ------------------------------------------------------------------ commands
+    def _ack(self, msg, result: int, progress: int = 0) -> None:
+        self.connection.send(self.connection.mav.command_ack_encode(
+            msg.command, result, progress, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+
+    def _on_command(self, msg) -> None:
+        command = int(msg.command)
+        daemon = self.daemon
+        if command == mav.MAV_CMD_MISSION_START:
+            entry = daemon.store.selected_entry()
+            refusal = self._upload_refusal()
+            if refusal:
+                self._ack(msg, mav.MAV_RESULT_TEMPORARILY_REJECTED)
+                self.statustext(f"start refused: {refusal}", mav.MAV_SEVERITY_WARNING)
+            elif entry is None or entry.state != "ready":
+                self._ack(msg, mav.MAV_RESULT_DENIED)
+                self.statustext("start refused: no planned mission selected", mav.MAV_SEVERITY_WARNING)
+            else:
+                try:
+                    daemon.fly(entry.mission, entry.plan)
+                except Exception as err:  # MissionRejected (busy) or a config mismatch
+                    self._ack(msg, mav.MAV_RESULT_DENIED)
+                    self.statustext(f"start refused: {err}", mav.MAV_SEVERITY_WARNING)
+                    return
+                self._starter = (msg.get_srcSystem(), msg.get_srcComponent())
+                self._ack(msg, mav.MAV_RESULT_IN_PROGRESS, 0)
+        elif command == mav.MAV_CMD_DO_PAUSE_CONTINUE and int(msg.param1) == 0:
+            run = daemon.current
+            if run is None or run.executor.finished.is_set():
+                self._ack(msg, mav.MAV_RESULT_DENIED)
+            else:
+                run.executor.abort("abort commanded by the ground station")
+                self._ack(msg, mav.MAV_RESULT_ACCEPTED)
+        elif command == mav.MAV_CMD_NAV_LAND:
+            run = daemon.current
+            if run is None or run.executor.finished.is_set():
+                self._ack(msg, mav.MAV_RESULT_DENIED)
+            else:
+                run.executor.land()
+                self._ack(msg, mav.MAV_RESULT_ACCEPTED)
+        elif command == mav.MAV_CMD_DO_SET_MISSION_CURRENT:
+            if self._upload_refusal():
+                self._ack(msg, mav.MAV_RESULT_TEMPORARILY_REJECTED)
+                return
+            try:
+                entry = daemon.store.select(int(msg.param1))
+            except (LookupError, ValueError, OverflowError) as err:
+                self._ack(msg, mav.MAV_RESULT_DENIED)
+                self.statustext(f"select refused: {err}", mav.MAV_SEVERITY_WARNING)
+            else:
+                self._ack(msg, mav.MAV_RESULT_ACCEPTED)
+                self.statustext(f"selected {entry.name}")
+        elif command == mav.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == mav.MAVLINK_MSG_ID_STATUSTEXT:
+            self._ack(msg, mav.MAV_RESULT_ACCEPTED)
+            self.statustext(self.status_line())
+        else:
+            self._ack(msg, mav.MAV_RESULT_UNSUPPORTED)
+
+    def status_line(self) -> str:
+        run = self.daemon.current
+        selected = self.daemon.store.selected
+        if run is None:
+            return f"status: idle, selected {selected or 'none'}"
+        ex = run.executor
+        phases = " ".join(f"{n}={r.phase.value}" for n, r in ex.runs.items())
+        return f"status: {run.mission.name} {ex.state.value} {phases}"
+
+    # ------------------------------------------------------------------ progress of a start
+    def _progress_loop(self) -> None:
+        reported_final = None
+        while not self._stop.wait(PROGRESS_PERIOD_S):
+            self.ftp.service()  # abandoned uploads time out even when no FTP traffic comes
+            run, starter = self.daemon.current, self._starter
+            if run is None or starter is None or reported_final is run:
+                continue
+            ex = run.executor
+            state = ex.state
+            if state in (MissionState.COMPLETE, MissionState.LANDING, MissionState.FINISHED) and not ex.outcome.reason:
+                result, progress = mav.MAV_RESULT_ACCEPTED, 100
+            elif state in (MissionState.ABORTED, MissionState.FAILED) or ex.outcome.reason:
+                result, progress = mav.MAV_RESULT_FAILED, 0
+            else:
+                result, progress = mav.MAV_RESULT_IN_PROGRESS, _percent(run)
+            self.connection.send(self.connection.mav.command_ack_encode(
+                mav.MAV_CMD_MISSION_START, result, progress, 0, *starter))
+            if result != mav.MAV_RESULT_IN_PROGRESS:
+                reported_final = run
+
+    # ------------------------------------------------------------------ STATUSTEXT
+    def statustext(self, text: str, severity: int = mav.MAV_SEVERITY_INFO) -> None:
+        """One STATUSTEXT, split into 50-character chunks with MAVLink 2's id / chunk_seq when
+        longer (receivers reassemble them)."""
+        data = text.encode("ascii", "replace")
+        if len(data) <= STATUSTEXT_CHUNK:
+            self.connection.send(self.connection.mav.statustext_encode(severity, data))
+            return
+        with self._text_lock:
+            self._text_id = self._text_id % 65535 + 1
+            text_id = self._text_id
+        chunks = [data[i:i + STATUSTEXT_CHUNK] for i in range(0, len(data), STATUSTEXT_CHUNK)]
+        if len(chunks[-1]) == STATUSTEXT_CHUNK:
+            chunks.append(b"")  # a short (empty) last chunk marks the end
+        for seq, chunk in enumerate(chunks):
+            self.connection.send(self.connection.mav.statustext_encode(severity, chunk, text_id, seq))
+
+
+def _percent(run) -> int:
+    ex = run.executor
+    if ex.state is MissionState.PREPARING:
+        at_start = sum(r.phase.value == "at_start" for r in ex.runs.values())
+        return int(10 * at_start / max(len(ex.runs), 1))
+    t0 = ex.outcome.t0_mono
+    if t0 is None:
+        return 10
+    return int(min(99, 10 + 89 * max(0.0, time.monotonic() - t0) / max(run.plan.final_time, 1e-3)))
