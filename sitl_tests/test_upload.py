@@ -174,3 +174,93 @@ def test_signing_refuses_unsigned_wrong_and_replayed_and_accepts_the_key(tmp_pat
         with_key = _upload_cli(mission, "--to", url, "--key", key_file, timeout=90)
         assert with_key.returncode == 0, with_key.stderr[-2000:]
         assert (tmp_path / "missions" / "m.yaml").read_bytes() == mission.read_bytes()
+
+
+def _wait(predicate, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+@contextmanager
+def daemon_listening(tmp_path: Path):
+    """A daemon whose gcs link listens (udpin), as for clients that send first (MAVSDK)."""
+    port = free_port_block(1)
+    cfg = DaemonConfig(vehicles=(VehicleConfig("alpha", f"udpin:127.0.0.1:{free_port_block(1)}", "px4"),
+                                 VehicleConfig("bravo", f"udpin:127.0.0.1:{free_port_block(1)}", "px4")),
+                       gcs=f"udpin:127.0.0.1:{port}", log_dir=tmp_path / "logs", mission_dir=tmp_path / "missions",
+                       system_id=7)
+    with Daemon(cfg) as daemon:
+        yield daemon, port
+
+
+def test_mavftp_and_mavsdk_uploads_land_byte_identical_and_are_planned(tmp_path):
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.ftp import Ftp, FtpResult
+    from pymavlink import mavftp
+    import threading
+
+    with daemon_listening(tmp_path) as (daemon, port):
+        conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=250, dialect="ardupilotmega")
+        try:
+            conn.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            client = mavftp.MAVFTP(conn, 7, 191)
+            assert client.cmd_put([str(MISSIONS / "swap4.yaml"), "/swap4.yaml"]).error_code == mavftp.FtpError.Success
+            assert client.process_ftp_reply("CreateFile", timeout=10).error_code == mavftp.FtpError.Success
+        finally:
+            conn.close()
+        sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        try:
+            sdk.add_any_connection(f"udpout://127.0.0.1:{port}")
+            assert _wait(lambda: any(s.get_system_id() == 7 for s in sdk.get_systems()), 5.0)
+            ftp = Ftp(next(s for s in sdk.get_systems() if s.get_system_id() == 7))
+            ftp.set_target_compid(191)
+            done, results = threading.Event(), []
+
+            def on_upload(result, _progress, _user):
+                results.append(result)
+                if result != FtpResult.NEXT:
+                    done.set()
+
+            ftp.upload_async(str(ROD), "/", on_upload)
+            assert done.wait(10.0) and results[-1] == FtpResult.SUCCESS, results
+        finally:
+            sdk.destroy()
+        for name, source in (("swap4.yaml", MISSIONS / "swap4.yaml"), (ROD.name, ROD)):
+            assert (tmp_path / "missions" / name).read_bytes() == source.read_bytes()
+            assert _wait(lambda n=name: (daemon.store.get(n) or None) is not None
+                         and daemon.store.get(n).state != "planning", 30.0)
+        # swap4's vehicles are not in this daemon's config: it is refused, with the reason
+        assert daemon.store.get("swap4.yaml").state == "rejected"
+        assert "not in the daemon config" in daemon.store.get("swap4.yaml").reason
+        assert daemon.store.get(ROD.name).state == "ready"
+        assert daemon.store.selected == ROD.name
+
+
+def test_random_ftp_payloads_and_bytes_leave_the_daemon_serving(tmp_path):
+    import random
+    import socket
+
+    rng = random.Random(7)
+    with daemon_listening(tmp_path) as (daemon, port):
+        conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=250, dialect="ardupilotmega")
+        raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            conn.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            for _ in range(600):
+                payload = bytes(rng.randrange(256) for _ in range(251))
+                conn.mav.file_transfer_protocol_send(0, 7, 191, payload)
+                raw.sendto(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))), ("127.0.0.1", port))
+            time.sleep(0.5)
+            value = upload(conn, ROD, "after.yaml", 7, 191)
+        finally:
+            raw.close()
+            conn.close()
+        assert (tmp_path / "missions" / "after.yaml").read_bytes() == ROD.read_bytes()
+        assert value
+        assert daemon.ground.ftp.stats.internal_errors == 0
+        outside = [p for p in tmp_path.rglob("*") if p.is_file() and "missions" not in p.parts and "logs" not in p.parts]
+        assert outside == []
