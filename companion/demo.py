@@ -12,8 +12,6 @@ writes into one folder: the .tlog, the event log, and PNG plots.
 
 from __future__ import annotations
 
-import random
-import socket
 import sys
 import time
 from pathlib import Path
@@ -23,6 +21,7 @@ from companion.daemon.config import DaemonConfig, VehicleConfig
 from companion.daemon.executor import MissionState
 from companion.daemon.flight_report import flight_report, read_tracks, summary_lines
 from companion.daemon.service import Daemon
+from companion.mavlink.ports import free_udp_ports
 from companion.mission import GeoPoint, Mission, MissionError, load_mission
 from companion.upload import DaemonSession, UploadFailed, upload_mission
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -40,26 +39,6 @@ def _sim_drag() -> float:
 SIM_DRAG_PER_S = _sim_drag()
 #: The demo's limits on each stage (s): generous against the ~25 s a flight takes.
 LANDING_TIMEOUT_S = 45.0
-
-
-def free_udp_ports(count: int) -> int:
-    """The first of ``count`` consecutive loopback UDP ports that are free now."""
-    rng = random.Random()
-    for _ in range(200):
-        base = rng.randrange(20000, 60000 - count)
-        socks = []
-        try:
-            for port in range(base, base + count):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free block of UDP ports on 127.0.0.1")
 
 
 def sim_specs(mission: Mission, flavor: str):

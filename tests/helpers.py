@@ -72,15 +72,10 @@ def bisect_min_time(v: Vehicle, nodes: int, rel_tol: float = 1e-4) -> float:
 
 
 def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that is free right now (the kernel's pick, above 1024)."""
-    import socket
+    """A UDP port on 127.0.0.1 that is free right now."""
+    from companion.mavlink.ports import free_udp_ports
 
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-    finally:
-        s.close()
+    return free_udp_ports(1)
 
 
 def wait_until(condition, timeout_s: float = 3.0, poll_s: float = 0.005) -> bool:
