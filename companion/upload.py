@@ -18,9 +18,10 @@ from __future__ import annotations
 import os
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Dict, List, Optional
+from typing import Callable, Deque, Dict, List, Optional
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -77,14 +78,25 @@ class DaemonSession:
         self.system_id: Optional[int] = None
         # Every STATUSTEXT the daemon sends, also while pymavlink's FTP client owns the
         # connection (it discards what it does not need): the reasons for refusals.
+        # Every STATUSTEXT and COMMAND_ACK from the daemon is caught by a message hook, also
+        # while pymavlink's FTP client owns the connection (it discards what it does not need):
+        # a verdict or a refusal that arrives during an upload is never lost.
         self.refusals: List[str] = []
-        self._watched = TextAssembler()  # its own: next_event() reassembles the same chunks
+        self._events: Deque[tuple] = deque()
         self.conn.message_hooks.append(self._watch)
 
     def _watch(self, _conn, msg) -> None:
-        if msg.get_type() == "STATUSTEXT" and msg.get_srcComponent() == DAEMON_COMPONENT_ID:
-            text = self._watched.feed(msg)
-            if text is not None and "refused" in text:
+        mtype = msg.get_type()
+        if mtype not in ("STATUSTEXT", "COMMAND_ACK") or msg.get_srcComponent() != DAEMON_COMPONENT_ID \
+                or (self.system_id is not None and msg.get_srcSystem() != self.system_id):
+            return
+        if mtype == "COMMAND_ACK":
+            self._events.append(("ack", msg))
+            return
+        text = self.texts.feed(msg)
+        if text is not None:
+            self._events.append(("text", text))
+            if "refused" in text:
                 self.refusals.append(text)
 
     def close(self) -> None:
@@ -112,17 +124,13 @@ class DaemonSession:
         """The next STATUSTEXT (reassembled) or COMMAND_ACK from the daemon: ("text", str) or
         ("ack", msg), or None."""
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            msg = self.conn.recv_match(type=["STATUSTEXT", "COMMAND_ACK"], blocking=True,
-                                       timeout=max(0.01, deadline - time.monotonic()))
-            if msg is None or msg.get_srcSystem() != self.system_id or msg.get_srcComponent() != DAEMON_COMPONENT_ID:
-                continue
-            if msg.get_type() == "COMMAND_ACK":
-                return "ack", msg
-            text = self.texts.feed(msg)
-            if text is not None:
-                return "text", text
-        return None
+        while True:
+            if self._events:
+                return self._events.popleft()
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            self.conn.recv_match(blocking=True, timeout=min(left, 0.1))  # drives the hook
 
     def command(self, command: int, *params: float) -> None:
         p = list(params) + [0.0] * (7 - len(params))

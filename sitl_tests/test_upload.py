@@ -254,7 +254,17 @@ def test_random_ftp_payloads_and_bytes_leave_the_daemon_serving(tmp_path):
                 payload = bytes(rng.randrange(256) for _ in range(251))
                 conn.mav.file_transfer_protocol_send(0, 7, 191, payload)
                 raw.sendto(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))), ("127.0.0.1", port))
-            time.sleep(0.5)
+            # The property is "keeps serving", not speed: let it work through the junk first
+            # (until its counters stop moving). pymavlink parses UDP as a byte stream, so junk
+            # datagrams also swallow some of the FTP payloads around them: not all 600 arrive.
+            stats = daemon.ground.connection.stats
+            last, still_since = -1, time.monotonic()
+            while time.monotonic() - still_since < 1.0:
+                now_count = stats.messages_in + stats.bad_data
+                if now_count != last:
+                    last, still_since = now_count, time.monotonic()
+                time.sleep(0.1)
+            assert daemon.ground.ftp.stats.requests > 0
             value = upload(conn, ROD, "after.yaml", 7, 191)
         finally:
             raw.close()

@@ -113,6 +113,7 @@ transfer_speed_m_s: 2.5
 arrival_tolerance_m: 0.1
 signing: {key_file: key.bin}
 """
+    _key_file(tmp_path / "key.bin")
     cfg = load_config(_write(tmp_path, text))
     base = tmp_path.resolve()
     assert isinstance(cfg, DaemonConfig)
@@ -129,6 +130,7 @@ signing: {key_file: key.bin}
     assert cfg.mission_dir == base / "m"
     assert cfg.log_dir == base / "l"
     assert cfg.signing.key_file == base / "key.bin"
+    assert cfg.signing.key == bytes(range(32))
 
 
 @pytest.mark.parametrize("value", [1, 255])
@@ -149,6 +151,12 @@ def test_setpoint_rate_inside_range_is_accepted(tmp_path, rate):
     assert cfg.setpoint_rate_hz == float(rate)
 
 
+def _key_file(path: Path, key: bytes = bytes(range(32))) -> bytes:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(key.hex() + "\n")
+    return key
+
+
 # ----------------------------------------------------------------------------- paths
 
 
@@ -156,6 +164,7 @@ def test_relative_paths_resolve_against_the_config_folder(tmp_path, monkeypatch)
     folder = tmp_path / "etc" / "companion"
     text = MINIMAL + "mission_dir: missions\nlog_dir: ../logs\nsigning: {key_file: keys/signing.key}\n"
     _write(folder, text)
+    _key_file(folder / "keys" / "signing.key")
     elsewhere = tmp_path / "somewhere" / "else"
     elsewhere.mkdir(parents=True)
     monkeypatch.chdir(elsewhere)
@@ -177,6 +186,7 @@ def test_absolute_paths_are_kept(tmp_path):
     missions = tmp_path / "abs_missions"
     logs = tmp_path / "abs_logs"
     key = tmp_path / "abs.key"
+    _key_file(key)
     text = MINIMAL + f"mission_dir: '{missions}'\nlog_dir: '{logs}'\nsigning: {{key_file: '{key}'}}\n"
     cfg = load_config(_write(tmp_path / "cfg", text))
     assert cfg.mission_dir == missions
@@ -457,3 +467,25 @@ def test_cli_daemon_bad_fly_mission_exits_2(tmp_path, capsys):
     assert f"{mission}:1: origin: required field is missing" in captured.err
     assert "Traceback" not in captured.err + captured.out
 
+
+
+@pytest.mark.parametrize("content, why", [
+    (None, "cannot read the key file"),
+    (b"0123", "holds 4 bytes"),
+    (b"zz" * 32, "holds 64 bytes"),
+])
+def test_a_bad_signing_key_is_reported_at_its_line(tmp_path, content, why):
+    if content is not None:
+        (tmp_path / "k.key").write_bytes(content)
+    text = MINIMAL + "signing: {key_file: k.key}\n"
+    with pytest.raises(MissionError) as info:
+        load_config(_write(tmp_path, text))
+    line = str(info.value)
+    assert "signing.key_file" in line and why in line
+    assert ":" + str(text.count("\n")) + ": signing.key_file" in line  # the line it is on
+
+
+def test_signing_key_as_32_raw_bytes(tmp_path):
+    (tmp_path / "raw.key").write_bytes(bytes(range(100, 132)))
+    cfg = load_config(_write(tmp_path, MINIMAL + "signing: {key_file: raw.key}\n"))
+    assert cfg.signing.key == bytes(range(100, 132))

@@ -21,7 +21,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Dict, Optional, Tuple, Union
 
-from companion.mission.errors import MissionError
 from companion.mission.load import (IDENTIFIER, NOT_BLANK, NOT_EMPTY_LIST, NUMBER, POSITIVE, Check,
                                     Choice, Field, Integer, ListOf, Record, Text, read_document)
 
@@ -155,18 +154,26 @@ def _cross_checks(raw: Dict[str, Any], report) -> None:
 
 def load_config(path: Union[str, Path]) -> DaemonConfig:
     """Read and validate ``companion.yaml``; raises MissionError (every problem, with lines)."""
-    raw = read_document(path, SCHEMA, "a daemon config", "vehicles", check=_cross_checks)
-    source = str(path)
     base = Path(path).resolve().parent
+    keys: Dict[str, bytes] = {}
+
+    def checks(raw: Dict[str, Any], report) -> None:
+        _cross_checks(raw, report)
+        signing = raw.get("signing")
+        key = signing.get("key_file") if isinstance(signing, dict) else None
+        if isinstance(key, str):  # read now, so a bad key file is reported at its line
+            key_path = _resolve(base, key, Path(key))
+            try:
+                keys["key"] = read_signing_key(key_path)
+            except ValueError as err:
+                report("signing.key_file", f"{key_path}: {err}")
+
+    raw = read_document(path, SCHEMA, "a daemon config", "vehicles", check=checks)
+    source = str(path)
     signing = raw.get("signing") or {}
     key = signing.get("key_file")
     key_path = None if key is None else _resolve(base, key, Path(key))
-    secret = None
-    if key_path is not None:
-        try:
-            secret = read_signing_key(key_path)
-        except ValueError as err:
-            raise MissionError.single(source, None, "signing.key_file", f"{key_path}: {err}") from None
+    secret = keys.get("key")
     return DaemonConfig(
         vehicles=tuple(raw["vehicles"]),
         gcs=raw.get("gcs"),

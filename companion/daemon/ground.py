@@ -31,7 +31,7 @@ import logging
 import threading
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Optional, Tuple
+from typing import Optional, Protocol, Tuple
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -41,8 +41,23 @@ from companion.mavlink.ftp import FtpEndpoint, FtpServer
 from .config import DAEMON_COMPONENT_ID
 from .executor import MissionState
 
-if TYPE_CHECKING:  # pragma: no cover
-    from .service import Daemon
+
+class MissionControl(Protocol):
+    """What the ground link needs of the daemon (:class:`companion.daemon.service.Daemon`)."""
+
+    config: object
+    events: object
+    tlog: object
+    store: object
+    current: object
+
+    @property
+    def busy(self) -> bool: ...
+
+    def plan(self, mission): ...
+
+    def fly(self, mission, plan=None): ...
+
 
 log = logging.getLogger("companion.daemon")
 
@@ -54,12 +69,14 @@ MAX_MISSION_BYTES = 256 * 1024
 PROGRESS_PERIOD_S = 1.0
 #: How often a refused (unsigned) sender is told why, at most.
 REFUSAL_HINT_PERIOD_S = 2.0
+#: At shutdown, how long to wait for a mission still being planned.
+INTAKE_JOIN_S = 30.0
 
 
 class GroundLink:
     """FTP, commands and STATUSTEXT on the daemon's ``gcs`` link (see module docstring)."""
 
-    def __init__(self, daemon: "Daemon", url: str, key: Optional[bytes]) -> None:
+    def __init__(self, daemon: MissionControl, url: str, key: Optional[bytes]) -> None:
         self.daemon = daemon
         self.system_id = daemon.config.system_id
         self.connection = MavConnection(url, source_system=self.system_id, source_component=DAEMON_COMPONENT_ID,
@@ -75,6 +92,7 @@ class GroundLink:
         self._text_lock = threading.Lock()
         self._starter: Optional[Tuple[int, int]] = None
         self._last_hint = 0.0
+        self._intakes: list = []
         self.refused = 0
         self._stop = threading.Event()
         self._progress = threading.Thread(target=self._progress_loop, name="gcs-progress", daemon=True)
@@ -88,6 +106,10 @@ class GroundLink:
         self._stop.set()
         self.connection.close()
         self.ftp.close()  # an upload still open is discarded, never half-committed
+        # A plan still running must finish: a thread killed inside the native solver at
+        # interpreter exit aborts the whole process.
+        for thread in list(self._intakes):
+            thread.join(timeout=INTAKE_JOIN_S)
 
     # ------------------------------------------------------------------ receiving
     def _on_bad_data(self, msg) -> None:
@@ -131,7 +153,9 @@ class GroundLink:
     def _on_mission_file(self, path: Path) -> None:
         if path.suffix not in (".yaml", ".yml"):
             return
-        threading.Thread(target=self._intake, args=(path,), name=f"intake-{path.name}", daemon=True).start()
+        thread = threading.Thread(target=self._intake, args=(path,), name=f"intake-{path.name}", daemon=True)
+        self._intakes = [t for t in self._intakes if t.is_alive()] + [thread]
+        thread.start()
 
     def _intake(self, path: Path) -> None:
         self.statustext(f"{path.name}: received, planning")

@@ -153,6 +153,29 @@ def upload(conn, local_path: Path, remote_name: str, target_system: int,
     except OSError as err:
         raise FtpError("FailToOpenLocalFile", str(err)) from None
     deadline = time.monotonic() + max(float(timeout_s), MIN_WAIT_S)
+    for attempt in range(1, UPLOAD_ATTEMPTS + 1):
+        try:
+            remote_crc = _upload_once(conn, local_path, remote_name, target_system, target_component,
+                                      total, local_crc, progress, deadline)
+            break
+        except FtpError as err:
+            # A lost first packet makes pymavlink's mavftp (which writes before the CreateFile
+            # ACK) fail with InvalidSession; a cut transfer shows as a CRC mismatch. Both are
+            # safe to redo: the server commits only complete uploads. Refusals are final.
+            if err.reason not in TRANSIENT or attempt == UPLOAD_ATTEMPTS or time.monotonic() >= deadline:
+                raise
+            log.info("upload of %s failed (%s), trying again", remote_name, err)
+    log.info("uploaded %s as %s (%d bytes, crc32 0x%08x)", local_path, remote_name, total, remote_crc)
+    return remote_crc
+
+
+#: Errors after which the whole upload is tried again (see upload()).
+TRANSIENT = frozenset({"InvalidSession", "CrcMismatch"})
+UPLOAD_ATTEMPTS = 3
+
+
+def _upload_once(conn, local_path: Path, remote_name: str, target_system: int, target_component: int,
+                 total: int, local_crc: int, progress: Optional[Progress], deadline: float) -> int:
     recorder = _Recorder(conn)
     # the constructor sends ResetSessions and waits for its reply (up to 5 s)
     client = mavftp.MAVFTP(recorder, target_system, target_component, settings=_settings())
@@ -164,7 +187,6 @@ def upload(conn, local_path: Path, remote_name: str, target_system: int,
     if remote_crc != local_crc:
         raise FtpError("CrcMismatch", f"{remote_name}: server has 0x{remote_crc:08x}, "
                                       f"local file 0x{local_crc:08x} (transfer incomplete?)")
-    log.info("uploaded %s as %s (%d bytes, crc32 0x%08x)", local_path, remote_name, total, remote_crc)
     return remote_crc
 
 
