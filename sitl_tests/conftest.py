@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 import os
-import random
 import socket
 import threading
 import time
@@ -27,30 +26,15 @@ from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
 from companion.mavlink.modes import Px4Mode  # noqa: E402
 from companion.mavlink.setpoint import LocalSetpoint, type_mask_for  # noqa: E402
+from companion.mavlink.ports import free_udp_ports  # noqa: E402
 from companion.sim import SimFleet  # noqa: E402
 
 NAN = float("nan")
 
 
-def _udp_port_free(port: int) -> bool:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
-
-
 def free_port_block(n: int = 1) -> int:
     """First of ``n`` consecutive UDP ports that are free right now (above 20000)."""
-    rng = random.Random()
-    for _ in range(200):
-        base = rng.randrange(20000, 60000 - n)
-        if all(_udp_port_free(base + i) for i in range(n)):
-            return base
-    raise RuntimeError("no free UDP port block")
+    return free_udp_ports(n)
 
 
 class MavClient:
@@ -286,12 +270,15 @@ def vehicle_attr(fleet: SimFleet, index: int, fn):
 
 
 def takeoff(client: MavClient, fleet: SimFleet, index: int = 0, height: float = 3.0) -> None:
-    """Arm and take off a PX4 vehicle (MIS_TAKEOFF_ALT = height) until it holds."""
+    """Arm and take off a PX4 vehicle (MIS_TAKEOFF_ALT = height) until it holds.
+
+    PX4's takeoff spools up (COM_SPOOLUP_TIME 1 s) and ramps its climb rate up over
+    MPC_TKO_RAMP_T (3 s) before climbing at MPC_TKO_SPEED, hence the generous wait."""
     assert client.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
     assert client.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == \
         mav.MAV_RESULT_ACCEPTED
     assert wait_truth(fleet, index, lambda s: s.mode == "AUTO.LOITER"
-                      and s.position[2] < -(height - 0.2), 6.0)
+                      and s.position[2] < -(height - 0.2), 12.0)
 
 
 class SetpointStreamer:
@@ -311,3 +298,111 @@ class SetpointStreamer:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(2.0)
+
+
+# ---------------------------------------------------------------------- lockstep
+class Lockstep:
+    """A fleet in lockstep (``SimFleet.advance``, no background loop) and a MavClient on
+    vehicle ``index``: simulated time moves only when the test says so, so what the test
+    measures does not depend on how busy the machine is. Messages still travel over real
+    loopback UDP (a datagram is in the receiver's queue when ``sendto`` returns)."""
+
+    def __init__(self, fleet: SimFleet, client: MavClient) -> None:
+        self.fleet, self.client = fleet, client
+
+    def command(self, command: int, *params: float) -> int:
+        """COMMAND_LONG, one loop iteration, then its ACK result."""
+        c = self.client
+        n = len(c.acks)
+        p = list(params) + [0.0] * (7 - len(params))
+        c.send(mav.MAVLink_command_long_message(c.target_system, 1, command, 0, *p))
+        self.fleet.advance(0.02)
+        assert c.wait_for(lambda: any(a.command == command for _, a in c.acks[n:]), 2.0), \
+            f"no COMMAND_ACK for {command}"
+        return next(a.result for _, a in c.acks[n:] if a.command == command)
+
+    def set_mode(self, name: str) -> int:
+        m = Px4Mode.from_name(name)
+        return self.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                            m.main, m.sub)
+
+    def sync(self, timeout: float = 5.0) -> None:
+        """Wait (wall clock) until the client has read the telemetry up to about now in
+        simulated time, so a burst of simulated seconds cannot overflow its socket."""
+        sim_ms = self.fleet.sim_time * 1000.0 - 250.0
+        c = self.client
+        assert c.wait_for(lambda: "ATTITUDE" in c.latest
+                          and c.latest["ATTITUDE"].time_boot_ms >= sim_ms, timeout), \
+            "the client fell behind the lockstep simulation"
+
+    def wait_message(self, mtype: str, condition=lambda m: True, sim_timeout: float = 2.0):
+        """Advance until the client has received a matching ``mtype`` sent from now on."""
+        since = time.monotonic()
+        deadline = self.fleet.sim_time + sim_timeout
+        while self.fleet.sim_time < deadline:
+            self.fleet.advance(0.05)
+            self.sync()
+            m = self.client.wait_message(mtype, 0.02, condition, after=since)
+            if m is not None:
+                return m
+        return self.client.wait_message(mtype, 0.5, condition, after=since)
+
+    def advance_until(self, predicate, sim_timeout: float, step: float = 0.02, index: int = 0):
+        """Advance until ``predicate(truth)``; the TruthState, or None after sim_timeout."""
+        deadline = self.fleet.sim_time + sim_timeout
+        while self.fleet.sim_time < deadline:
+            self.fleet.advance(step)
+            self.sync()
+            s = self.fleet.truth(index)
+            if predicate(s):
+                return s
+        return None
+
+    def takeoff_px4(self, height: float) -> None:
+        assert self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
+        assert self.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == \
+            mav.MAV_RESULT_ACCEPTED
+        assert self.advance_until(lambda s: s.mode == "AUTO.LOITER"
+                                  and s.position[2] < -(height - 0.2), 20.0)
+
+
+#: Lockstep runs many simulated seconds in a fraction of one: at PX4's onboard rates the
+#: telemetry of one advance() could overflow the client's UDP receive buffer (and take a
+#: COMMAND_ACK with it). Lockstep clients ask for these at 10 Hz, as any client may.
+_FAST_STREAMS = (mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+                 mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+
+
+def throttle_telemetry(ls: Lockstep) -> None:
+    sock = ls.client.conn.port
+    try:  # room for a burst (root may exceed net.core.rmem_max)
+        sock.setsockopt(socket.SOL_SOCKET, getattr(socket, "SO_RCVBUFFORCE", 33), 8 << 20)
+    except OSError:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
+    for msg_id in _FAST_STREAMS:
+        assert ls.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 100_000) == \
+            mav.MAV_RESULT_ACCEPTED
+
+
+@pytest.fixture
+def lockstep():
+    """Factory: ``lockstep(specs, index=0, **SimFleet kwargs) -> Lockstep`` (vehicle
+    ``index``'s client); the fleet is not started, tests drive it with ``advance``."""
+    made: List[tuple] = []
+
+    def factory(specs, index: int = 0, **kwargs) -> Lockstep:
+        base = free_port_block(len(specs))
+        kwargs.setdefault("api_port_base", base)
+        fleet = SimFleet(specs, **kwargs)
+        client = MavClient(base + index, target_system=index + 1)
+        made.append((fleet, client))
+        fleet.advance(1.0)
+        client.heartbeat()
+        ls = Lockstep(fleet, client)
+        throttle_telemetry(ls)
+        return ls
+
+    yield factory
+    for fleet, client in made:
+        client.close()
+        fleet.stop()

@@ -54,6 +54,9 @@ def test_mission_places_each_vehicle_on_its_own_home_port_and_id(tmp_path, make_
         assert client.latest["HEARTBEAT"].get_srcSystem() == i + 1
         assert hb.autopilot == (mav.MAV_AUTOPILOT_ARDUPILOTMEGA if name == "charlie"
                                 else mav.MAV_AUTOPILOT_PX4)
+        if name == "charlie":  # ArduPilot streams only what is asked for (SRn_* = 0)
+            client.send(mav.MAVLink_request_data_stream_message(
+                i + 1, 1, mav.MAV_DATA_STREAM_POSITION, 10, 1))
         result, gorigin = client.request(mav.MAV_CMD_REQUEST_MESSAGE, "GPS_GLOBAL_ORIGIN",
                                          mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
         assert result == mav.MAV_RESULT_ACCEPTED

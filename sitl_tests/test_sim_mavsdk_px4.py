@@ -1,6 +1,12 @@
-"""A third-party client (MAVSDK, native v4 API, nothing else) flies a PX4-flavored vehicle:
-health and home ok, arm, take off to 5 m, OFFBOARD with set_position_velocity_acceleration_ned
-to a point 10 m away (ending within 0.2 m of it), land, disarm."""
+"""A third-party client (MAVSDK, native v4 API, nothing else) flies a PX4-flavored vehicle.
+
+* health and home ok, parameters, arm, take off to 5 m, OFFBOARD entered the way MAVSDK's
+  examples do it (one setpoint, then ``offboard.start()`` at once: PX4's offboardCheck
+  needs one setpoint within COM_OF_LOSS_T, nothing more), a move 10 m north with
+  ``set_position_velocity_acceleration_ned``, land, disarm;
+* MAVSDK's canonical offboard example from the ground: arm, one setpoint, start, fly a few
+  setpoints, stop (Hold), land.
+"""
 
 from __future__ import annotations
 
@@ -15,6 +21,8 @@ from mavsdk.plugins.param import Param
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
 
 from companion.sim import VehicleSpec
+
+from conftest import wait_truth
 
 
 def _wait(predicate, timeout: float, poll: float = 0.05) -> bool:
@@ -72,13 +80,12 @@ def test_mavsdk_flies_px4_vehicle_in_offboard(make_fleet):
         assert telemetry.in_air()
         assert fleet.truth(0).position[2] == pytest.approx(-5.0, abs=0.3)
 
-        # OFFBOARD: a first setpoint, let MAVSDK stream it (20 Hz) for > 1 s, then start.
+        # OFFBOARD as MAVSDK's examples enter it: one setpoint, then start at once.
         start = telemetry.position_velocity_ned().position
         n0, e0, d0 = start.north_m, start.east_m, -5.0
         offboard.set_position_velocity_acceleration_ned(
             PositionNedYaw(n0, e0, d0, 0.0), VelocityNedYaw(0.0, 0.0, 0.0, 0.0),
             AccelerationNed(0.0, 0.0, 0.0))
-        time.sleep(1.3)
         offboard.start()
         assert _wait(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 3.0)
 
@@ -95,11 +102,18 @@ def test_mavsdk_flies_px4_vehicle_in_offboard(make_fleet):
                 break
             time.sleep(0.02)
 
+        # A stock PX4 (default gains, SIH drag) trails and overshoots such a move by
+        # decimetres (see test_sim_tracking.py); it settles on the goal while MAVSDK keeps
+        # re-sending the last setpoint.
         goal = (n0 + distance, e0, d0)
-        truth = fleet.truth(0)
-        assert math.dist(truth.position, goal) < 0.2, truth.position
-        reported = telemetry.position_velocity_ned().position
-        assert math.dist((reported.north_m, reported.east_m, reported.down_m), goal) < 0.2
+        assert math.dist(fleet.truth(0).position, goal) < 1.0, fleet.truth(0).position
+
+        def reported_near_goal():
+            p = telemetry.position_velocity_ned().position
+            return math.dist((p.north_m, p.east_m, p.down_m), goal) < 0.2
+
+        assert _wait(reported_near_goal, 12.0)
+        assert math.dist(fleet.truth(0).position, goal) < 0.25
         assert telemetry.flight_mode() == FlightMode.OFFBOARD
 
         action.land()
@@ -110,5 +124,52 @@ def test_mavsdk_flies_px4_vehicle_in_offboard(make_fleet):
         action.disarm()
         assert _wait(lambda: not telemetry.armed(), 3.0)
         assert not fleet.truth(0).armed
+    finally:
+        mavsdk.destroy()
+
+
+@pytest.mark.timeout(60)
+def test_mavsdk_canonical_offboard_example_from_the_ground(make_fleet):
+    # MAVSDK's offboard example, unchanged in substance: no takeoff command; the vehicle
+    # lifts off in OFFBOARD because the setpoints ask it to climb.
+    fleet, port = make_fleet([VehicleSpec(flavor="px4", params={"MPC_LAND_SPEED": 1.5})])
+    mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = mavsdk.first_autopilot(10.0)
+        assert system is not None
+        telemetry, action, offboard = Telemetry(system), Action(system), Offboard(system)
+        assert _wait(lambda: telemetry.health().is_global_position_ok
+                     and telemetry.health().is_home_position_ok, 10.0)
+        action.arm()
+        offboard.set_position_velocity_acceleration_ned(
+            PositionNedYaw(0.0, 0.0, 0.0, 0.0), VelocityNedYaw(0.0, 0.0, 0.0, 0.0),
+            AccelerationNed(0.0, 0.0, 0.0))
+        offboard.start()
+        assert offboard.is_active()
+        assert _wait(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 3.0)
+
+        # A few setpoints: climb 3 m, then 3 m east, each a 3 s minimum-jerk segment.
+        for (dn, de, dd) in ((0.0, 0.0, -3.0), (0.0, 3.0, 0.0)):
+            here = fleet.truth(0).setpoint_position
+            t0 = time.monotonic()
+            while (t := time.monotonic() - t0) <= 3.0:
+                p, v, a = min_jerk(t, 3.0, 1.0)
+                offboard.set_position_velocity_acceleration_ned(
+                    PositionNedYaw(here[0] + dn * p, here[1] + de * p, here[2] + dd * p, 0.0),
+                    VelocityNedYaw(dn * v, de * v, dd * v, 0.0),
+                    AccelerationNed(dn * a, de * a, dd * a))
+                time.sleep(0.05)
+        assert telemetry.in_air()
+        assert wait_truth(fleet, 0, lambda s: math.dist(s.position, (0.0, 3.0, -3.0)) < 0.3, 10.0)
+
+        offboard.stop()  # MAVSDK switches to Hold
+        assert not offboard.is_active()
+        assert _wait(lambda: telemetry.flight_mode() == FlightMode.HOLD, 3.0)
+        action.land()
+        assert _wait(lambda: telemetry.landed_state() == LandedState.ON_GROUND, 15.0)
+        # COM_DISARM_LAND (2 s): PX4 disarms by itself and is back in Hold.
+        assert _wait(lambda: not telemetry.armed(), 5.0)
+        assert _wait(lambda: telemetry.flight_mode() == FlightMode.HOLD, 3.0)
     finally:
         mavsdk.destroy()

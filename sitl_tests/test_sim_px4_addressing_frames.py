@@ -94,11 +94,12 @@ def test_px4_addressing_set_mode_ack_reposition_yaw_and_frames(make_fleet, clien
         time.sleep(1.2)
         assert set_mode(client, "OFFBOARD") == ACCEPTED
         assert first_truth(fleet, 0, lambda s: s.mode == "OFFBOARD", 1.0)
-        time.sleep(2.0)
+        want = (math.cos(1.0), math.sin(1.0), 0.0)
+        assert first_truth(fleet, 0, lambda s: s.setpoint_velocity == pytest.approx(
+            want, abs=0.05), 1.0)
+        # (drag is made up by the velocity integrator within a few seconds)
+        assert wait_truth(fleet, 0, lambda s: s.velocity == pytest.approx(want, abs=0.15), 8.0)
         s = fleet.truth(0)
-        assert s.setpoint_velocity == pytest.approx((math.cos(1.0), math.sin(1.0), 0.0),
-                                                    abs=0.05)
-        assert s.velocity == pytest.approx((math.cos(1.0), math.sin(1.0), 0.0), abs=0.15)
         # FORCE_SET without acceleration is a normal setpoint (PX4 refuses force only when
         # afx..afz are used): this position target is flown, offboard does not time out.
         here = s.position

@@ -15,8 +15,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.sim import VehicleSpec
 
-from conftest import (FAST, SetpointStreamer, first_truth, px4_mode, set_mode, takeoff,
-                      wait_truth)
+from conftest import FAST, first_truth, px4_mode, takeoff, wait_truth
 
 REJECTED = mav.MAV_RESULT_TEMPORARILY_REJECTED
 ACCEPTED = mav.MAV_RESULT_ACCEPTED
@@ -34,7 +33,9 @@ def test_px4_arming_without_home_is_rejected(make_fleet, clients):
     assert not status.onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK
     assert client.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_HOME_POSITION) == \
         mav.MAV_RESULT_DENIED
-    assert "LOCAL_POSITION_NED" not in client.latest  # no origin yet, no local position
+    # No origin yet: no global position, but PX4 streams its local position from boot.
+    assert client.wait_message("LOCAL_POSITION_NED", 2.0)
+    assert "GLOBAL_POSITION_INT" not in client.latest
 
     assert client.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == REJECTED
     assert any("Arming denied" in t for t in client.statustexts), client.statustexts
@@ -55,103 +56,117 @@ def test_px4_arming_without_home_is_rejected(make_fleet, clients):
 
 
 @pytest.mark.timeout(30)
-def test_px4_offboard_needs_a_setpoint_stream(make_fleet, clients):
-    fleet, port = make_fleet([VehicleSpec(flavor="px4")])
-    client = clients(port)
-    client.heartbeat()
-    # No setpoints at all.
-    assert set_mode(client, "OFFBOARD") == REJECTED
-    assert client.wait_message("HEARTBEAT", 2.0).custom_mode == HOLD
-    # A 1 Hz stream is not > 2 Hz: still refused after 3 s of it.
-    slow = SetpointStreamer(client, (0.0, 0.0, 0.0), rate=1.0)
-    time.sleep(3.0)
-    assert set_mode(client, "OFFBOARD") == REJECTED
-    slow.stop()
-    # 10 Hz, but for less than a second: refused; after more than a second: accepted.
-    fast = SetpointStreamer(client, (0.0, 0.0, 0.0), rate=10.0)
-    try:
-        time.sleep(0.4)
-        assert set_mode(client, "OFFBOARD") == REJECTED
-        time.sleep(1.0)
-        assert set_mode(client, "OFFBOARD") == ACCEPTED
-        assert client.wait_heartbeat_where(lambda hb: hb.custom_mode == OFFBOARD, 2.0)
-        # Manual modes need an RC the simulator does not have.
-        assert set_mode(client, "MANUAL") == REJECTED
-        assert fleet.truth(0).mode == "OFFBOARD"
-    finally:
-        fast.stop()
+def test_px4_offboard_entry_follows_offboard_check(lockstep):
+    # offboardCheck.cpp: OFFBOARD needs one setpoint received within COM_OF_LOSS_T and a
+    # valid estimate -- no minimum rate or duration. Disarmed, any mode change is accepted
+    # (UserModeIntention::change) and arming checks the mode's requirements. Lockstep: the
+    # COM_OF_LOSS_T timing is the simulator's alone.
+    ls = lockstep([VehicleSpec(flavor="px4")])
+    c = ls.client
+    here = tuple(ls.fleet.truth(0).position)
+    # Disarmed: OFFBOARD (no setpoint at all) and MANUAL (no RC) are accepted ...
+    assert ls.set_mode("OFFBOARD") == ACCEPTED
+    assert ls.wait_message("HEARTBEAT", lambda hb: hb.custom_mode == OFFBOARD)
+    assert ls.fleet.truth(0).mode == "OFFBOARD"  # no failsafe while disarmed
+    # ... but arming in OFFBOARD without a setpoint is not.
+    assert ls.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == REJECTED
+    assert any("Arming denied" in t for t in c.statustexts)
+    assert ls.set_mode("MANUAL") == ACCEPTED
+    assert ls.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == REJECTED  # no RC
+    assert ls.set_mode("AUTO.LOITER") == ACCEPTED
+    assert ls.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+
+    # Armed: no setpoint -> refused; manual modes (no RC) refused.
+    assert ls.set_mode("OFFBOARD") == REJECTED
+    assert ls.set_mode("MANUAL") == REJECTED
+    assert ls.fleet.truth(0).mode == "AUTO.LOITER"
+    # ONE setpoint, then OFFBOARD at once (MAVSDK's offboard example does exactly this).
+    c.set_position_target(here, (0.0, 0.0, 0.0), yaw=0.0)
+    assert ls.set_mode("OFFBOARD") == ACCEPTED
+    assert ls.fleet.truth(0).mode == "OFFBOARD"
+    # A setpoint older than COM_OF_LOSS_T (1 s) no longer counts.
+    assert ls.set_mode("AUTO.LOITER") == ACCEPTED
+    last = ls.fleet.call(lambda v: v.stream.last, 0)
+    ls.advance_until(lambda s: s.time - last > 1.05, 2.0)
+    assert ls.set_mode("OFFBOARD") == REJECTED
+    assert ls.fleet.truth(0).mode == "AUTO.LOITER"
 
 
 @pytest.mark.timeout(30)
-def test_px4_offboard_refused_after_the_stream_stopped(make_fleet, clients):
-    # A good stream (10 Hz for 1.5 s) that stopped more than 0.5 s before the request no
-    # longer counts as a live stream: OFFBOARD is refused.
-    fleet, port = make_fleet([VehicleSpec(flavor="px4")])
-    client = clients(port)
-    client.heartbeat()
-    stream = SetpointStreamer(client, (0.0, 0.0, 0.0), rate=10.0)
-    time.sleep(1.5)
-    stream.stop()
-    last = fleet.call(lambda v: v.stream.last, 0)
-    assert fleet.wait_until(lambda f: f.sim_time - last > 0.7, 2.0)
-    assert set_mode(client, "OFFBOARD") == REJECTED
-    assert fleet.truth(0).mode == "AUTO.LOITER"
+def test_px4_offboard_position_setpoint_needs_a_position_estimate(lockstep):
+    ls = lockstep([VehicleSpec(flavor="px4", gps_delay=30.0)])
+    ls.client.set_position_target((0.0, 0.0, -2.0), yaw=0.0)
+    ls.fleet.advance(0.02)
+    assert ls.set_mode("OFFBOARD") == ACCEPTED  # disarmed: accepted ...
+    assert ls.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == REJECTED  # ... not armable
+    # An acceleration-only setpoint needs only the attitude: the offboard check passes, the
+    # missing home still blocks arming.
+    ls.client.set_position_target(acceleration=(0.0, 0.0, 0.0), yaw=0.0)
+    ls.fleet.advance(0.02)
+    assert ls.fleet.call(lambda v: v._offboard_available(), 0)
+    assert ls.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == REJECTED
 
 
-@pytest.mark.timeout(40)
-def test_px4_offboard_loss_falls_back_to_hold(make_fleet, clients):
-    land = {**FAST, "COM_OBL_RC_ACT": 4}
-    fleet, port = make_fleet([VehicleSpec(flavor="px4", params=FAST),
-                              VehicleSpec(flavor="px4", params=land),
-                              VehicleSpec(flavor="px4", params={**land, "COM_DISARM_LAND": 0})])
-    cs = [clients(port + i, target_system=i + 1) for i in range(3)]
-    c0, c1, c2 = cs
-    for i, c in enumerate(cs):
-        c.heartbeat()
-        takeoff(c, fleet, i)
-    streams = [SetpointStreamer(c, (2.0, 0.0, -3.0), rate=20.0) for c in cs]
-    time.sleep(1.2)
-    for i, c in enumerate(cs):
-        assert set_mode(c, "OFFBOARD") == ACCEPTED
-    assert wait_truth(fleet, 0, lambda s: math.dist(s.position, (2.0, 0.0, -3.0)) < 0.3, 5.0)
-    assert fleet.truth(1).mode == "OFFBOARD"
-
-    for s in streams:
-        s.stop()
-    # Vehicle 0 (COM_OBL_RC_ACT 0 "Position", no RC -> Hold) holds where it is. The mode
-    # changes COM_OF_LOSS_T (1 s) after the last setpoint, timed on the simulator clock.
-    last = fleet.call(lambda v: v.external.received_at, 0)
-    switched = first_truth(fleet, 0, lambda s: s.mode == "AUTO.LOITER", 3.0)
-    assert switched is not None
-    assert switched.time - last == pytest.approx(1.0, abs=0.1)
-    assert c0.wait_heartbeat_where(lambda hb: hb.custom_mode == HOLD, 2.0)
-    hb = c0.latest["HEARTBEAT"]
-    assert hb.system_status == mav.MAV_STATE_CRITICAL  # failsafe active
-    assert any("Failsafe" in t for t in c0.statustexts)
-    held = fleet.truth(0).position
-    time.sleep(1.0)
-    s0 = fleet.truth(0)
-    assert s0.armed and not s0.on_ground
-    assert math.dist(s0.position, held) < 0.2 and math.hypot(*s0.velocity) < 0.2
-    # Vehicle 1 (COM_OBL_RC_ACT 4) lands, then PX4 auto-disarms (COM_DISARM_LAND 2 s after
-    # the land detector's "landed", sim clock).
-    assert c1.wait_heartbeat_where(lambda hb: hb.custom_mode == LAND, 2.0)
-    assert wait_truth(fleet, 1, lambda s: s.landed, 6.0)
-    landed_at = fleet.call(lambda v: v.landed_at, 1)
-    disarmed = first_truth(fleet, 1, lambda s: not s.armed, 4.0)
-    assert disarmed is not None
-    assert disarmed.time - landed_at == pytest.approx(2.0, abs=0.1)
-    assert c1.wait_heartbeat_where(lambda hb: not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED,
-                                   2.0)
-    # Vehicle 2 landed too, but COM_DISARM_LAND 0 disables the auto-disarm.
-    assert wait_truth(fleet, 2, lambda s: s.landed, 2.0)
-    landed_at = fleet.call(lambda v: v.landed_at, 2)
-    assert fleet.wait_until(lambda f: f.sim_time - landed_at > 2.5, 4.0)
-    assert fleet.truth(2).armed
-
+@pytest.mark.timeout(30)
+def test_px4_offboard_loss_goes_to_position_mode_which_brakes_then_holds(lockstep):
+    # COM_OBL_RC_ACT 0: position mode; with centred sticks it brakes from the speed it had
+    # at MPC_ACC_HOR and then holds (FlightTaskManualAcceleration). Lockstep.
+    ls = lockstep([VehicleSpec(flavor="px4", params=FAST)])
+    c = ls.client
+    ls.takeoff_px4(3.0)
+    c.set_position_target(velocity=(2.0, 0.0, 0.0), yaw=0.0)
+    assert ls.set_mode("OFFBOARD") == ACCEPTED
+    for _ in range(120):  # 6 s of 2 m/s north at 20 Hz
+        c.set_position_target(velocity=(2.0, 0.0, 0.0), yaw=0.0)
+        ls.fleet.advance(0.05)
+    # (drag 1 1/s is 2 m/s^2 to make up: the velocity integrator takes a few seconds)
+    assert ls.fleet.truth(0).velocity[0] == pytest.approx(2.0, abs=0.3)
+    last = ls.fleet.call(lambda v: v.external.received_at, 0)
+    switched = ls.advance_until(lambda s: s.mode != "OFFBOARD", 3.0)
+    assert switched is not None and switched.mode == "POSCTL"
+    assert switched.time - last == pytest.approx(1.0, abs=0.05)  # COM_OF_LOSS_T
+    assert switched.failsafe and switched.velocity[0] > 1.4  # still flying the last setpoint
+    stopped = ls.advance_until(lambda s: math.hypot(*s.velocity) < 0.05, 5.0)
+    assert stopped is not None
+    # It kept moving while braking: v^2 / 2a = 0.4 m at MPC_ACC_HOR 3 m/s^2, plus the
+    # attitude lag and the velocity integrator still holding the drag compensation ...
+    assert 0.4 < stopped.position[0] - switched.position[0] < 3.0
+    ls.fleet.advance(2.0)
+    held = ls.fleet.truth(0)
+    # ... and then holds there, in the air, armed.
+    assert math.dist(held.position, stopped.position) < 0.15 and held.armed and not held.on_ground
+    assert ls.wait_message("HEARTBEAT", lambda hb: hb.custom_mode == px4_mode("POSCTL")
+                           and hb.system_status == mav.MAV_STATE_CRITICAL)
+    assert any("Failsafe" in t for t in c.statustexts)
     # A commanded mode change clears the failsafe.
-    assert set_mode(c0, "AUTO.LOITER") == ACCEPTED
-    assert c0.wait_heartbeat_where(lambda hb: hb.system_status == mav.MAV_STATE_ACTIVE, 2.0)
+    assert ls.set_mode("AUTO.LOITER") == ACCEPTED
+    assert ls.wait_message("HEARTBEAT", lambda hb: hb.system_status == mav.MAV_STATE_ACTIVE)
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("disarm_land", [2.0, 0.0])
+def test_px4_offboard_loss_land_then_auto_disarm(lockstep, disarm_land):
+    # COM_OBL_RC_ACT 4: land; then COM_DISARM_LAND after the land detector's "landed"
+    # (0 disables the auto-disarm). Lockstep.
+    params = {**FAST, "COM_OBL_RC_ACT": 4, "COM_DISARM_LAND": disarm_land}
+    ls = lockstep([VehicleSpec(flavor="px4", params=params)])
+    ls.takeoff_px4(3.0)
+    here = tuple(ls.fleet.truth(0).position)
+    ls.client.set_position_target(here, (0.0, 0.0, 0.0), yaw=0.0)
+    assert ls.set_mode("OFFBOARD") == ACCEPTED
+    assert ls.advance_until(lambda s: s.mode == "AUTO.LAND", 2.0)
+    landed = ls.advance_until(lambda s: s.landed, 10.0)
+    assert landed is not None
+    landed_at = ls.fleet.call(lambda v: v.landed_at, 0)
+    if disarm_land > 0:
+        disarmed = ls.advance_until(lambda s: not s.armed, 4.0)
+        assert disarmed is not None
+        assert disarmed.time - landed_at == pytest.approx(disarm_land, abs=0.05)
+        assert ls.wait_message("HEARTBEAT",
+                               lambda hb: not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+    else:
+        ls.fleet.advance(3.0)
+        assert ls.fleet.truth(0).armed
 
 
 @pytest.mark.timeout(30)

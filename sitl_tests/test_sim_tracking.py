@@ -1,89 +1,163 @@
-"""Tracking: a feasible trajectory streamed as 50 Hz pos/vel/acc setpoints is tracked with
-RMS error <= 0.15 m, and the acceleration feed-forward measurably reduces the error.
+"""Tracking: how closely a PX4-flavored vehicle follows pos/vel/acc setpoints.
 
-Two vehicles of one fleet fly the same trajectory at the same time over UDP: one gets the
-full pos/vel/acc setpoint, the other the same setpoint with the acceleration fields marked
-ignored in type_mask. The error is measured against the reference on the simulator's truth.
+The simulator runs in lockstep (``SimFleet.advance``): the reference is evaluated on the
+simulator's clock and the setpoints still travel over real loopback UDP, so the figures do
+not depend on how busy the machine is (with the client's wall clock as reference, a loaded
+machine turned 0.15 m of RMS error into 0.7 m).
+
+The vehicle flies with PX4's default position-control gains and limits and the SIH
+airframe (drag 1 1/s, second-order attitude response): the expected figures are those of a
+stock PX4 vehicle, not of an ideal one. Reference: on a 10 m minimum-jerk move over 5 s
+with pos + vel + acc setpoints at 10 Hz, PX4 v1.15 SIH lagged up to 1.54 m.
 """
 
 from __future__ import annotations
 
 import math
-import time
 
 import pytest
-from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from companion.sim import VehicleSpec
+from companion.sim import SimFleet, VehicleSpec
 
-from conftest import FAST, NAN, set_mode, takeoff, wait_truth
+from conftest import FAST, NAN, Lockstep, MavClient, free_port_block, throttle_telemetry
 
 ALT = -3.0
 
 
-def reference(t: float):
-    """A 12 m diagonal rest-to-rest minimum-jerk move in 5 s, with a 1 m climb.
-
-    Peak speed 3.8 m/s, peak acceleration 2.8 m/s^2: well inside the vehicle's limits
-    (tilt ~16 deg of 45, thrust ~1.05 g of 2 g).
-    """
-    duration = 5.0
+def min_jerk(t: float, duration: float, distance: float):
     s = min(max(t / duration, 0.0), 1.0)
-    shape = 10 * s**3 - 15 * s**4 + 6 * s**5
-    dshape = (30 * s**2 - 60 * s**3 + 30 * s**4) / duration
-    ddshape = (60 * s - 180 * s**2 + 120 * s**3) / duration**2
-    d = (9.0, 7.9, -1.0)  # north, east, down displacement (|d| = 12 m)
+    return (distance * (10 * s**3 - 15 * s**4 + 6 * s**5),
+            distance * (30 * s**2 - 60 * s**3 + 30 * s**4) / duration,
+            distance * (60 * s - 180 * s**2 + 120 * s**3) / duration**2)
+
+
+def diagonal(t: float):
+    """A 12 m diagonal rest-to-rest minimum-jerk move in 5 s with a 1 m climb (peak
+    3.8 m/s, 2.8 m/s^2: tilt ~16 deg of 45 plus what the drag needs)."""
+    d = (9.0, 7.9, -1.0)
+    shape, dshape, ddshape = min_jerk(t, 5.0, 1.0)
     pos = tuple(k * shape + o for k, o in zip(d, (0.0, 0.0, ALT)))
-    vel = tuple(k * dshape for k in d)
-    acc = tuple(k * ddshape for k in d)
-    return pos, vel, acc
+    return pos, tuple(k * dshape for k in d), tuple(k * ddshape for k in d)
+
+
+@pytest.fixture
+def two_px4():
+    base = free_port_block(2)
+    fleet = SimFleet([VehicleSpec(flavor="px4", params=FAST), VehicleSpec(flavor="px4", params=FAST)],
+                     api_port_base=base)
+    clients = [MavClient(base + i, target_system=i + 1) for i in range(2)]
+    fleet.advance(1.0)
+    for c in clients:
+        c.heartbeat()
+    lss = [Lockstep(fleet, c) for c in clients]
+    for ls in lss:
+        throttle_telemetry(ls)
+    yield fleet, lss
+    for c in clients:
+        c.close()
+    fleet.stop()
+
+
+def _offboard_at(lss, position, settle: float = 3.0) -> None:
+    """OFFBOARD on one setpoint at ``position`` (re-sent at 20 Hz), settled there."""
+    for ls in lss:
+        ls.client.set_position_target(position, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), yaw=0.0)
+        assert ls.set_mode("OFFBOARD") == 0
+    fleet = lss[0].fleet
+    for _ in range(round(settle / 0.05)):
+        for ls in lss:
+            ls.client.set_position_target(position, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), yaw=0.0)
+        fleet.advance(0.05)
+        for ls in lss:
+            ls.sync()
+    for i, _ in enumerate(lss):
+        s = fleet.truth(i)
+        assert s.mode == "OFFBOARD"
+        assert math.dist(s.position, position) < 0.15 and math.hypot(*s.velocity) < 0.05
+
+
+def _fly(fleet, lss, senders, reference, duration: float, rate_hz: float, settle: float):
+    """Stream ``reference`` (sim clock) at ``rate_hz`` through each sender (a function
+    (lockstep, pos, vel, acc)); sample every vehicle's true position against the reference
+    at every physics step. Returns {vehicle: [(t, error vector)]}."""
+    t0 = fleet.sim_time
+    errors = {i: [] for i in range(len(senders))}
+    steps_per_setpoint = round(1.0 / (rate_hz * fleet.dt))
+    while fleet.sim_time - t0 <= duration + settle:
+        pos, vel, acc = reference(fleet.sim_time - t0)
+        for send in senders:
+            send(pos, vel, acc)
+        for _ in range(steps_per_setpoint):
+            fleet.advance(fleet.dt)
+            ref, _, _ = reference(fleet.sim_time - t0)
+            for i in errors:
+                p = fleet.truth(i).position
+                errors[i].append((fleet.sim_time - t0, [r - x for r, x in zip(ref, p)]))
+        for ls in lss:
+            ls.sync()
+    return errors
+
+
+def _rms(samples, until: float) -> float:
+    errs = [math.hypot(*e) for t, e in samples if t <= until]
+    return math.sqrt(sum(e * e for e in errs) / len(errs))
 
 
 @pytest.mark.timeout(60)
-def test_tracking_error_and_acceleration_feedforward(make_fleet, clients):
-    fleet, port = make_fleet([VehicleSpec(flavor="px4", params=FAST),
-                              VehicleSpec(flavor="px4", params=FAST)])
-    with_ff, without_ff = clients(port, target_system=1), clients(port + 1, target_system=2)
-    pairs = [(0, with_ff), (1, without_ff)]
-    for i, c in pairs:
-        c.heartbeat()
-        takeoff(c, fleet, i)
-    p0, _, _ = reference(0.0)
-    t_end = time.monotonic() + 1.2
-    while time.monotonic() < t_end:  # proof-of-life stream before OFFBOARD
-        for _, c in pairs:
-            c.set_position_target(p0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), yaw=0.0)
-        time.sleep(0.02)
-    for _, c in pairs:
-        assert set_mode(c, "OFFBOARD") == mav.MAV_RESULT_ACCEPTED
-    for i in (0, 1):
-        assert wait_truth(fleet, i, lambda s: math.dist(s.position, p0) < 0.05
-                          and math.hypot(*s.velocity) < 0.05, 5.0)
+def test_acceleration_feedforward_reduces_the_tracking_error(two_px4):
+    fleet, (a, b) = two_px4
+    for ls in (a, b):
+        ls.takeoff_px4(3.0)
+    p0, _, _ = diagonal(0.0)
+    _offboard_at((a, b), p0, settle=8.0)
 
-    errors = {0: [], 1: []}  # during the move only (t <= 5 s), not the hover after it
-    period = 1.0 / 50.0
-    t0 = time.monotonic()
-    k = 0
-    while True:
-        t = time.monotonic() - t0
-        pos, vel, acc = reference(t)
-        with_ff.set_position_target(pos, vel, acc, yaw=0.0)
-        without_ff.set_position_target(pos, vel, (NAN, NAN, NAN), yaw=0.0)
-        if t <= 5.0:
-            for i in (0, 1):
-                errors[i].append(math.dist(fleet.truth(i).position, pos))
-        if t > 6.5:
-            break
-        k += 1
-        time.sleep(max(0.0, t0 + k * period - time.monotonic()))
+    def with_ff(pos, vel, acc):
+        a.client.set_position_target(pos, vel, acc, yaw=0.0)
 
-    rms = {i: math.sqrt(sum(e * e for e in errs) / len(errs)) for i, errs in errors.items()}
-    print(f"RMS tracking error: with acc feed-forward {rms[0]:.3f} m, "
-          f"without {rms[1]:.3f} m ({len(errors[0])} samples)")
-    assert len(errors[0]) > 220  # really streamed at ~50 Hz over the 5 s move
-    assert rms[0] <= 0.15
-    assert rms[1] >= 2.0 * rms[0] and rms[1] > 0.2
-    # Both end on the goal.
-    goal, _, _ = reference(10.0)
+    def without_ff(pos, vel, acc):
+        b.client.set_position_target(pos, vel, (NAN, NAN, NAN), yaw=0.0)
+
+    errors = _fly(fleet, (a, b), [with_ff, without_ff], diagonal, 5.0, 50.0, settle=12.0)
+    rms = {i: _rms(e, 5.0) for i, e in errors.items()}
+    print(f"RMS tracking error over the move: with acc feed-forward {rms[0]:.3f} m, "
+          f"without {rms[1]:.3f} m")
+    # PX4 defaults (MPC_XY_P 0.95, MPC_XY_VEL_P_ACC 1.8 ...) on SIH's draggy airframe (drag
+    # 1 1/s: 3.8 m/s^2 at peak speed, which no feed-forward carries): a stock vehicle is
+    # most of a metre behind on this move, not centimetres ...
+    assert 0.4 < rms[0] < 1.5
+    # ... and the acceleration feed-forward still takes a good share off it.
+    assert rms[1] > 1.2 * rms[0] and rms[1] - rms[0] > 0.2
+    goal, _, _ = diagonal(10.0)
     for i in (0, 1):
-        assert wait_truth(fleet, i, lambda s: math.dist(s.position, goal) < 0.1, 3.0)
+        assert math.dist(fleet.truth(i).position, goal) < 0.3
+
+
+@pytest.mark.timeout(60)
+def test_min_jerk_10m_at_10hz_lags_like_px4_sih(lockstep):
+    # The issue-7 replay: 10 m north in 5 s, pos + vel + acc at 10 Hz. PX4 v1.15 SIH: up to
+    # 1.54 m behind. The model reproduces the lag from PX4's gains, SIH's airframe and the
+    # 10 Hz zero-order hold, not from a fitted constant: a band, not the number.
+    ls = lockstep([VehicleSpec(flavor="px4", params=FAST)])
+    ls.takeoff_px4(3.0)
+    start = (0.0, 0.0, -3.0)
+    _offboard_at([ls], start, settle=4.0)
+
+    def north(t):
+        p, v, a = min_jerk(t, 5.0, 10.0)
+        return (start[0] + p, start[1], start[2]), (v, 0.0, 0.0), (a, 0.0, 0.0)
+
+    def send(pos, vel, acc):
+        ls.client.set_position_target(pos, vel, acc, yaw=0.0)
+
+    errors = _fly(ls.fleet, [ls], [send], north, 5.0, 10.0, settle=12.0)[0]
+    lag = [e[0] for t, e in errors]
+    during = [e[0] for t, e in errors if t <= 5.0]
+    end = next(e[0] for t, e in errors if t >= 5.0)
+    after = [e[0] for t, e in errors if t > 5.0]
+    print(f"10 Hz min-jerk 10 m/5 s: max lag {max(during):.2f} m, at t=5 s {end:.2f} m, "
+          f"overshoot after {-min(after):.2f} m, final {lag[-1]:.2f} m")
+    assert 1.0 < max(during) < 2.2
+    # The velocity integrator, wound up against the drag, carries it past the goal (SIH
+    # ended 0.66 m off) ...
+    assert abs(end) < 1.0 and 0.2 < -min(after) < 1.0
+    assert abs(lag[-1]) < 0.2  # ... and it converges on the goal eventually

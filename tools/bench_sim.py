@@ -20,7 +20,6 @@ import argparse
 import math
 import multiprocessing as mp
 import os
-import random
 import selectors
 import socket
 import statistics
@@ -31,28 +30,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from companion.mavlink.ports import free_udp_ports  # noqa: E402
 from companion.sim import SimFleet, VehicleSpec  # noqa: E402
 
 NAN = float("nan")
-
-
-def _free_block(n: int) -> int:
-    rng = random.Random()
-    for _ in range(200):
-        base = rng.randrange(20000, 60000 - n)
-        socks = []
-        try:
-            for i in range(n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port block")
 
 
 def _host_jitter(seconds: float, period: float = 0.004) -> tuple[float, int]:
@@ -186,8 +167,8 @@ def main(argv=None) -> int:
 
     baseline_worst, baseline_late = _host_jitter(3.0)
     n = args.vehicles
-    base = _free_block(n)
-    gcs_base = _free_block(1)
+    base = free_udp_ports(n)
+    gcs_base = free_udp_ports(1)
     gcs_sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # a GCS that just listens
     gcs_sink.bind(("127.0.0.1", gcs_base))
     gcs_sink.setblocking(False)

@@ -1,6 +1,19 @@
 """ArduPilot Copter flavor: Copter's modes, commands, refusals and GUIDED behaviour.
 
-What a client sees (as with ArduCopter 4.x SITL):
+What a client sees (as with ArduCopter 4.6 / 4.7 SITL):
+
+* On a new link only HEARTBEAT, STATUSTEXT (on events) and a TIMESYNC request every 10 s
+  (GCS_Common.cpp update_receive) until the client asks for telemetry: Copter's SRn_*
+  stream-rate defaults are 0 for every group on every port, SITL included
+  (GCS_MAVLink_Parameters.cpp, APM_BUILD_COPTER_OR_HELI). REQUEST_DATA_STREAM turns on a
+  group (GCS_MAVLink_Parameters.cpp's STREAM_*_msgs), SET_MESSAGE_INTERVAL one message;
+  EXTENDED_SYS_STATE and POSITION_TARGET_LOCAL_NED are in no group (interval only).
+  GLOBAL_POSITION_INT is sent even before the EKF has a position (zeros: send_global_
+  position_int ignores get_location()'s result); LOCAL_POSITION_NED only once it has one.
+* SET_MODE (11) is obeyed but not acknowledged (4.6+); DO_SET_MODE is.
+* Mode changes are not checked while disarmed (mode.cpp set_mode: ignore_checks =
+  !motors->armed()): GUIDED is accepted before the position estimate is ready, and arming
+  then fails "Need Position Estimate".
 
 * HEARTBEAT from component 1: autopilot MAV_AUTOPILOT_ARDUPILOTMEGA, type QUADROTOR,
   custom_mode = the Copter mode number (STABILIZE 0, GUIDED 4, LOITER 5, RTL 6, LAND 9 ...).
@@ -11,8 +24,10 @@ What a client sees (as with ArduCopter 4.x SITL):
 * GUIDED targets: SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED,
   BODY_OFFSET_NED: body frames are rotated by the current yaw, offset frames and BODY_NED
   positions are relative to the current position, as in Copter's GCS_Mavlink.cpp) with
-  position, velocity, acceleration. A position-only target is flown to along a straight
-  line at WPNAV_SPEED; with velocity / acceleration the target is tracked directly
+  position, velocity, acceleration. A position-only target goes through the position
+  controller's kinematic shaper (input_pos_xyz: WPNAV_SPEED / WPNAV_ACCEL / PSC_JERK_XY),
+  which keeps its state when the target is re-sent; with velocity / acceleration the
+  target is tracked directly
   (feed-forward). Between targets the position target is advanced by velocity * dt and the
   velocity target by acceleration * dt every loop (mode_guided.cpp). FORCE_SET is ignored
   only when the acceleration fields are used.
@@ -20,9 +35,10 @@ What a client sees (as with ArduCopter 4.x SITL):
   acceleration parts of the last target are zeroed: the vehicle stops at the (advanced)
   position target, or where it is if the target had no position; the mode stays GUIDED.
 * Requesting the mode the vehicle is already in is accepted and changes nothing.
-* LAND disarms on touchdown; otherwise the vehicle disarms after DISARM_DELAY on the ground.
-* Telemetry streams follow the SRx_ groups, changed by REQUEST_DATA_STREAM (66) or
-  SET_MESSAGE_INTERVAL (511).
+* Takeoff as takeoff.cpp auto_takeoff_run: spool-up, throttle slew, shaped climb; the
+  climb is reported as MAV_LANDED_STATE_TAKEOFF, LAND's descent as LANDING.
+* LAND disarms 3-3.5 s after touchdown (land detector, then spool-down); otherwise the
+  vehicle disarms after DISARM_DELAY on the ground.
 """
 
 from __future__ import annotations
@@ -36,8 +52,8 @@ from companion.mavlink.modes import CopterMode, copter_mode_name
 from companion.mavlink.setpoint import MAV_FRAME_BODY_NED, MAV_FRAME_BODY_OFFSET_NED, \
     MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_OFFSET_NED, LocalSetpoint
 
-from .behaviours import (Behaviour, Estimate, ExternalSetpoint, GoTo, Hold, Idle, Land,
-                         ReturnToLaunch, RtlConfig, Takeoff)
+from .behaviours import (ArduPilotTakeoff, Behaviour, Estimate, ExternalSetpoint, GoTo, Hold,
+                         Idle, Land, ReturnToLaunch, RtlConfig, ShapedPosition, ShapeLimits)
 from .controller import ControlGains, Setpoint
 from .params import ParamDef, ParamEncoding, ParamType
 from . import telemetry
@@ -48,12 +64,11 @@ from .vehicle import (MAV_RESULT_ACCEPTED, MAV_RESULT_FAILED,
 M = mav
 C = CopterMode
 
-# ArduPilot's stream groups (GCS_Common.cpp) restricted to the messages we generate.
+# ArduPilot's stream groups (GCS_MAVLink_Parameters.cpp STREAM_*_msgs) restricted to the
+# messages we generate. EXTENDED_SYS_STATE is in none of them.
 STREAM_GROUPS: Dict[int, List[int]] = {
     M.MAV_DATA_STREAM_EXTENDED_STATUS: [M.MAVLINK_MSG_ID_SYS_STATUS,
-                                        M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
-                                        M.MAVLINK_MSG_ID_GPS_RAW_INT,
-                                        M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED],
+                                        M.MAVLINK_MSG_ID_GPS_RAW_INT],
     M.MAV_DATA_STREAM_POSITION: [M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
                                  M.MAVLINK_MSG_ID_LOCAL_POSITION_NED],
     M.MAV_DATA_STREAM_EXTRA1: [M.MAVLINK_MSG_ID_ATTITUDE],
@@ -61,10 +76,10 @@ STREAM_GROUPS: Dict[int, List[int]] = {
     M.MAV_DATA_STREAM_EXTRA3: [M.MAVLINK_MSG_ID_BATTERY_STATUS, M.MAVLINK_MSG_ID_SYSTEM_TIME,
                                M.MAVLINK_MSG_ID_EKF_STATUS_REPORT],
 }
-# Default rates (Hz) per group, like a GCS that asked for SRx rates at connection.
-GROUP_RATES = {M.MAV_DATA_STREAM_EXTENDED_STATUS: 2.0, M.MAV_DATA_STREAM_POSITION: 10.0,
-               M.MAV_DATA_STREAM_EXTRA1: 10.0, M.MAV_DATA_STREAM_EXTRA2: 4.0,
-               M.MAV_DATA_STREAM_EXTRA3: 1.0}
+#: Copter's SRn_* defaults (AP_MAV_DEFAULT_STREAM_RATE_*, APM_BUILD_COPTER_OR_HELI): all 0,
+#: on every port and in SITL, so a fresh link streams nothing until the client asks.
+GROUP_RATES = {group: 0.0 for group in STREAM_GROUPS}
+TIMESYNC_INTERVAL = 10.0  # s, GCS_MAVLINK::_timesync_request.interval_ms
 
 R32, I8, I16, I32 = ParamType.REAL32, ParamType.INT8, ParamType.INT16, ParamType.INT32
 
@@ -74,6 +89,11 @@ AP_PARAMS: List[ParamDef] = [
     ParamDef("WPNAV_SPEED_UP", 250.0, R32, 10.0, 1000.0, "cm/s"),
     ParamDef("WPNAV_SPEED_DN", 150.0, R32, 10.0, 500.0, "cm/s"),
     ParamDef("WPNAV_ACCEL", 250.0, R32, 50.0, 500.0, "cm/s/s"),
+    ParamDef("WPNAV_ACCEL_Z", 100.0, R32, 50.0, 500.0, "cm/s/s"),
+    ParamDef("PSC_JERK_XY", 5.0, R32, 1.0, 20.0, "m/s/s/s"),
+    ParamDef("PSC_JERK_Z", 5.0, R32, 5.0, 50.0, "m/s/s/s"),
+    ParamDef("MOT_SPOOL_TIME", 0.5, R32, 0.05, 2.0, "s"),
+    ParamDef("TKOFF_SLEW_TIME", 2.0, R32, 0.25, 5.0, "takeoff throttle slew, s"),
     ParamDef("LAND_SPEED", 50, I16, 30, 200, "final descent, cm/s"),
     ParamDef("LAND_SPEED_HIGH", 0, I16, 0, 500, "cm/s, 0 = WPNAV_SPEED_DN"),
     ParamDef("LAND_ALT_LOW", 1000, I16, 100, 10000, "cm"),
@@ -94,7 +114,8 @@ AP_PARAMS: List[ParamDef] = [
     ParamDef("MOT_THST_HOVER", 0.5, R32, 0.125, 0.6875),
     ParamDef("MOT_SPIN_MIN", 0.12, R32, 0.0, 0.3),
     ParamDef("BATT_CRT_VOLT", 14.0, R32, 0.0, 100.0),
-    ParamDef("SYSID_THISMAV", 1, I16, 1, 255),
+    ParamDef("MAV_SYSID", 1, I16, 1, 255),  # 4.7 (GCS.cpp "_SYSID"; was SYSID_THISMAV)
+    ParamDef("MAV_GCS_SYSID", 255, I16, 1, 255),
 ]
 
 # Modes that navigate (need a position estimate); others are pilot modes.
@@ -163,14 +184,19 @@ class ArduPilotVehicle(SimVehicle):
     AUTOPILOT = mav.MAV_AUTOPILOT_ARDUPILOTMEGA
     PARAM_ENCODING = ParamEncoding.C_CAST
     UNKNOWN_MESSAGE_RESULT = MAV_RESULT_FAILED
-    LAND_DETECT_TIME = 1.0  # LAND_DETECTOR_TRIGGER_SEC
+    # land_detector.cpp: after touchdown the vertical controller has to wind the throttle
+    # down to its lower limit and the throttle mix must slew to its minimum (~1.5-2 s
+    # together), then the conditions must hold for LAND_DETECTOR_TRIGGER_SEC (1 s).
+    LAND_DETECT_TIME = 2.75
+    SET_MODE_ACK_COMMAND = None  # 4.6+: SET_MODE is obeyed without a COMMAND_ACK
+    GLOBAL_POSITION_BEFORE_FIX = True
 
     def __init__(self, cfg) -> None:
         self.mode: int = C.STABILIZE
         self.external = ExternalSetpoint()
         super().__init__(cfg)
-        if "SYSID_THISMAV" not in cfg.params:
-            self.params.set("SYSID_THISMAV", cfg.system_id)
+        if "MAV_SYSID" not in cfg.params:
+            self.params.set("MAV_SYSID", cfg.system_id)
         if "MOT_THST_HOVER" not in cfg.params:
             self.params.set("MOT_THST_HOVER", cfg.airframe.hover_thrust)
 
@@ -195,7 +221,10 @@ class ArduPilotVehicle(SimVehicle):
                                    M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 0.0,
                                    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0.0,
                                    M.MAVLINK_MSG_ID_ALTITUDE: 0.0,
-                                   M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: 0.0}
+                                   M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: 0.0,
+                                   M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.0,
+                                   M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 0.0,
+                                   M.MAVLINK_MSG_ID_TIMESYNC: 1.0 / TIMESYNC_INTERVAL}
         for group, ids in STREAM_GROUPS.items():
             for msg_id in ids:
                 rates[msg_id] = GROUP_RATES[group]
@@ -228,7 +257,7 @@ class ArduPilotVehicle(SimVehicle):
                 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
                 | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                 | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
-        version = (4 << 24) | (5 << 16) | (0 << 8) | M.FIRMWARE_VERSION_TYPE_OFFICIAL
+        version = (4 << 24) | (7 << 16) | (0 << 8) | M.FIRMWARE_VERSION_TYPE_OFFICIAL
         return mav.MAVLink_autopilot_version_message(
             caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x1209, 0x5740,
             0x5349_4D00_0000_0000 | self.system_id, [0] * 18)
@@ -261,7 +290,9 @@ class ArduPilotVehicle(SimVehicle):
             return "unknown mode"
         if mode not in _SIMULATED_MODES:
             return "mode not available in the simulator"
-        if mode in _GPS_MODES and not self.gps_fix:
+        # mode.cpp set_mode(): ignore_checks = !motors->armed() -- disarmed, any mode is
+        # accepted and the arming checks catch a missing position estimate.
+        if self.armed and mode in _GPS_MODES and not self.gps_fix:
             return "requires position"
         return None
 
@@ -338,12 +369,41 @@ class ArduPilotVehicle(SimVehicle):
             self._log(f"takeoff refused: {reason}")
             return MAV_RESULT_FAILED
         est = self.estimate()
+        p = self.params
         base_z = self.home_local[2] if self.home_local is not None else float(est.position[2])
         target_z = min(base_z - height, float(est.position[2]))
-        self.behaviour = Takeoff(est.position, target_z, self.params["WPNAV_SPEED_UP"] / 100.0,
-                                 est.yaw)
+        # Spool-up still to go, then the throttle slew from 0 to hover (takeoff.cpp).
+        spool_left = max(0.0, p["MOT_SPOOL_TIME"] - (self.t - self.armed_at))
+        lift_delay = p["MOT_THST_HOVER"] * p["TKOFF_SLEW_TIME"]
+        self.behaviour = ArduPilotTakeoff(est.position, target_z, est.yaw, spool_left,
+                                          lift_delay, self._z_limits())
         self._log(f"takeoff to {height:.1f} m")
         return MAV_RESULT_ACCEPTED
+
+    def _z_limits(self) -> ShapeLimits:
+        p = self.params
+        return ShapeLimits(speed=p["WPNAV_SPEED_UP"] / 100.0, accel=p["WPNAV_ACCEL_Z"] / 100.0,
+                           jerk=p["PSC_JERK_Z"], speed_down=p["WPNAV_SPEED_DN"] / 100.0)
+
+    def _xy_limits(self) -> ShapeLimits:
+        p = self.params
+        return ShapeLimits(speed=p["WPNAV_SPEED"] / 100.0, accel=p["WPNAV_ACCEL"] / 100.0,
+                           jerk=p["PSC_JERK_XY"])
+
+    def landed_state(self) -> int:
+        """GCS_MAVLINK_Copter::landed_state(): land_complete, then is_landing(), then
+        is_taking_off() (GUIDED: the takeoff sub-mode until the climb is complete)."""
+        if self.landed:
+            return M.MAV_LANDED_STATE_ON_GROUND
+        if self._landing():
+            return M.MAV_LANDED_STATE_LANDING
+        if isinstance(self.behaviour, ArduPilotTakeoff) and not self.behaviour.done:
+            return M.MAV_LANDED_STATE_TAKEOFF
+        return M.MAV_LANDED_STATE_IN_AIR
+
+    def _landing(self) -> bool:
+        return self.mode == C.LAND or (self.mode == C.RTL and isinstance(
+            self.behaviour, ReturnToLaunch) and self.behaviour.landing)
 
     # ------------------------------------------------------------------ guided targets
     def handle_position_target(self, sp: LocalSetpoint, frame: int) -> None:
@@ -369,12 +429,20 @@ class ArduPilotVehicle(SimVehicle):
         ext.has_position, ext.has_velocity = sp.has_position, sp.has_velocity
         ext.has_acceleration = sp.has_acceleration
         if sp.has_position and not sp.has_velocity and not sp.has_acceleration:
-            # Position-only target: fly there along a straight line at WPNAV speeds.
+            # Position-only target: AC_PosControl::input_pos_xyz shapes the move at WPNAV
+            # speeds from the controller's current kinematic state; a re-sent target only
+            # moves the goal (mode_guided.cpp set_destination -> pos_control_run).
             target = nan_to(pos, est.position)
-            start = self.setpoint.position if finite(self.setpoint.position) else est.position
             yaw = sp.yaw if math.isfinite(sp.yaw) else est.yaw
-            self.behaviour = GoTo(start, target, self.params["WPNAV_SPEED"] / 100.0, yaw,
-                                  self.params["WPNAV_SPEED_UP"] / 100.0)
+            if isinstance(self.behaviour, ShapedPosition):
+                self.behaviour.retarget(target, yaw)
+            else:
+                start = self.setpoint.position if finite(self.setpoint.position) \
+                    else est.position
+                start_vel = self.setpoint.velocity if finite(self.setpoint.velocity) \
+                    else est.velocity
+                self.behaviour = ShapedPosition(start, start_vel, target, yaw,
+                                                self._xy_limits(), self._z_limits())
             ext.received_at = math.inf  # position targets do not time out
             return
         ext.setpoint = Setpoint(position=pos, velocity=vel, acceleration=acc, yaw=sp.yaw,
@@ -406,7 +474,7 @@ class ArduPilotVehicle(SimVehicle):
                 self.broadcast(msg)
 
     def update_logic(self, dt: float) -> None:
-        if isinstance(self.behaviour, Takeoff) and self.behaviour.done:
+        if isinstance(self.behaviour, ArduPilotTakeoff) and self.behaviour.done:
             self.behaviour = Hold(self.behaviour.target, self.body.state.yaw)
             self._log("takeoff complete")
         elif isinstance(self.behaviour, GoTo) and self.behaviour.done:
@@ -414,9 +482,10 @@ class ArduPilotVehicle(SimVehicle):
         if isinstance(self.behaviour, Idle) and self.armed and not self.landed:
             self.behaviour = self._behaviour_for(self.mode)
         if self.armed and self.landed:
-            landing = self.mode == C.LAND or (self.mode == C.RTL and isinstance(
-                self.behaviour, ReturnToLaunch) and self.behaviour.landing)
-            if landing and self.airborne_since_arm:
-                self.set_armed(False, "landed")
+            if self._landing() and self.airborne_since_arm:
+                # mode_land.cpp: disarm once land_complete and the motors have spooled
+                # down to ground idle (MOT_SPOOL_TIME).
+                if self.t - self.landed_at >= self.params["MOT_SPOOL_TIME"]:
+                    self.set_armed(False, "landed")
             elif self.t - max(self.armed_at, self.landed_at) >= self.params["DISARM_DELAY"] > 0:
                 self.set_armed(False, "auto disarm (DISARM_DELAY)")

@@ -1,23 +1,24 @@
-"""PX4-like cascaded position -> velocity -> acceleration controller.
-
-Follows the structure of PX4's ``PositionControl`` (mc_pos_control):
+"""PX4's multicopter position controller (mc_pos_control/PositionControl/PositionControl.cpp).
 
 * position P loop:   v_sp = v_ff + K_p (p_sp - p)              (per axis; NaN = axis free)
-* velocity limits:   |v_sp,xy| <= MPC_XY_VEL_MAX, -MPC_Z_VEL_MAX_UP <= v_sp,z <= MPC_Z_VEL_MAX_DN
-* velocity PID:      a_sp = a_ff + K_v (v_sp - v) + I - K_d a    (a = measured acceleration)
-* acceleration -> thrust: the acceleration setpoint is KINEMATIC (0 at hover); the specific
-  thrust that realises it is  f = a_sp - g  with g = [0, 0, +9.80665] in NED. Its direction
-  is the attitude setpoint (thrust along -body z), its norm the collective.
-* thrust limits: collective in [MPC_THR_MIN, MPC_THR_MAX] of full thrust, tilt of f from
-  vertical <= MPC_TILTMAX_AIR, vertical thrust has priority over horizontal thrust.
-* integrator anti-windup as in PX4: vertical integration stops while saturated in the
-  direction of the error; horizontal uses tracking anti-reset-windup with gain 2/K_v.
+* velocity limits:   |v_sp,xy| <= MPC_XY_VEL_MAX, giving the position part priority over the
+  feed-forward (ControlMath::constrainXY); -MPC_Z_VEL_MAX_UP <= v_sp,z <= MPC_Z_VEL_MAX_DN
+* velocity PID:      a_sp = a_ff + K_v (v_sp - v) + I - K_d a_f  (a_f = the velocity
+  derivative low-passed at MPC_VELD_LP, 5 Hz, as mc_pos_control feeds PositionControl)
+* acceleration -> thrust (_accelerationControl, MPC_ACC_DECOUPLE = 1): the thrust direction
+  is that of (-a_x, -a_y, g) -- gravity assumed for the attitude -- limited to
+  MPC_TILTMAX_AIR; the collective makes the vertical acceleration right and is at least
+  MPC_THR_MIN. The acceleration setpoint is KINEMATIC (0 at hover).
+* thrust limits: vertical thrust has priority but keeps MPC_THR_XY_MARG for horizontal
+  control; total thrust <= MPC_THR_MAX.
+* integrators: vertical anti-windup while saturated, horizontal tracking anti-reset-windup
+  with gain 2 / K_v on the acceleration actually produced; |I_z| <= g.
 
-Setpoint fields that are NaN are not controlled, exactly like PX4's trajectory_setpoint:
-a position setpoint with velocity and acceleration feed-forward uses all three; a velocity-
-only setpoint skips the position loop; an acceleration-only setpoint skips both loops.
-Like PX4, the derivative term acts on the measured acceleration, so it damps part of an
-acceleration feed-forward too.
+Offboard setpoints reach this controller unshaped in PX4 v1.14+: mavlink_receiver publishes
+SET_POSITION_TARGET_LOCAL_NED as trajectory_setpoint and mc_pos_control hands it to
+PositionControl as it is (no flight task, no MPC_ACC_HOR / MPC_JERK_* smoothing: those limit
+the trajectories PX4 generates itself in its auto and manual modes, see behaviours.py).
+NaN fields are not controlled, exactly like PX4's trajectory_setpoint.
 """
 
 from __future__ import annotations
@@ -50,6 +51,8 @@ class Setpoint:
 class ControlGains:
     """Gains and limits, named after the PX4 parameters they mirror."""
 
+    # Defaults: PX4's (multicopter_position_control_gain_params.yaml, _limits_params.yaml,
+    # multicopter_position_control_params.yaml).
     pos_p_xy: float = 0.95  # MPC_XY_P
     pos_p_z: float = 1.0  # MPC_Z_P
     vel_p_xy: float = 1.8  # MPC_XY_VEL_P_ACC
@@ -65,6 +68,8 @@ class ControlGains:
     thr_min: float = 0.12  # MPC_THR_MIN, fraction of full thrust
     thr_max: float = 1.0  # MPC_THR_MAX
     hover_thrust: float = 0.5  # MPC_THR_HOVER: full thrust = g / hover_thrust
+    thr_xy_margin: float = 0.3  # MPC_THR_XY_MARG, normalized thrust kept for xy control
+    vel_deriv_lp_hz: float = 5.0  # MPC_VELD_LP, velocity-derivative low pass (0 = off)
 
 
 def _nan_add(a: float, b: float) -> float:
@@ -76,12 +81,30 @@ def _nan_add(a: float, b: float) -> float:
     return a + b
 
 
+def _constrain_xy(v0x: float, v0y: float, v1x: float, v1y: float, limit: float):
+    """ControlMath::constrainXY: v0 + v1 limited to ``limit``, v0 (position part) first."""
+    sx, sy = v0x + v1x, v0y + v1y
+    if math.hypot(sx, sy) <= limit:
+        return sx, sy
+    n0, n1 = math.hypot(v0x, v0y), math.hypot(v1x, v1y)
+    if n0 >= limit or n1 < 1e-3:
+        return (v0x * limit / n0, v0y * limit / n0) if n0 > 1e-9 else (0.0, 0.0)
+    if n0 < 1e-3:
+        return v1x * limit / n1, v1y * limit / n1
+    ux, uy = v1x / n1, v1y / n1
+    m = ux * v0x + uy * v0y
+    c = n0 * n0 - limit * limit
+    k = -m + math.sqrt(m * m - c)
+    return v0x + ux * k, v0y + uy * k
+
+
 class PositionController:
     """One vehicle's position controller; call :meth:`update` every physics step."""
 
     def __init__(self, gains: ControlGains) -> None:
         self.configure(gains)
         self.vel_int = [0.0, 0.0, 0.0]
+        self._acc_f = [0.0, 0.0, 0.0]  # low-passed velocity derivative (D term input)
         # Last internal setpoints (for telemetry / inspection).
         self.vel_sp: Vec = ZERO
         self.acc_sp: Vec = ZERO
@@ -90,12 +113,12 @@ class PositionController:
     def configure(self, gains: ControlGains) -> None:
         """Take new gains (e.g. after a parameter change); keeps the integrator."""
         self.gains = gains
-        full = GRAVITY / gains.hover_thrust
-        self._t_min, self._t_max = gains.thr_min * full, gains.thr_max * full
-        self._tan_tilt = math.tan(gains.tilt_max)
+        self._full = GRAVITY / gains.hover_thrust  # specific thrust at normalized thrust 1
+        self._tilt_max = gains.tilt_max
 
     def reset(self) -> None:
         self.vel_int[0] = self.vel_int[1] = self.vel_int[2] = 0.0
+        self._acc_f[0] = self._acc_f[1] = self._acc_f[2] = 0.0
 
     def update(self, sp: Setpoint, pos: Vec, vel: Vec, acc: Vec, dt: float) -> Vec:
         """Specific-thrust vector (NED, m/s^2) that tracks ``sp`` from the estimate."""
@@ -105,47 +128,74 @@ class PositionController:
         ki = (g.vel_i_xy, g.vel_i_xy, g.vel_i_z)
         kd = (g.vel_d_xy, g.vel_d_xy, g.vel_d_z)
         vi = self.vel_int
+        af = self._acc_f
+        k_lp = 1.0 - math.exp(-2.0 * math.pi * g.vel_deriv_lp_hz * dt) \
+            if g.vel_deriv_lp_hz > 0 else 1.0
+        for i in range(3):
+            af[i] += k_lp * (acc[i] - af[i])
 
-        # Position loop adds to the velocity feed-forward (NaN position = free axis).
-        vel_sp = [_nan_add(sp.velocity[i], kp[i] * (sp.position[i] - pos[i])) for i in range(3)]
-        # Velocity limits.
+        # _positionControl: P on position added to the velocity feed-forward.
+        vel_pos = [kp[i] * (sp.position[i] - pos[i]) for i in range(3)]
+        vel_sp = [_nan_add(sp.velocity[i], vel_pos[i]) for i in range(3)]
         if vel_sp[0] == vel_sp[0] and vel_sp[1] == vel_sp[1]:
-            n = math.hypot(vel_sp[0], vel_sp[1])
-            if n > g.vel_max_xy:
-                vel_sp[0] *= g.vel_max_xy / n
-                vel_sp[1] *= g.vel_max_xy / n
+            p0x = vel_pos[0] if vel_pos[0] == vel_pos[0] else 0.0
+            p0y = vel_pos[1] if vel_pos[1] == vel_pos[1] else 0.0
+            vel_sp[0], vel_sp[1] = _constrain_xy(p0x, p0y, vel_sp[0] - p0x, vel_sp[1] - p0y,
+                                                 g.vel_max_xy)
         if vel_sp[2] == vel_sp[2]:
             vel_sp[2] = min(max(vel_sp[2], -g.vel_max_up), g.vel_max_down)
 
-        # Velocity loop adds to the acceleration feed-forward.
+        # _velocityControl: PID added to the acceleration feed-forward.
         vel_err = [vel_sp[i] - vel[i] for i in range(3)]
         acc_sp = []
         for i in range(3):
-            a = _nan_add(sp.acceleration[i], kv[i] * vel_err[i] + vi[i] - kd[i] * acc[i])
+            a = _nan_add(sp.acceleration[i], kv[i] * vel_err[i] + vi[i] - kd[i] * af[i])
             acc_sp.append(a if a == a else 0.0)
 
-        # Kinematic acceleration -> specific thrust f = a - g, then actuator limits.
-        fx, fy = acc_sp[0], acc_sp[1]
-        up = min(max(GRAVITY - acc_sp[2], self._t_min), self._t_max)  # vertical first
-        n = math.hypot(fx, fy)
-        limit = min(up * self._tan_tilt,
-                    math.sqrt(max(self._t_max * self._t_max - up * up, 0.0)))
-        if n > limit:
-            fx, fy = fx * limit / n, fy * limit / n
+        # _accelerationControl, in normalized thrust (1 = full thrust).
+        hover = g.hover_thrust
+        bx, by, bz = -acc_sp[0], -acc_sp[1], GRAVITY
+        n = math.sqrt(bx * bx + by * by + bz * bz)
+        bx, by, bz = bx / n, by / n, bz / n
+        if bz < math.cos(self._tilt_max):  # ControlMath::limitTilt
+            sxy = math.hypot(bx, by)
+            bz = math.cos(self._tilt_max)
+            k = math.sin(self._tilt_max) / sxy
+            bx, by = bx * k, by * k
+        collective = (acc_sp[2] * (hover / GRAVITY) - hover) / bz
+        collective = min(collective, -g.thr_min)
+        tx, ty, tz = bx * collective, by * collective, bz * collective  # NED, tz < 0 = up
 
-        # Integrator with PX4's anti-windup.
+        if (tz >= -g.thr_min and vel_err[2] == vel_err[2] and vel_err[2] >= 0.0) or \
+                (tz <= -g.thr_max and vel_err[2] == vel_err[2] and vel_err[2] <= 0.0):
+            vel_err[2] = 0.0  # vertical anti-windup
+        # Vertical priority, keeping a horizontal margin.
+        txy = math.hypot(tx, ty)
+        t_max2 = g.thr_max * g.thr_max
+        allocated_xy = min(txy, g.thr_xy_margin)
+        tz = max(tz, -math.sqrt(max(t_max2 - allocated_xy * allocated_xy, 0.0)))
+        txy_max = math.sqrt(max(t_max2 - tz * tz, 0.0))
+        if txy > txy_max:
+            tx, ty = tx * txy_max / txy, ty * txy_max / txy
+
+        # Horizontal tracking anti-reset-windup on the acceleration actually produced.
+        prod_x, prod_y = tx * (GRAVITY / hover), ty * (GRAVITY / hover)
+        if acc_sp[0] * acc_sp[0] + acc_sp[1] * acc_sp[1] > prod_x * prod_x + prod_y * prod_y:
+            lim_x, lim_y = prod_x, prod_y
+        else:
+            lim_x, lim_y = acc_sp[0], acc_sp[1]
         ex, ey, ez = ((e if e == e else 0.0) for e in vel_err)
+        arw = 2.0 / kv[0]
         if vel_err[0] == vel_err[0]:
-            ex -= (2.0 / kv[0]) * (acc_sp[0] - fx)
+            ex -= arw * (acc_sp[0] - lim_x)
         if vel_err[1] == vel_err[1]:
-            ey -= (2.0 / kv[1]) * (acc_sp[1] - fy)
-        if (up <= self._t_min + 1e-6 and ez >= 0.0) or (up >= self._t_max - 1e-6 and ez <= 0.0):
-            ez = 0.0
+            ey -= arw * (acc_sp[1] - lim_y)
         vi[0] += ki[0] * ex * dt
         vi[1] += ki[1] * ey * dt
         vi[2] = max(-GRAVITY, min(GRAVITY, vi[2] + ki[2] * ez * dt))
 
         self.vel_sp = tuple(v if v == v else vel[i] for i, v in enumerate(vel_sp))  # type: ignore[assignment]
         self.acc_sp = (acc_sp[0], acc_sp[1], acc_sp[2])
-        self.thrust_sp = (fx, fy, -up)
+        full = self._full
+        self.thrust_sp = (tx * full, ty * full, tz * full)
         return self.thrust_sp

@@ -328,7 +328,7 @@ class SimFleet:
         sel.register(self._wake_r, selectors.EVENT_READ, None)
         for vehicle, vl in self._links:
             sel.register(vl.link.fileno(), selectors.EVENT_READ, (vehicle, vl))
-        delayed = [(v, vl) for v, vl in self._links]
+        delayed = self._links
         wall_dt = self.dt / self.speedup
         clock = time.monotonic
         t0 = clock()
@@ -353,16 +353,8 @@ class SimFleet:
                                 self._drain_wake()
                                 continue
                             vehicle, vl = key.data
-                            for msg in vl.link.receive():
-                                stats.messages_in += 1
-                                vehicle.handle(msg, vl)
-                        for vehicle, vl in delayed:
-                            if vl.link.next_deadline() is not None:
-                                for msg in vl.link.service():
-                                    stats.messages_in += 1
-                                    vehicle.handle(msg, vl)
-                        for _, vl in self._links:
-                            vl.link.flush()  # command ACKs, PARAM_VALUEs ... go out now
+                            self._receive(vehicle, vl)
+                        self._service_delayed_and_flush()
                 now = clock()
                 if now < due:
                     continue
@@ -380,15 +372,7 @@ class SimFleet:
                 stats.record_lateness(lateness)
                 step += 1
                 with self._lock:
-                    t = step * self.dt
-                    self.t = t
-                    for vehicle in self.vehicles:
-                        vehicle.step(t, self.dt)
-                    for vehicle in self.vehicles:
-                        vehicle.emit_telemetry(t)
-                    for _, vl in self._links:
-                        vl.link.flush()
-                stats.steps = step
+                    self._physics_step(step)
                 if step % 50 == 0:
                     stats.thread_cpu = time.thread_time() - cpu0
                     stats.wall = clock() - t0
@@ -396,6 +380,53 @@ class SimFleet:
             stats.thread_cpu = time.thread_time() - cpu0
             stats.wall = clock() - t0
             sel.close()
+
+    def _receive(self, vehicle: SimVehicle, vl: VehicleLink) -> None:
+        for msg in vl.link.receive():
+            self.stats.messages_in += 1
+            vehicle.handle(msg, vl)
+
+    def _service_delayed_and_flush(self) -> None:
+        for vehicle, vl in self._links:
+            if vl.link.next_deadline() is not None:
+                for msg in vl.link.service():
+                    self.stats.messages_in += 1
+                    vehicle.handle(msg, vl)
+        for _, vl in self._links:
+            vl.link.flush()  # command ACKs, PARAM_VALUEs ... go out now
+
+    def _physics_step(self, step: int) -> None:
+        t = step * self.dt
+        self.t = t
+        for vehicle in self.vehicles:
+            vehicle.step(t, self.dt)
+        for vehicle in self.vehicles:
+            vehicle.emit_telemetry(t)
+        for _, vl in self._links:
+            vl.link.flush()
+        self.stats.steps = step
+
+    # ------------------------------------------------------------------ lockstep
+    def advance(self, seconds: float) -> None:
+        """Lockstep mode (like PX4's lockstep SITL): without a running loop, read every
+        datagram already received, then run ``seconds`` of simulated time at once,
+        as fast as the CPU allows, between physics steps reading what arrived meanwhile.
+
+        Simulated time then depends only on these calls, not on the wall clock, so a
+        test that sends a setpoint, advances, and reads the result measures the same
+        thing on a busy machine as on an idle one (UDP on loopback is delivered by the
+        time ``sendto`` returns).
+        """
+        if self._thread is not None or self._loop_active:
+            raise RuntimeError("advance() needs a fleet whose loop is not running")
+        steps = int(round(seconds / self.dt))
+        with self._lock:
+            for _ in range(max(steps, 1)):
+                for vehicle, vl in self._links:
+                    self._receive(vehicle, vl)
+                self._service_delayed_and_flush()
+                if steps > 0:
+                    self._physics_step(self.stats.steps + 1)
 
     def _drain_wake(self) -> None:
         try:

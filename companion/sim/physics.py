@@ -7,11 +7,15 @@ Model (NED, SI):
 
 * ``T`` is the collective specific thrust (thrust force / mass, m/s^2), bounded by
   ``[idle, T_max]`` while the motors run; ``T_max = g / hover_thrust``.
-* ``u`` is the unit thrust direction, i.e. minus the body z axis. The attitude loop is not
-  modelled joint by joint: ``u`` follows its command with a first-order lag
-  (``attitude_tau``), and ``T`` follows its command with a first-order motor lag
-  (``thrust_tau``). Yaw follows its command with a rate-limited first-order lag; it does not
-  affect translation.
+* ``u`` is the unit thrust direction, i.e. minus the body z axis. The attitude loop is
+  modelled as PX4's cascade sees it from outside: a P loop on the tilt error
+  (``attitude_p``, MC_ROLL_P / MC_PITCH_P 6.5 in mc_att_control_params.c) gives a tilt-rate
+  command limited to ``tilt_rate_max`` (MC_ROLLRATE_MAX / MC_PITCHRATE_MAX 220 deg/s); the
+  achieved rate follows it with the rate loop's first-order lag ``rate_tau``. That is a
+  second-order tilt response (about 9 rad/s, damping 0.7 with the defaults) instead of an
+  instant or first-order attitude, which is what makes a real vehicle lag a fast
+  trajectory. ``T`` follows its command with a first-order motor lag (``thrust_tau``). Yaw
+  follows its command with a rate-limited first-order lag; it does not affect translation.
 * ``g = [0, 0, +9.80665]`` and linear drag ``k_d`` acts on the air-relative velocity
   (``w`` is the wind velocity).
 * Ground contact at ``z = ground_z`` (the vehicle's home altitude): the vehicle cannot sink
@@ -39,13 +43,23 @@ def wrap_pi(angle: float) -> float:
 
 @dataclass
 class AirframeParams:
-    """Physical parameters of the simulated quadrotor."""
+    """Physical parameters of the simulated quadrotor.
+
+    The defaults are PX4's SIH quadcopter (src/modules/simulation/simulator_sih/
+    sih_params.yaml): 1 kg (SIH_MASS), four 5 N rotors (SIH_T_MAX, ~2 g of thrust, so hover
+    at about half thrust), motor time constant 0.05 s (SIH_T_TAU) and first-order drag
+    1 N/(m/s) (SIH_KDV), i.e. 1 1/s per kg. The rate-loop lag follows from SIH's inertia
+    (SIH_IXX 0.025 kg m^2, arm 0.2 m: ~2 N m of roll authority) and PX4's rate gain
+    (MC_ROLLRATE_P 0.15): bandwidth ~ 0.15 * 2 / 0.025 = 12 rad/s, so ~0.08 s.
+    """
 
     hover_thrust: float = 0.5  # fraction of full thrust that hovers -> T_max = g / 0.5
     idle_thrust: float = 0.05  # fraction of full thrust with motors armed at idle
-    attitude_tau: float = 0.05  # s, thrust-direction (attitude) response time constant
-    thrust_tau: float = 0.02  # s, collective (motor) response time constant
-    drag: float = 0.1  # 1/s, linear drag on air-relative velocity
+    attitude_p: float = 6.5  # 1/s, tilt error -> tilt rate (MC_ROLL_P, MC_PITCH_P)
+    tilt_rate_max: float = math.radians(220.0)  # rad/s (MC_ROLLRATE_MAX, MC_PITCHRATE_MAX)
+    rate_tau: float = 0.08  # s, rate loop + rotor response to a rate command
+    thrust_tau: float = 0.05  # s, collective (motor) response time constant (SIH_T_TAU)
+    drag: float = 1.0  # 1/s, linear drag on air-relative velocity (SIH_KDV / SIH_MASS)
     yaw_tau: float = 0.2  # s
     yaw_rate_max: float = math.radians(120.0)  # rad/s
 
@@ -70,6 +84,7 @@ class BodyState:
     yaw: float = 0.0
     yaw_rate: float = 0.0
     on_ground: bool = True
+    tilt_rate: Vec = ZERO  # angular velocity turning the thrust direction (rad/s, NED)
     roll: float = 0.0
     pitch: float = 0.0
     roll_rate: float = 0.0
@@ -115,7 +130,7 @@ class Quadrotor:
             z = self.ground_z
         self.state = BodyState(position=(x, y, z), yaw=float(yaw), on_ground=on_ground)
         self._dt = -1.0
-        self._k_att = self._k_thr = 0.0
+        self._k_rate = self._k_thr = 0.0
 
     def step(self, thrust_cmd: Vec, yaw_cmd: float, motors_on: bool, wind: Vec,
              dt: float) -> None:
@@ -124,7 +139,7 @@ class Quadrotor:
         s = self.state
         if dt != self._dt:  # exact discretisation of the first-order lags
             self._dt = dt
-            self._k_att = 1.0 - math.exp(-dt / p.attitude_tau)
+            self._k_rate = 1.0 - math.exp(-dt / p.rate_tau)
             self._k_thr = 1.0 - math.exp(-dt / p.thrust_tau)
 
         ux, uy, uz = s.thrust_dir
@@ -140,10 +155,7 @@ class Quadrotor:
             mag = 0.0
             cx, cy, cz = UP if s.on_ground else (ux, uy, uz)
 
-        k = self._k_att
-        ux, uy, uz = ux + k * (cx - ux), uy + k * (cy - uy), uz + k * (cz - uz)
-        n = math.sqrt(ux * ux + uy * uy + uz * uz)
-        ux, uy, uz = ux / n, uy / n, uz / n
+        ux, uy, uz = self._turn_thrust_direction((ux, uy, uz), (cx, cy, cz), motors_on, dt)
         thrust = s.thrust + self._k_thr * (mag - s.thrust)
 
         if yaw_cmd == yaw_cmd:  # not NaN
@@ -183,3 +195,33 @@ class Quadrotor:
         s.roll_rate = (roll - s.roll) / dt
         s.pitch_rate = (pitch - s.pitch) / dt
         s.roll, s.pitch = roll, pitch
+
+    def _turn_thrust_direction(self, u: Vec, cmd: Vec, motors_on: bool, dt: float) -> Vec:
+        """Second-order tilt response: rate command from the tilt error (P, rate-limited),
+        achieved rate lagging it by ``rate_tau``; ``u`` is turned by that rate."""
+        p = self.params
+        s = self.state
+        if not motors_on and s.on_ground:
+            s.tilt_rate = ZERO  # standing on its legs: level, not turning
+            return UP
+        ux, uy, uz = u
+        cx, cy, cz = cmd
+        # Rotation vector from u to the command: axis u x c, angle atan2(|u x c|, u . c).
+        ax, ay, az = uy * cz - uz * cy, uz * cx - ux * cz, ux * cy - uy * cx
+        sin_a = math.sqrt(ax * ax + ay * ay + az * az)
+        angle = math.atan2(sin_a, ux * cx + uy * cy + uz * cz)
+        if motors_on and sin_a > 1e-9:
+            rate = min(p.attitude_p * angle, p.tilt_rate_max) / sin_a
+            wx, wy, wz = ax * rate, ay * rate, az * rate
+        else:
+            wx = wy = wz = 0.0
+        k = self._k_rate if motors_on else 1.0
+        ox, oy, oz = s.tilt_rate
+        ox, oy, oz = ox + k * (wx - ox), oy + k * (wy - oy), oz + k * (wz - oz)
+        s.tilt_rate = (ox, oy, oz)
+        # du/dt = omega x u
+        ux += (oy * uz - oz * uy) * dt
+        uy += (oz * ux - ox * uz) * dt
+        uz += (ox * uy - oy * ux) * dt
+        n = math.sqrt(ux * ux + uy * uy + uz * uz)
+        return ux / n, uy / n, uz / n

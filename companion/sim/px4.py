@@ -9,10 +9,14 @@ What a client sees (as with PX4 v1.14/1.15 SITL, no RC connected):
   land (21), RTL (20), DO_SET_MODE (176), DO_REPOSITION (192), DO_SET_HOME (179),
   REQUEST_MESSAGE (512), SET_MESSAGE_INTERVAL (511), GET_MESSAGE_INTERVAL (510),
   REQUEST_AUTOPILOT_CAPABILITIES (520). Anything else is MAV_RESULT_UNSUPPORTED.
+* Mode changes while disarmed are always accepted (UserModeIntention::change: "Always
+  allow mode change while disarmed"); the mode's requirements are checked when arming.
+  Armed, a mode that cannot run is refused.
 * Refusals use MAV_RESULT_TEMPORARILY_REJECTED, as PX4's commander does (MAVSDK reports
   both DENIED and TEMPORARILY_REJECTED as COMMAND_DENIED), with a STATUSTEXT saying why:
-  arming without a home position, OFFBOARD without a setpoint stream (> 2 Hz for the last
-  second), disarming in the air without force, manual modes (no RC).
+  arming without a home position, arming or (armed) switching to OFFBOARD without a
+  setpoint received within COM_OF_LOSS_T and a valid estimate (offboardCheck.cpp),
+  disarming in the air without force, manual modes (no RC) when armed.
 * Offboard: SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED with per-axis type_mask;
   position, velocity and (kinematic) acceleration are fed to the controller as PX4's
   trajectory setpoint (ignored fields are NaN = not controlled). MAV_FRAME_BODY_NED: velocity
@@ -21,8 +25,11 @@ What a client sees (as with PX4 v1.14/1.15 SITL, no RC connected):
 * COMMAND_LONG / COMMAND_INT / PARAM_* must carry PX4's own system id (target_system 0 is
   ignored) except REQUEST_AUTOPILOT_CAPABILITIES / REQUEST_PROTOCOL_VERSION; SET_MODE is
   acknowledged with command 176 (PX4 turns it into DO_SET_MODE).
-* Failsafe: in OFFBOARD, no setpoint for COM_OF_LOSS_T (default 1 s) -> COM_OBL_RC_ACT
-  (default 0 "Position mode", which without RC falls back to Hold = AUTO.LOITER).
+* Failsafe (armed only): in OFFBOARD, no setpoint for COM_OF_LOSS_T (default 1 s) ->
+  COM_OBL_RC_ACT (default 0: POSCTL, which with centred sticks brakes and holds).
+* After disarming, the mode returns to the last commanded mode that does not prevent
+  arming (UserModeIntention::onDisarm): a vehicle that landed in AUTO.LAND after a
+  takeoff is back in AUTO.LOITER.
 * Auto-disarm: COM_DISARM_LAND after landing, COM_DISARM_PRFLT when armed but never took off
   (each only when > 0; 0 or less disables it).
 """
@@ -39,8 +46,8 @@ from companion.mavlink.modes import (PX4_ALTCTL, PX4_HOLD, PX4_LAND, PX4_MISSION
                                      Px4MainMode, Px4Mode)
 from companion.mavlink.setpoint import MAV_FRAME_BODY_NED, MAV_FRAME_LOCAL_NED, LocalSetpoint
 
-from .behaviours import (Behaviour, Estimate, ExternalSetpoint, GoTo, Hold, Idle, Land,
-                         ReturnToLaunch, RtlConfig, Takeoff)
+from .behaviours import (Behaviour, Brake, Estimate, ExternalSetpoint, GoTo, Hold, Idle, Land,
+                         Px4Takeoff, ReturnToLaunch, RtlConfig, Takeoff)
 from .controller import ControlGains, Setpoint
 from .geo import GeoPoint
 from .params import ParamDef, ParamEncoding, ParamType
@@ -92,10 +99,8 @@ NORMAL_RATES: Dict[int, float] = {
 
 R32, I32 = ParamType.REAL32, ParamType.INT32
 
-# Controller gains default to a tuned vehicle rather than PX4's conservative generic
-# defaults (MPC_XY_P 0.95, MPC_XY_VEL_P_ACC 1.8, MPC_XY_VEL_I_ACC 0.4): trajectories from the
-# planner are aggressive and a real airframe would be tuned for them. Set them to PX4's
-# defaults with parameters if you want PX4's stock behaviour.
+# Defaults are PX4's (src/modules/mc_pos_control/*_params.yaml, commander_params.c,
+# navigator's mission_params.c): the simulator must predict a stock PX4 vehicle.
 PX4_PARAMS: List[ParamDef] = [
     ParamDef("MIS_TAKEOFF_ALT", 2.5, R32, 0.0, 80.0, "takeoff height above home, m"),
     ParamDef("COM_OF_LOSS_T", 1.0, R32, 0.0, 60.0, "offboard setpoint loss timeout, s"),
@@ -105,6 +110,14 @@ PX4_PARAMS: List[ParamDef] = [
     ParamDef("COM_RC_IN_MODE", 4, I32, 0, 4, "manual control input (4 = none)"),
     ParamDef("NAV_DLL_ACT", 0, I32, 0, 6, "datalink loss action (not simulated)"),
     ParamDef("MPC_TKO_SPEED", 1.5, R32, 0.5, 5.0, "takeoff climb speed, m/s"),
+    ParamDef("MPC_TKO_RAMP_T", 3.0, R32, 0.0, 5.0, "smooth takeoff ramp time, s"),
+    ParamDef("COM_SPOOLUP_TIME", 1.0, R32, 0.0, 30.0, "motor spool-up after arming, s"),
+    ParamDef("MPC_ACC_HOR", 3.0, R32, 2.0, 15.0, "auto / position-mode accel, m/s^2"),
+    ParamDef("MPC_ACC_HOR_MAX", 5.0, R32, 2.0, 15.0, "manual max accel, m/s^2"),
+    ParamDef("MPC_ACC_UP_MAX", 4.0, R32, 1.0, 15.0, "m/s^2"),
+    ParamDef("MPC_ACC_DOWN_MAX", 3.0, R32, 1.0, 15.0, "m/s^2"),
+    ParamDef("MPC_JERK_AUTO", 4.0, R32, 1.0, 80.0, "m/s^3"),
+    ParamDef("MPC_JERK_MAX", 8.0, R32, 0.5, 500.0, "m/s^3"),
     ParamDef("MPC_LAND_SPEED", 0.7, R32, 0.2, 3.0, "final landing descent speed, m/s"),
     ParamDef("MPC_LAND_ALT2", 5.0, R32, 0.0, 122.0, "height below which MPC_LAND_SPEED, m"),
     ParamDef("MPC_Z_V_AUTO_DN", 1.5, R32, 0.5, 4.0, "auto descent speed, m/s"),
@@ -114,10 +127,10 @@ PX4_PARAMS: List[ParamDef] = [
     ParamDef("MPC_Z_VEL_MAX_UP", 3.0, R32, 0.5, 8.0),
     ParamDef("MPC_Z_VEL_MAX_DN", 1.5, R32, 0.5, 4.0),
     ParamDef("MPC_TILTMAX_AIR", 45.0, R32, 20.0, 89.0, "deg"),
-    ParamDef("MPC_XY_P", 1.5, R32, 0.0, 2.0),
+    ParamDef("MPC_XY_P", 0.95, R32, 0.0, 2.0),
     ParamDef("MPC_Z_P", 1.0, R32, 0.0, 1.5),
-    ParamDef("MPC_XY_VEL_P_ACC", 3.0, R32, 1.2, 5.0),
-    ParamDef("MPC_XY_VEL_I_ACC", 1.0, R32, 0.0, 60.0),
+    ParamDef("MPC_XY_VEL_P_ACC", 1.8, R32, 1.2, 5.0),
+    ParamDef("MPC_XY_VEL_I_ACC", 0.4, R32, 0.0, 60.0),
     ParamDef("MPC_XY_VEL_D_ACC", 0.2, R32, 0.1, 2.0),
     ParamDef("MPC_Z_VEL_P_ACC", 4.0, R32, 2.0, 15.0),
     ParamDef("MPC_Z_VEL_I_ACC", 2.0, R32, 0.2, 3.0),
@@ -125,6 +138,8 @@ PX4_PARAMS: List[ParamDef] = [
     ParamDef("MPC_THR_HOVER", 0.5, R32, 0.1, 0.8),
     ParamDef("MPC_THR_MIN", 0.12, R32, 0.05, 1.0),
     ParamDef("MPC_THR_MAX", 1.0, R32, 0.0, 1.0),
+    ParamDef("MPC_THR_XY_MARG", 0.3, R32, 0.0, 0.5),
+    ParamDef("MPC_VELD_LP", 5.0, R32, 0.0, 50.0, "Hz"),
     ParamDef("RTL_RETURN_ALT", 30.0, R32, 0.0, 150.0, "RTL height above home, m"),
     ParamDef("BAT_CRIT_THR", 0.07, R32, 0.05, 0.5),
     ParamDef("BAT_LOW_THR", 0.15, R32, 0.12, 0.5),
@@ -143,29 +158,24 @@ _MANUAL_MAIN_MODES = {Px4MainMode.MANUAL, Px4MainMode.STABILIZED, Px4MainMode.AC
                       Px4MainMode.RATTITUDE}
 
 
-class SetpointStream:
-    """Offboard "proof of life": has a setpoint stream of > 2 Hz run for the last second?
-
-    A stream segment starts at the first setpoint after a gap of 0.5 s or more; the stream
-    is good when the current segment is at least 1 s old and the last setpoint is less than
-    0.5 s old. (PX4's docs: the vehicle must be receiving setpoints at > 2 Hz, for at least a
-    second, before it will switch into offboard.)
-    """
-
-    GAP = 0.5
-    MIN_DURATION = 1.0
+class OffboardSignal:
+    """PX4's offboard availability (HealthAndArmingChecks/checks/offboardCheck.cpp): the last
+    setpoint arrived less than COM_OF_LOSS_T ago, and the estimate its fields need is valid
+    (position -> local position, velocity -> local velocity; acceleration -> attitude,
+    always valid here). One setpoint is enough: there is no minimum rate or duration."""
 
     def __init__(self) -> None:
         self.last = -math.inf
-        self.segment_start = -math.inf
+        self.uses_position = self.uses_velocity = False
 
-    def received(self, t: float) -> None:
-        if t - self.last >= self.GAP:
-            self.segment_start = t
+    def received(self, t: float, uses_position: bool, uses_velocity: bool) -> None:
         self.last = t
+        self.uses_position, self.uses_velocity = uses_position, uses_velocity
 
-    def good(self, t: float) -> bool:
-        return t - self.last < self.GAP and t - self.segment_start >= self.MIN_DURATION
+    def available(self, t: float, loss_timeout: float, position_valid: bool) -> bool:
+        if t >= self.last + loss_timeout:
+            return False
+        return position_valid or not (self.uses_position or self.uses_velocity)
 
 
 class _Offboard(Behaviour):
@@ -190,6 +200,7 @@ class Px4Vehicle(SimVehicle):
     BROADCAST_COMMANDS = frozenset({M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
                                     M.MAV_CMD_REQUEST_PROTOCOL_VERSION})
     SET_MODE_ACK_COMMAND = M.MAV_CMD_DO_SET_MODE
+    LOCAL_POSITION_BEFORE_ORIGIN = True
     ARM_REFUSED_RESULT = MAV_RESULT_TEMPORARILY_REJECTED  # as PX4's commander
     BAD_ARM_ACTION_RESULT = MAV_RESULT_DENIED
     ARM_REFUSED_PREFIX = "Arming denied: "
@@ -199,7 +210,9 @@ class Px4Vehicle(SimVehicle):
     def __init__(self, cfg) -> None:
         self.mode: Px4Mode = PX4_HOLD
         self.external = ExternalSetpoint()
-        self.stream = SetpointStream()
+        self.stream = OffboardSignal()
+        self._mode_after_disarm: Px4Mode = PX4_HOLD  # UserModeIntention's
+        self._takeoff_alt_amsl = math.nan
         super().__init__(cfg)
         if "MAV_SYS_ID" not in cfg.params:
             self.params.set("MAV_SYS_ID", cfg.system_id)
@@ -219,7 +232,8 @@ class Px4Vehicle(SimVehicle):
             vel_d_z=p["MPC_Z_VEL_D_ACC"], vel_max_xy=p["MPC_XY_VEL_MAX"],
             vel_max_up=p["MPC_Z_VEL_MAX_UP"], vel_max_down=p["MPC_Z_VEL_MAX_DN"],
             tilt_max=math.radians(p["MPC_TILTMAX_AIR"]), thr_min=p["MPC_THR_MIN"],
-            thr_max=p["MPC_THR_MAX"], hover_thrust=p["MPC_THR_HOVER"])
+            thr_max=p["MPC_THR_MAX"], hover_thrust=p["MPC_THR_HOVER"],
+            thr_xy_margin=p["MPC_THR_XY_MARG"], vel_deriv_lp_hz=p["MPC_VELD_LP"])
 
     def stream_rates(self, kind: str) -> Dict[int, float]:
         return dict(ONBOARD_RATES if kind == "api" else NORMAL_RATES)
@@ -290,15 +304,7 @@ class Px4Vehicle(SimVehicle):
         est = self.estimate()
         p = self.params
         if mode == PX4_TAKEOFF:
-            if self.home_local is not None and self.home is not None:
-                if math.isfinite(takeoff_alt_amsl):
-                    target_z = self.home_local[2] - (takeoff_alt_amsl - self.home.alt)
-                else:
-                    target_z = self.home_local[2] - p["MIS_TAKEOFF_ALT"]
-            else:
-                target_z = float(est.position[2]) - p["MIS_TAKEOFF_ALT"]
-            target_z = min(target_z, float(est.position[2]))  # takeoff never descends
-            return Takeoff(est.position, target_z, p["MPC_TKO_SPEED"], est.yaw)
+            return self._takeoff_behaviour(takeoff_alt_amsl)
         if mode == PX4_LAND:
             return Land(est.position, est.yaw, p["MPC_LAND_SPEED"], p["MPC_Z_V_AUTO_DN"],
                         p["MPC_LAND_ALT2"])
@@ -310,26 +316,60 @@ class Px4Vehicle(SimVehicle):
                 fast_descent_speed=p["MPC_Z_V_AUTO_DN"], slow_below=p["MPC_LAND_ALT2"]))
         if mode == PX4_OFFBOARD:
             return _Offboard(self.external)
+        if mode in (PX4_POSCTL, PX4_ALTCTL) and not self.landed:
+            return self._brake()
         return self._hold_here()
+
+    def _takeoff_behaviour(self, alt_amsl: float) -> Behaviour:
+        """navigator/takeoff.cpp set_takeoff_position: param7 is AMSL; below home +
+        MIS_TAKEOFF_ALT (or NaN) the minimum, home + MIS_TAKEOFF_ALT, is used."""
+        est = self.estimate()
+        p = self.params
+        base_z = self.home_local[2] if self.home_local is not None else float(est.position[2])
+        min_height = p["MIS_TAKEOFF_ALT"]
+        height = min_height
+        if math.isfinite(alt_amsl) and self.home is not None:
+            height = alt_amsl - self.home.alt
+            if height < min_height:
+                if height < min_height - 0.1:
+                    self.statustext(M.MAV_SEVERITY_CRITICAL,
+                                    f"Using minimum takeoff altitude: {min_height:.2f} m")
+                height = min_height
+        target_z = min(base_z - height, float(est.position[2]))  # takeoff never descends
+        if not self.landed:
+            return Takeoff(est.position, target_z, p["MPC_TKO_SPEED"], est.yaw)
+        spoolup_left = max(0.0, p["COM_SPOOLUP_TIME"] - (self.t - self.armed_at))
+        return Px4Takeoff(est.position, target_z, p["MPC_TKO_SPEED"], est.yaw, spoolup_left,
+                          p["MPC_TKO_RAMP_T"], p["MPC_Z_VEL_P_ACC"])
+
+    def _brake(self) -> Behaviour:
+        """Position / altitude mode with centred sticks: brake at MPC_ACC_HOR, then hold."""
+        p = self.params
+        return Brake(self.estimate(), p["MPC_ACC_HOR"], p["MPC_ACC_DOWN_MAX"])
+
+    def _offboard_available(self) -> bool:
+        return self.stream.available(self.t, self.params["COM_OF_LOSS_T"], self.gps_fix)
 
     def _mode_refusal(self, mode: Px4Mode) -> Optional[str]:
         """Why PX4 would refuse to switch to ``mode`` now, or None."""
         if mode.main not in Px4MainMode.__members__.values():
             return "unknown mode"
-        if mode.main in _MANUAL_MAIN_MODES:
-            return "no manual control input (no RC in the simulator)"
         if mode.main == Px4MainMode.AUTO and mode.sub not in (
                 Px4AutoSubMode.LOITER, Px4AutoSubMode.TAKEOFF, Px4AutoSubMode.LAND,
                 Px4AutoSubMode.RTL, Px4AutoSubMode.MISSION):
             return "unsupported auto mode"
+        if not self.armed:
+            return None  # UserModeIntention::change: always allowed while disarmed
+        if mode.main in _MANUAL_MAIN_MODES:
+            return "no manual control input (no RC in the simulator)"
         if mode == PX4_MISSION:
             return "no valid mission"
         if mode != PX4_LAND and mode != PX4_ALTCTL and not self.gps_fix:
             return "no valid position estimate"
         if mode == PX4_RTL and self.home is None:
             return "no home position"
-        if mode == PX4_OFFBOARD and not self.stream.good(self.t):
-            return "no offboard setpoint stream (> 2 Hz for 1 s needed)"
+        if mode == PX4_OFFBOARD and not self._offboard_available():
+            return f"no offboard setpoint in the last COM_OF_LOSS_T s or no valid estimate"
         return None
 
     def request_mode(self, mode: Px4Mode, reason: str = "command",
@@ -341,11 +381,27 @@ class Px4Vehicle(SimVehicle):
             self._log(f"mode change to {mode.name} refused: {refusal}")
             return MAV_RESULT_TEMPORARILY_REJECTED
         self.set_failsafe(None)  # a commanded mode change ends a failsafe (PX4 does so too)
+        self._note_intended(mode)
+        if mode == PX4_TAKEOFF:
+            self._takeoff_alt_amsl = takeoff_alt_amsl
         if mode == self.mode and mode != PX4_TAKEOFF:
             return MAV_RESULT_ACCEPTED
         behaviour = self._behaviour_for(mode, takeoff_alt_amsl)
         self._set_mode(mode, reason, behaviour)
         return MAV_RESULT_ACCEPTED
+
+    def _note_intended(self, mode: Px4Mode) -> None:
+        # UserModeIntention::change: modes that prevent arming (mode_requirements.cpp:
+        # AUTO.LAND, AUTO.RTL, ...) are not returned to after disarming.
+        if mode not in (PX4_LAND, PX4_RTL):
+            self._mode_after_disarm = mode
+
+    def set_armed(self, armed: bool, reason: str) -> None:
+        was_armed = self.armed
+        super().set_armed(armed, reason)
+        if was_armed and not self.armed and self.mode != self._mode_after_disarm:
+            # UserModeIntention::onDisarm.
+            self._set_mode(self._mode_after_disarm, "disarmed")
 
     # ------------------------------------------------------------------ commands
     def handle_command(self, command: int, p: Sequence[float], msg, link: VehicleLink) -> int:
@@ -382,13 +438,17 @@ class Px4Vehicle(SimVehicle):
         blockers = super().arming_blockers()
         if self.mode.main in _MANUAL_MAIN_MODES:
             blockers.append("no manual control input")
-        if self.mode == PX4_OFFBOARD and not self.stream.good(self.t):
-            blockers.append("no offboard setpoint stream")
+        if self.mode == PX4_OFFBOARD and not self._offboard_available():
+            blockers.append("no offboard setpoint")
+        elif self.mode != PX4_LAND and self.mode != PX4_ALTCTL and not self.gps_fix:
+            blockers.append("mode requires a position estimate")
+        if self.mode in (PX4_LAND, PX4_RTL):
+            blockers.append("mode not armable")
         return blockers
 
     def _after_arm(self) -> None:
         if self.mode == PX4_TAKEOFF:  # armed in takeoff mode: take off now
-            self.behaviour = self._behaviour_for(PX4_TAKEOFF)
+            self.behaviour = self._behaviour_for(PX4_TAKEOFF, self._takeoff_alt_amsl)
         elif not isinstance(self.behaviour, _Offboard):
             self.behaviour = self._behaviour_for(self.mode)
 
@@ -439,7 +499,7 @@ class Px4Vehicle(SimVehicle):
             return  # PX4: "force not supported" (only when the acceleration is used)
         if not (any_finite(position) or any_finite(velocity) or has_acc):
             return  # PX4: "invalid, missing position, velocity or acceleration"
-        self.stream.received(self.t)
+        self.stream.received(self.t, any_finite(position), any_finite(velocity))
         ext = self.external
         ext.setpoint = Setpoint(position=position, velocity=velocity,
                                 acceleration=acceleration, yaw=sp.yaw, yaw_rate=sp.yaw_rate)
@@ -451,10 +511,12 @@ class Px4Vehicle(SimVehicle):
     def update_logic(self, dt: float) -> None:
         t = self.t
         p = self.params
-        if self.mode == PX4_OFFBOARD and t - self.external.received_at > p["COM_OF_LOSS_T"]:
-            self._offboard_lost()
+        if self.mode == PX4_OFFBOARD and self.armed and not self.failsafe \
+                and t - self.external.received_at > p["COM_OF_LOSS_T"]:
+            self._offboard_lost()  # failsafes act on armed vehicles only
         if self.mode == PX4_TAKEOFF and self.armed and self.behaviour.done:
             target = self.behaviour.target  # type: ignore[attr-defined]
+            self._note_intended(PX4_HOLD)  # commander: takeoff done -> user intention Hold
             self._set_mode(PX4_HOLD, "takeoff complete", Hold(target, self.body.state.yaw))
         if isinstance(self.behaviour, GoTo) and self.mode == PX4_HOLD and self.behaviour.done:
             self.behaviour = Hold(self.behaviour.target, self.behaviour.yaw)
@@ -467,11 +529,10 @@ class Px4Vehicle(SimVehicle):
         self._auto_disarm()
 
     def _offboard_lost(self) -> None:
+        """commander failsafe framework (failsafe.cpp fromOfflossActParam): 0 position mode,
+        1 altitude mode, 2 manual (no RC here: Hold), 3 RTL, 4 land, 5 Hold, 6/7 disarm."""
         action = int(self.params["COM_OBL_RC_ACT"])
         reason = "failsafe: offboard setpoints lost"
-        if not self.armed:  # failsafes act on armed vehicles; disarmed it just leaves OFFBOARD
-            self._set_mode(PX4_HOLD, "offboard setpoints lost")
-            return
         self.set_failsafe("offboard setpoint loss")
         if action in (OBL_TERMINATE, OBL_DISARM):
             self._set_mode(PX4_HOLD, reason)
@@ -480,8 +541,12 @@ class Px4Vehicle(SimVehicle):
             self._set_mode(PX4_RTL, reason)
         elif action == OBL_LAND:
             self._set_mode(PX4_LAND, reason)
+        elif action == OBL_POSITION:
+            # Position mode with centred sticks: brakes from the current velocity, holds.
+            self._set_mode(PX4_POSCTL, reason, self._brake())
+        elif action == OBL_ALTITUDE:
+            self._set_mode(PX4_ALTCTL, reason, self._brake())
         else:
-            # Position / Altitude / Manual need RC, which is absent: PX4 falls back to Hold.
             self._set_mode(PX4_HOLD, reason)
 
     def _auto_disarm(self) -> None:

@@ -93,7 +93,9 @@ def attitude_quaternion(v: "SimVehicle") -> mav.MAVLink_message:
 
 
 def local_position_ned(v: "SimVehicle") -> Optional[mav.MAVLink_message]:
-    if v.projection is None:
+    # PX4 sends vehicle_local_position from boot (EKF2 has a local frame before the GPS
+    # origin); ArduPilot only once the EKF origin is set (send_local_position).
+    if v.projection is None and not v.LOCAL_POSITION_BEFORE_ORIGIN:
         return None
     p, vel = v.est_pos, v.est_vel
     return mav.MAVLink_local_position_ned_message(_ms(v), p[0], p[1], p[2], vel[0], vel[1], vel[2])
@@ -101,7 +103,15 @@ def local_position_ned(v: "SimVehicle") -> Optional[mav.MAVLink_message]:
 
 def global_position_int(v: "SimVehicle") -> Optional[mav.MAVLink_message]:
     if v.projection is None:
-        return None
+        if not v.GLOBAL_POSITION_BEFORE_FIX:
+            return None
+        # ArduPilot's send_global_position_int ignores get_location()'s result and sends
+        # its (zero-initialised) location anyway.
+        vel = v.est_vel
+        return mav.MAVLink_global_position_int_message(
+            _ms(v), 0, 0, 0, 0, int(round(vel[0] * 100)), int(round(vel[1] * 100)),
+            int(round(vel[2] * 100)), int(round(math.degrees(v.body.state.yaw) % 360.0 * 100))
+            % 36000)
     p, vel = v.est_pos, v.est_vel
     geo = v.projection.to_geo(p[0], p[1], p[2])
     home_alt = v.home.alt if v.home is not None else v.projection.origin.alt
@@ -194,6 +204,11 @@ def system_time(v: "SimVehicle") -> mav.MAVLink_message:
     return mav.MAVLink_system_time_message(int(time.time() * 1e6), _ms(v))
 
 
+def timesync_request(v: "SimVehicle") -> mav.MAVLink_message:
+    """A TIMESYNC request (tc1 = 0, ts1 = our clock in ns), as ArduPilot sends every 10 s."""
+    return mav.MAVLink_timesync_message(0, int(v.t * 1e9))
+
+
 def ekf_status_report(v: "SimVehicle") -> mav.MAVLink_message:
     # ArduPilot's EKF flags: attitude, velocities, positions valid once GPS has a fix.
     flags = mav.EKF_ATTITUDE | mav.EKF_VELOCITY_VERT | mav.EKF_POS_VERT_ABS
@@ -224,5 +239,6 @@ BUILDERS: Dict[int, Builder] = {
     mav.MAVLINK_MSG_ID_VFR_HUD: vfr_hud,
     mav.MAVLINK_MSG_ID_SYSTEM_TIME: system_time,
     mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT: ekf_status_report,
+    mav.MAVLINK_MSG_ID_TIMESYNC: timesync_request,
     mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION: autopilot_version,
 }

@@ -142,8 +142,12 @@ class SimVehicle:
     #: Commands accepted with target_system 0, and any target_component, even when
     #: ACCEPT_BROADCAST is False (PX4's evaluate_target_ok).
     BROADCAST_COMMANDS: frozenset = frozenset()
-    #: The ``command`` field of the COMMAND_ACK answering a SET_MODE message.
-    SET_MODE_ACK_COMMAND = mav.MAVLINK_MSG_ID_SET_MODE
+    #: The ``command`` field of the COMMAND_ACK answering a SET_MODE message (None: no ACK).
+    SET_MODE_ACK_COMMAND: Optional[int] = mav.MAVLINK_MSG_ID_SET_MODE
+    #: LOCAL_POSITION_NED before the GPS origin exists (PX4 yes, ArduPilot no).
+    LOCAL_POSITION_BEFORE_ORIGIN = False
+    #: GLOBAL_POSITION_INT (zeros) before the GPS fix (ArduPilot yes, PX4 no).
+    GLOBAL_POSITION_BEFORE_FIX = False
 
     def __init__(self, cfg: VehicleConfig) -> None:
         self.cfg = cfg
@@ -444,7 +448,8 @@ class SimVehicle:
         elif mtype == "SET_MODE":
             if msg.target_system == self.system_id:
                 result = self.handle_set_mode_message(msg.base_mode, msg.custom_mode)
-                self._ack(vl, self.SET_MODE_ACK_COMMAND, result, msg)
+                if self.SET_MODE_ACK_COMMAND is not None:
+                    self._ack(vl, self.SET_MODE_ACK_COMMAND, result, msg)
         elif mtype in ("PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "PARAM_SET"):
             if self._addressed(msg, broadcast=self.ACCEPT_BROADCAST):
                 self._handle_param(mtype, msg, vl)
