@@ -98,7 +98,8 @@ def test_companion_daemon_fly_as_a_process(tmp_path):
     with SimFleet(specs, api_port_base=base, gcs_port=0, mission_origin=origin) as fleet:
         done = _run(["daemon", "--config", str(config), "--fly", str(MISSIONS / "rod_around_pillar.yaml")],
                     timeout=150, cwd=tmp_path)
-        landed = [not fleet.truth(i).armed for i in range(len(specs))]
+        # landed = on the ground; ArduPilot disarms itself ~3.3 s after touchdown
+        landed = [fleet.wait_until(lambda f, i=i: not f.truth(i).armed, timeout=8.0) for i in range(len(specs))]
     assert done.returncode == 0, done.stderr[-2000:]
     assert "finished" in done.stderr
     assert all(landed)
