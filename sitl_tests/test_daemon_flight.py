@@ -209,3 +209,57 @@ def test_infeasible_mission_nothing_armed(tmp_path):
         rejected = daemon.events.find("plan_rejected")
         assert rejected and rejected[0]["reason"]
         assert daemon.current is None
+
+
+def test_land_commanded_mid_flight_lands_where_it_is(tmp_path):
+    mission = load_mission(MISSIONS / "rod_around_pillar.yaml")
+    with flying(mission, "px4", tmp_path) as (fleet, daemon, _recorder):
+        run = daemon.fly(mission)
+        _wait_flying(daemon, 2.0)
+        where = np.array(fleet.mission_position("alpha"))
+        run.executor.land()
+        assert daemon.wait(states=(MissionState.FINISHED,), timeout=40) is MissionState.FINISHED
+        landed = np.array(fleet.mission_position("alpha"))
+    # it stops and comes down near where it was, never back towards its start point
+    assert where[0] > 3.0
+    assert np.linalg.norm(landed[:2] - where[:2]) < 3.0, (where, landed)
+    assert "landed before completion" in run.executor.outcome.reason
+
+
+def test_a_pilot_taking_a_holding_vehicle_is_not_fought(tmp_path):
+    """Holding at the goal, a pilot switches alpha to AUTO.LAND: the daemon lets go of it (phase
+    PILOT) and sends it no mode command afterwards (checked in the daemon's own tlog)."""
+    from pymavlink import mavutil
+
+    mission = load_mission(MISSIONS / "rod_around_pillar.yaml")
+    gcs = free_port_block(1)
+    with flying(mission, "px4", tmp_path, gcs_port=gcs) as (fleet, daemon, _recorder):
+        client = MavClient(gcs, target_system=1)
+        try:
+            run = daemon.fly(mission)
+            assert daemon.wait(timeout=90) is MissionState.COMPLETE
+            assert fleet.wait_until(lambda f: _mode(f, 0) == "AUTO.LOITER", timeout=3.0)
+            assert _wait_for(lambda: run.executor.runs["alpha"].mode_seen, 3.0)
+            changed_at = time.time()
+            client.conn.mav.command_long_send(1, 1, 176, 0, 1, 4, 6, 0, 0, 0, 0)  # the pilot: AUTO.LAND
+            assert _wait_for(lambda: run.executor.runs["alpha"].phase is Phase.PILOT, 3.0)
+            time.sleep(2.0)
+            assert run.executor.runs["alpha"].phase is Phase.PILOT
+            tlog = daemon.tlog_path
+        finally:
+            client.close()
+    log = mavutil.mavlink_connection(str(tlog))
+    fought = []
+    while (m := log.recv_match(type="COMMAND_LONG")) is not None:
+        if m.get_srcComponent() == 191 and m.target_system == 1 and m.command == 176 and m._timestamp > changed_at:
+            fought.append(m)
+    assert fought == []
+
+
+def _wait_for(predicate, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False

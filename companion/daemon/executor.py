@@ -74,6 +74,11 @@ MIN_CLIMB_M = 1.0
 #: Telemetry older than this is not judged by the tracking monitor (LOCAL_POSITION_NED
 #: streams at 30 Hz; a few lost messages are normal).
 TRACKING_MAX_AGE_S = 0.25
+#: No position for this many link timeouts (and at least POSITION_STALE_MIN_S) is a fault.
+POSITION_STALE_FACTOR = 2.0
+POSITION_STALE_MIN_S = 1.0
+#: A landing not confirmed (on the ground or disarmed) by then is left to the pilot.
+LANDING_TIMEOUT_S = 120.0
 #: Takeoff counts as done within this much of the target height.
 TAKEOFF_TOLERANCE_M = 0.5
 
@@ -136,6 +141,8 @@ class VehicleRun:
     requested_at: float = 0.0  # last time streams / one-shot messages were requested
     fault: Optional[str] = None
     max_tracking_error: float = 0.0
+    ready: bool = False  # WAITING: every readiness condition holds on this tick
+    mode_seen: bool = False  # HOLDING / LANDING: the commanded mode has been seen
 
     @property
     def start_local(self) -> np.ndarray:
@@ -226,7 +233,7 @@ class MissionExecutor:
                 late = time.monotonic() - tick
                 if late > self.period:  # overran: skip the missed ticks, keep the grid
                     self.outcome.late_ticks += 1
-                    k = int(math.ceil((time.monotonic() - base) / self.period))
+                    k = int(math.floor((time.monotonic() - base) / self.period))
                     tick = base + k * self.period
                 self._tick(tick)
                 self.outcome.ticks += 1
@@ -244,10 +251,11 @@ class MissionExecutor:
         with self._request_lock:
             requests, self._requests = self._requests, []
         for kind, reason in requests:
-            if kind == "abort":
-                self._fault(None, reason, now)
-            elif kind == "land":
-                self._land_all(now, "land requested")
+            with self._isolated(None, now):
+                if kind == "abort":
+                    self._fault(None, reason, now)
+                elif kind == "land":
+                    self._land_all(now, "land requested")
         for run in self.runs.values():
             with self._isolated(run, now):
                 run.link.service()
@@ -277,7 +285,11 @@ class MissionExecutor:
     # ------------------------------------------------------------------ phases
     def _enter(self, run: VehicleRun, phase: Phase, now: float, **info) -> None:
         previous = run.phase
+        # A command of the phase left behind must not be retried into the next one (a late
+        # NAV_TAKEOFF after an abort would take off a vehicle nobody commands).
+        run.link.cancel_pending()
         run.phase, run.since, run.pending = phase, now, None
+        run.mode_seen = False
         self.events.emit("vehicle_phase", vehicle=run.name, phase=phase.value,
                          previous=previous.value, **info)
 
@@ -342,10 +354,15 @@ class MissionExecutor:
         elif phase is Phase.HOLDING:
             self._keep_mode(run, tel, flavor.hold, now)
         elif phase is Phase.LANDING:
-            self._keep_mode(run, tel, flavor.land, now)
             if not tel.armed or tel.landed_state == mav.MAV_LANDED_STATE_ON_GROUND:
                 run.streaming = False
                 self._enter(run, Phase.LANDED, now)
+            elif age > LANDING_TIMEOUT_S:
+                run.streaming = False
+                self._enter(run, Phase.PILOT, now, reason=f"landing not confirmed after {LANDING_TIMEOUT_S:g} s: "
+                                                          "left to the pilot and the autopilot")
+            else:
+                self._keep_mode(run, tel, flavor.land, now)
         elif phase is Phase.LOST:
             pass  # left to its failsafe; the mission already reacted
 
@@ -373,11 +390,13 @@ class MissionExecutor:
             if problem:
                 self._fault(run, problem, now)
                 return
+        run.ready = not missing and run.plan_local is not None
         if missing:
             if now - self._started > self.config.health_timeout_s:
                 self._fault(run, f"not ready to fly after {self.config.health_timeout_s:g} s: {missing}", now)
             return
-        if run.phase is Phase.WAITING and all(r.plan_local is not None for r in self.runs.values()) \
+        # Every vehicle ready now (not once, earlier) before any arms.
+        if run.phase is Phase.WAITING and all(r.ready or r.phase is not Phase.WAITING for r in self.runs.values()) \
                 and self.state is MissionState.PREPARING:
             # Every vehicle ready before any arms: a vehicle that never becomes healthy
             # keeps the whole mission on the ground.
@@ -458,9 +477,17 @@ class MissionExecutor:
         """Get the vehicle into ``mode`` and keep a hold setpoint streaming until it is there
         (a PX4 in OFFBOARD must never see the stream stop before it has left OFFBOARD)."""
         if tel.custom_mode == mode.custom_mode:
-            if run.streaming:
+            if not run.mode_seen:
+                run.mode_seen = True
                 run.streaming = False
                 self.events.emit("vehicle_mode", vehicle=run.name, mode=mode.name)
+            return
+        if run.mode_seen:
+            # It was in the mode we commanded and left it: a pilot or the autopilot's own
+            # failsafe (RTL, battery, geofence) took over. Never fight it.
+            run.streaming = False
+            self._enter(run, Phase.PILOT, now, reason=f"left {mode.name} for {run.flavor.mode_name(tel.custom_mode)}: "
+                                                      "pilot or autopilot took over")
             return
         if run.pending is None or run.pending.timed_out or (run.pending.done and now - run.pending.sent_at > 1.0):
             run.pending = run.link.set_mode(mode.set_mode_params)
@@ -487,6 +514,13 @@ class MissionExecutor:
         moved = origin_moved(run.origin, tel.origin)
         if moved and run.phase not in (Phase.HOLDING, Phase.LANDING):
             self._fault(run, moved, now)  # the plan's anchor moved: flying on would fly elsewhere
+            return
+        # Positions stopped while other messages still come (a stream reset, an estimator that
+        # stopped publishing): flying blind. Longer than the link timeout, so a dead link is
+        # reported as the lost link it is.
+        blind_after = max(POSITION_STALE_FACTOR * self.config.link_timeout_s, POSITION_STALE_MIN_S)
+        if run.phase in GUIDED_PHASES and now - tel.position_time > blind_after:
+            self._fault(run, f"no LOCAL_POSITION_NED for {now - tel.position_time:.2f} s: flying blind", now)
             return
         if run.phase in GUIDED_PHASES:
             changed = mode_changed(run.flavor.mode_name(tel.custom_mode), run.flavor.offboard.name,
@@ -549,6 +583,8 @@ class MissionExecutor:
     def _land_all(self, now: float, why: str) -> None:
         if self.state in (MissionState.FINISHED, MissionState.FAILED):
             return
+        if self.state in (MissionState.PREPARING, MissionState.FLYING) and not self.outcome.reason:
+            self.outcome.reason = f"landed before completion ({why})"
         self.events.emit("landing", reason=why)
         self.state = MissionState.LANDING
         for r in self.runs.values():
@@ -557,7 +593,15 @@ class MissionExecutor:
             if r.phase in (Phase.WAITING, Phase.ENTERING_GUIDED):
                 self._enter(r, Phase.GROUNDED, now)
                 continue
+            streaming = r.streaming
             self._enter(r, Phase.LANDING, now)
+            if streaming:  # until LAND is in, hold where it is (never the previous source)
+                tel = r.link.snapshot()
+                here = tel.position.copy() if tel.position is not None else r.setpoint
+                if here is not None:
+                    self._stream(r, Hold(here), now)
+                else:
+                    r.streaming = False
             r.pending = r.link.set_mode(r.flavor.land.set_mode_params)
 
     # ------------------------------------------------------------------ the mission

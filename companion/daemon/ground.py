@@ -62,6 +62,7 @@ class MissionControl(Protocol):
 log = logging.getLogger("companion.daemon")
 
 STATUSTEXT_CHUNK = 50
+STATUSTEXT_MAX_BYTES = 255 * STATUSTEXT_CHUNK
 #: Messages a ground station may send unsigned to a daemon that has a key.
 UNSIGNED_ALLOWED = frozenset({mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_RADIO_STATUS})
 #: Largest mission file accepted over FTP (the mission loader's own bound is the next issue's).
@@ -177,7 +178,9 @@ class GroundLink:
         if command == mav.MAV_CMD_MISSION_START:
             entry = daemon.store.selected_entry()
             refusal = self._upload_refusal()
-            if refusal:
+            if refusal and self._starter == (msg.get_srcSystem(), msg.get_srcComponent()):
+                self._ack(msg, mav.MAV_RESULT_IN_PROGRESS, _percent(daemon.current))  # a re-sent start
+            elif refusal:
                 self._ack(msg, mav.MAV_RESULT_TEMPORARILY_REJECTED)
                 self.statustext(f"start refused: {refusal}", mav.MAV_SEVERITY_WARNING)
             elif entry is None or entry.state != "ready":
@@ -192,7 +195,7 @@ class GroundLink:
                     return
                 self._starter = (msg.get_srcSystem(), msg.get_srcComponent())
                 self._ack(msg, mav.MAV_RESULT_IN_PROGRESS, 0)
-        elif command == mav.MAV_CMD_DO_PAUSE_CONTINUE and int(msg.param1) == 0:
+        elif command == mav.MAV_CMD_DO_PAUSE_CONTINUE and _integer(msg.param1) == 0:
             run = daemon.current
             if run is None or run.executor.finished.is_set():
                 self._ack(msg, mav.MAV_RESULT_DENIED)
@@ -211,14 +214,17 @@ class GroundLink:
                 self._ack(msg, mav.MAV_RESULT_TEMPORARILY_REJECTED)
                 return
             try:
-                entry = daemon.store.select(int(msg.param1))
-            except (LookupError, ValueError, OverflowError) as err:
+                index = _integer(msg.param1)
+                if index is None:
+                    raise LookupError(f"param1 {msg.param1!r} is not a mission index")
+                entry = daemon.store.select(index)
+            except LookupError as err:
                 self._ack(msg, mav.MAV_RESULT_DENIED)
                 self.statustext(f"select refused: {err}", mav.MAV_SEVERITY_WARNING)
             else:
                 self._ack(msg, mav.MAV_RESULT_ACCEPTED)
                 self.statustext(f"selected {entry.name}")
-        elif command == mav.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == mav.MAVLINK_MSG_ID_STATUSTEXT:
+        elif command == mav.MAV_CMD_REQUEST_MESSAGE and _integer(msg.param1) == mav.MAVLINK_MSG_ID_STATUSTEXT:
             self._ack(msg, mav.MAV_RESULT_ACCEPTED)
             self.statustext(self.status_line())
         else:
@@ -237,28 +243,35 @@ class GroundLink:
     def _progress_loop(self) -> None:
         reported_final = None
         while not self._stop.wait(PROGRESS_PERIOD_S):
-            self.ftp.service()  # abandoned uploads time out even when no FTP traffic comes
-            run, starter = self.daemon.current, self._starter
-            if run is None or starter is None or reported_final is run:
-                continue
-            ex = run.executor
-            state = ex.state
-            if state in (MissionState.COMPLETE, MissionState.LANDING, MissionState.FINISHED) and not ex.outcome.reason:
-                result, progress = mav.MAV_RESULT_ACCEPTED, 100
-            elif state in (MissionState.ABORTED, MissionState.FAILED) or ex.outcome.reason:
-                result, progress = mav.MAV_RESULT_FAILED, 0
-            else:
-                result, progress = mav.MAV_RESULT_IN_PROGRESS, _percent(run)
-            self.connection.send(self.connection.mav.command_ack_encode(
-                mav.MAV_CMD_MISSION_START, result, progress, 0, *starter))
-            if result != mav.MAV_RESULT_IN_PROGRESS:
-                reported_final = run
+            try:
+                reported_final = self._progress_once(reported_final)
+            except Exception:  # this loop must outlive any one failure
+                log.exception("progress report failed")
+
+    def _progress_once(self, reported_final):
+        """One progress report of the mission started from the ground; returns the run whose
+        final result has been reported (so it is reported once)."""
+        self.ftp.service()  # abandoned uploads time out even when no FTP traffic comes
+        run, starter = self.daemon.current, self._starter
+        if run is None or starter is None or reported_final is run:
+            return reported_final
+        ex = run.executor
+        if ex.outcome.completed_unix is not None and not ex.outcome.reason:
+            result, progress = mav.MAV_RESULT_ACCEPTED, 100
+        elif ex.state in (MissionState.ABORTED, MissionState.FAILED, MissionState.LANDING,
+                          MissionState.FINISHED) or ex.outcome.reason:
+            result, progress = mav.MAV_RESULT_FAILED, 0
+        else:
+            result, progress = mav.MAV_RESULT_IN_PROGRESS, _percent(run)
+        self.connection.send(self.connection.mav.command_ack_encode(
+            mav.MAV_CMD_MISSION_START, result, progress, 0, *starter))
+        return run if result != mav.MAV_RESULT_IN_PROGRESS else reported_final
 
     # ------------------------------------------------------------------ STATUSTEXT
     def statustext(self, text: str, severity: int = mav.MAV_SEVERITY_INFO) -> None:
         """One STATUSTEXT, split into 50-character chunks with MAVLink 2's id / chunk_seq when
         longer (receivers reassemble them)."""
-        data = text.encode("ascii", "replace")
+        data = text.encode("ascii", "replace")[:STATUSTEXT_MAX_BYTES]  # chunk_seq is one byte
         if len(data) <= STATUSTEXT_CHUNK:
             self.connection.send(self.connection.mav.statustext_encode(severity, data))
             return
@@ -272,7 +285,20 @@ class GroundLink:
             self.connection.send(self.connection.mav.statustext_encode(severity, chunk, text_id, seq))
 
 
+def _integer(value: float):
+    """A float command parameter as an int, or None if it is not a whole finite number."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        return None
+    if not number == number or number in (float("inf"), float("-inf")) or number != int(number):
+        return None
+    return int(number)
+
+
 def _percent(run) -> int:
+    if run is None:
+        return 0
     ex = run.executor
     if ex.state is MissionState.PREPARING:
         at_start = sum(r.phase.value == "at_start" for r in ex.runs.values())

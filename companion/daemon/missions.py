@@ -37,6 +37,7 @@ class MissionStore:
         self.root.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
         self._entries: Dict[str, StoredMission] = {}
+        self._generation: Dict[str, int] = {}
         self.selected: Optional[str] = None
 
     def names(self) -> List[str]:
@@ -51,6 +52,7 @@ class MissionStore:
         """Validate and plan one file (blocking: call it from a worker thread)."""
         name = path.name
         with self._lock:
+            self._generation[name] = generation = self._generation.get(name, 0) + 1
             self._entries[name] = StoredMission(name, "planning")
         try:
             mission = load_mission(path)
@@ -64,6 +66,8 @@ class MissionStore:
             else:
                 entry = StoredMission(name, "ready", "", mission, result)
         with self._lock:
+            if self._generation[name] != generation:
+                return entry  # a newer upload of the same name arrived meanwhile: it decides
             self._entries[name] = entry
             if entry.state == "ready":
                 self.selected = name

@@ -39,6 +39,8 @@ from .missions import MissionStore
 log = logging.getLogger("companion.daemon")
 
 HEARTBEAT_PERIOD_S = 1.0
+#: At shutdown, how long to keep streaming while the vehicles' hold modes come in.
+SHUTDOWN_HOLD_S = 5.0
 #: Events that also go out as STATUSTEXT, with their severity.
 _STATUSTEXT_EVENTS = {
     "mission_received": mav.MAV_SEVERITY_INFO,
@@ -82,6 +84,7 @@ class Daemon:
         self.ground: Optional[GroundLink] = None
         self.current: Optional[MissionRun] = None
         self._lock = threading.Lock()
+        self._plan_lock = threading.Lock()
         self._stop = threading.Event()
         try:
             for v in config.vehicles:
@@ -111,10 +114,13 @@ class Daemon:
     def _heartbeats(self) -> None:
         next_beat = time.monotonic()
         while not self._stop.is_set():
-            state = mav.MAV_STATE_ACTIVE if self.busy else mav.MAV_STATE_STANDBY
-            for conn in self._connections():
-                conn.send(conn.mav.heartbeat_encode(mav.MAV_TYPE_ONBOARD_CONTROLLER,
-                                                    mav.MAV_AUTOPILOT_INVALID, 0, 0, state))
+            try:
+                state = mav.MAV_STATE_ACTIVE if self.busy else mav.MAV_STATE_STANDBY
+                for conn in self._connections():
+                    conn.send(conn.mav.heartbeat_encode(mav.MAV_TYPE_ONBOARD_CONTROLLER,
+                                                        mav.MAV_AUTOPILOT_INVALID, 0, 0, state))
+            except Exception:  # the heartbeat must outlive any one bad send
+                log.exception("heartbeat failed")
             next_beat += HEARTBEAT_PERIOD_S
             self._stop.wait(max(0.0, next_beat - time.monotonic()))
 
@@ -136,8 +142,15 @@ class Daemon:
         if missing:
             raise MissionRejected(f"mission {mission.name!r}: vehicle(s) {', '.join(missing)} not in the "
                                   f"daemon config ({self.config.source})")
+        moving = [f"{v.name}.{end}" for v in mission.vehicles for end in ("start", "goal")
+                  if any(getattr(v, end).velocity)]
+        if moving:
+            # A vehicle waits at its start at rest and holds its goal at rest.
+            raise MissionRejected(f"mission {mission.name!r}: the daemon flies missions that start and end at "
+                                  f"rest; non-zero velocity at {', '.join(moving)}")
         self.events.emit("mission_received", mission=mission.name, source=mission.source)
-        plan = plan_mission(mission)
+        with self._plan_lock:  # one plan at a time: the planner's subproblem cache is shared
+            plan = plan_mission(mission)
         if not plan.feasible:
             reason = "; ".join(plan.reasons) or "not feasible"
             self.events.emit("plan_rejected", mission=mission.name, reason=reason,
@@ -177,7 +190,16 @@ class Daemon:
     def close(self) -> None:
         self._stop.set()
         if self.current is not None:
-            self.current.executor.stop()
+            executor = self.current.executor
+            if not executor.finished.is_set() and any(r.streaming for r in executor.runs.values()):
+                # Never just stop a stream: command every vehicle to hold, and keep the loop
+                # going until the hold modes are in (bounded), so no autopilot falls into its
+                # setpoint-loss failsafe (PX4 without RC: RTL).
+                executor.abort("the daemon is stopping")
+                deadline = time.monotonic() + SHUTDOWN_HOLD_S
+                while time.monotonic() < deadline and any(r.streaming for r in executor.runs.values()):
+                    time.sleep(0.05)
+            executor.stop()
             self.current.thread.join(timeout=2.0)
         for link in self.links.values():
             link.close()

@@ -63,7 +63,9 @@ class MavConnection:
         self._reported_errors: set = set()
         self.conn = mavutil.mavlink_connection(
             url, source_system=source_system, source_component=source_component,
-            dialect="ardupilotmega", robust_parsing=True, autoreconnect=True)
+            dialect="ardupilotmega", robust_parsing=True, autoreconnect=False)
+        # No autoreconnect: pymavlink reconnects a TCP link inside send(), blocking the caller
+        # (the executor, streaming every vehicle) for seconds. A dropped link is a lost link.
         self.conn.mav.set_send_callback(self._sent)
         self._thread = threading.Thread(target=self._reader, name=f"mav-{self.name}", daemon=True)
 

@@ -230,6 +230,13 @@ class VehicleLink:
         self.connection.send(self.connection.mav.command_long_encode(
             target, AUTOPILOT_COMPONENT, pending.command, confirmation, *pending.params))
 
+    def cancel_pending(self) -> None:
+        """Stop retrying every unacknowledged command (their handles then time out)."""
+        with self.lock:
+            for c in self._commands.values():
+                if c.result is None:
+                    c.attempts = COMMAND_ATTEMPTS
+
     def service(self) -> None:
         """Re-send unacknowledged commands (call every executor tick)."""
         now = time.monotonic()
