@@ -386,7 +386,9 @@ class MissionExecutor:
             self.events.emit("vehicle_origin", vehicle=run.name, system_id=tel.system_id,
                              origin={"lat": run.origin.lat, "lon": run.origin.lon, "alt": run.origin.alt},
                              position=tel.position, start_local=run.start_local)
-            problem = self._takeoff_problem(run, tel)
+            twins = [r.name for r in self.runs.values() if r is not run and r.link.system_id == tel.system_id]
+            problem = (f"is the same autopilot (system {tel.system_id}) as {', '.join(twins)}: give each "
+                       "vehicle its own link or system_id") if twins else self._takeoff_problem(run, tel)
             if problem:
                 self._fault(run, problem, now)
                 return

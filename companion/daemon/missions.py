@@ -1,7 +1,7 @@
 """Stored missions: what arrived in ``mission_dir``, whether it is valid, and its plan.
 
-A file that arrives (MAVLink FTP, or put there by hand) is validated with the mission loader
-and planned; the outcome is kept per file name so a ground station can ask for it and start
+A file that arrives by MAVLink FTP is validated with the mission loader and planned (files
+put into the folder by other means are listed, but not planned until uploaded); the outcome is kept per file name so a ground station can ask for it and start
 it. The most recent mission that planned feasibly is the selected one (MAV_CMD_MISSION_START
 starts it); MAV_CMD_DO_SET_MISSION_CURRENT selects another stored one by its index in
 :meth:`MissionStore.names`.
