@@ -280,7 +280,10 @@ class MissionExecutor:
             self.internal_errors += 1
             if self.internal_errors == 1:
                 log.exception("executor error")
-                self._fault(run, f"internal error: {err!r}", now)
+                try:
+                    self._fault(run, f"internal error: {err!r}", now)
+                except Exception:  # even the fault path failing must not end the loop
+                    log.exception("executor error while handling an error")
 
     # ------------------------------------------------------------------ phases
     def _enter(self, run: VehicleRun, phase: Phase, now: float, **info) -> None:
