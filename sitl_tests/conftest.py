@@ -32,6 +32,16 @@ from companion.sim import SimFleet  # noqa: E402
 NAN = float("nan")
 
 
+def wait_for(predicate: Callable[[], bool], timeout: float, poll: float = 0.05) -> bool:
+    """Poll ``predicate()`` until it holds or ``timeout`` (s) passes; its last answer."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(poll)
+    return bool(predicate())
+
+
 def free_port_block(n: int = 1) -> int:
     """First of ``n`` consecutive UDP ports that are free right now (above 20000)."""
     return free_udp_ports(n)

@@ -26,7 +26,7 @@ from companion.mission import load_mission, parse_mission
 from companion.scvx.geometry import segment_point_distance
 from companion.sim import SimFleet
 
-from conftest import MavClient, free_port_block
+from conftest import MavClient, free_port_block, wait_for
 
 ROOT = Path(__file__).resolve().parent.parent
 MISSIONS = ROOT / "mission_configs"
@@ -239,10 +239,10 @@ def test_a_pilot_taking_a_holding_vehicle_is_not_fought(tmp_path):
             run = daemon.fly(mission)
             assert daemon.wait(timeout=90) is MissionState.COMPLETE
             assert fleet.wait_until(lambda f: _mode(f, 0) == "AUTO.LOITER", timeout=3.0)
-            assert _wait_for(lambda: run.executor.runs["alpha"].mode_seen, 3.0)
+            assert wait_for(lambda: run.executor.runs["alpha"].mode_seen, 3.0)
             changed_at = time.time()
             client.conn.mav.command_long_send(1, 1, 176, 0, 1, 4, 6, 0, 0, 0, 0)  # the pilot: AUTO.LAND
-            assert _wait_for(lambda: run.executor.runs["alpha"].phase is Phase.PILOT, 3.0)
+            assert wait_for(lambda: run.executor.runs["alpha"].phase is Phase.PILOT, 3.0)
             time.sleep(2.0)
             assert run.executor.runs["alpha"].phase is Phase.PILOT
             tlog = daemon.tlog_path
@@ -254,12 +254,3 @@ def test_a_pilot_taking_a_holding_vehicle_is_not_fought(tmp_path):
         if m.get_srcComponent() == 191 and m.target_system == 1 and m.command == 176 and m._timestamp > changed_at:
             fought.append(m)
     assert fought == []
-
-
-def _wait_for(predicate, timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False

@@ -21,7 +21,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 from companion.mavlink.connection import MavConnection  # noqa: E402
 from companion.mavlink.ftp import ErrorCode, FtpEndpoint, FtpPayload, FtpServer, Opcode, crc32  # noqa: E402
 from companion.mavlink.ftp_client import FtpError, upload  # noqa: E402
-from conftest import free_port_block  # noqa: E402
+from conftest import free_port_block, wait_for  # noqa: E402
 
 pytestmark = pytest.mark.timeout(20)
 
@@ -124,15 +124,6 @@ class RawClient:
         self.conn.close()
 
 
-def _wait(predicate, timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return predicate()
-
-
 # ---------------------------------------------------------------------------- (a) pymavlink
 def test_pymavlink_mavftp_put(make_harness, area):
     h = make_harness()
@@ -162,7 +153,7 @@ def test_mavsdk_ftp_plugin_upload(make_harness, area):
     sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
         sdk.add_any_connection(f"udpout://127.0.0.1:{h.port}")  # to the harness's udpin
-        assert _wait(lambda: any(s.get_system_id() == SYSID for s in sdk.get_systems()), 5.0)
+        assert wait_for(lambda: any(s.get_system_id() == SYSID for s in sdk.get_systems()), 5.0)
         system = next(s for s in sdk.get_systems() if s.get_system_id() == SYSID)
         ftp = Ftp(system)
         ftp.set_target_compid(COMPID)  # MAVSDK's ftp targets the autopilot unless told
@@ -317,7 +308,7 @@ def test_abandoned_transfer_leaves_nothing(make_harness, area):
             assert client(Opcode.WRITE_FILE, data[ofs:ofs + 239], session=r.session, offset=ofs).opcode == Opcode.ACK
         assert len(os.listdir(area / "root")) == 1  # the hidden temp file, nothing named half.yaml
         # the client goes away: the session times out and its temp file goes with it
-        assert _wait(lambda: os.listdir(area / "root") == [], 5.0)
+        assert wait_for(lambda: os.listdir(area / "root") == [], 5.0)
         reply = client(Opcode.TERMINATE_SESSION, session=r.session)
         assert reply.opcode == Opcode.NAK and reply.body[0] == ErrorCode.INVALID_SESSION
     finally:

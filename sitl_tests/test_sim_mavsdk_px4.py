@@ -22,16 +22,7 @@ from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
 
 from companion.sim import VehicleSpec
 
-from conftest import wait_truth
-
-
-def _wait(predicate, timeout: float, poll: float = 0.05) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(poll)
-    return predicate()
+from conftest import wait_truth, wait_for
 
 
 def min_jerk(t: float, duration: float, distance: float):
@@ -54,7 +45,7 @@ def test_mavsdk_flies_px4_vehicle_in_offboard(make_fleet):
         offboard, param = Offboard(system), Param(system)
 
         # Health (SYS_STATUS bits) and home (HOME_POSITION) as MAVSDK judges them.
-        assert _wait(lambda: telemetry.health().is_armable and telemetry.health_all_ok(), 10.0), \
+        assert wait_for(lambda: telemetry.health().is_armable and telemetry.health_all_ok(), 10.0), \
             telemetry.health()
         assert telemetry.health().is_home_position_ok
         home = telemetry.home()
@@ -72,10 +63,10 @@ def test_mavsdk_flies_px4_vehicle_in_offboard(make_fleet):
         assert action.get_takeoff_altitude() == pytest.approx(5.0)
 
         action.arm()
-        assert _wait(telemetry.armed, 3.0)
+        assert wait_for(telemetry.armed, 3.0)
         action.takeoff()
-        assert _wait(lambda: telemetry.flight_mode() == FlightMode.TAKEOFF, 3.0)
-        assert _wait(lambda: telemetry.flight_mode() == FlightMode.HOLD
+        assert wait_for(lambda: telemetry.flight_mode() == FlightMode.TAKEOFF, 3.0)
+        assert wait_for(lambda: telemetry.flight_mode() == FlightMode.HOLD
                      and telemetry.position().relative_altitude_m > 4.7, 15.0)
         assert telemetry.in_air()
         assert fleet.truth(0).position[2] == pytest.approx(-5.0, abs=0.3)
@@ -87,7 +78,7 @@ def test_mavsdk_flies_px4_vehicle_in_offboard(make_fleet):
             PositionNedYaw(n0, e0, d0, 0.0), VelocityNedYaw(0.0, 0.0, 0.0, 0.0),
             AccelerationNed(0.0, 0.0, 0.0))
         offboard.start()
-        assert _wait(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 3.0)
+        assert wait_for(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 3.0)
 
         # 10 m north along a minimum-jerk trajectory, pos + vel + acc at 50 Hz.
         duration, distance = 5.0, 10.0
@@ -112,17 +103,17 @@ def test_mavsdk_flies_px4_vehicle_in_offboard(make_fleet):
             p = telemetry.position_velocity_ned().position
             return math.dist((p.north_m, p.east_m, p.down_m), goal) < 0.2
 
-        assert _wait(reported_near_goal, 12.0)
+        assert wait_for(reported_near_goal, 12.0)
         assert math.dist(fleet.truth(0).position, goal) < 0.25
         assert telemetry.flight_mode() == FlightMode.OFFBOARD
 
         action.land()
-        assert _wait(lambda: telemetry.flight_mode() == FlightMode.LAND, 3.0)
-        assert _wait(lambda: telemetry.landed_state() == LandedState.ON_GROUND, 15.0)
+        assert wait_for(lambda: telemetry.flight_mode() == FlightMode.LAND, 3.0)
+        assert wait_for(lambda: telemetry.landed_state() == LandedState.ON_GROUND, 15.0)
         assert fleet.truth(0).position[2] == pytest.approx(0.0, abs=1e-6)  # on the ground
         assert telemetry.armed()
         action.disarm()
-        assert _wait(lambda: not telemetry.armed(), 3.0)
+        assert wait_for(lambda: not telemetry.armed(), 3.0)
         assert not fleet.truth(0).armed
     finally:
         mavsdk.destroy()
@@ -139,7 +130,7 @@ def test_mavsdk_canonical_offboard_example_from_the_ground(make_fleet):
         system = mavsdk.first_autopilot(10.0)
         assert system is not None
         telemetry, action, offboard = Telemetry(system), Action(system), Offboard(system)
-        assert _wait(lambda: telemetry.health().is_global_position_ok
+        assert wait_for(lambda: telemetry.health().is_global_position_ok
                      and telemetry.health().is_home_position_ok, 10.0)
         action.arm()
         offboard.set_position_velocity_acceleration_ned(
@@ -147,7 +138,7 @@ def test_mavsdk_canonical_offboard_example_from_the_ground(make_fleet):
             AccelerationNed(0.0, 0.0, 0.0))
         offboard.start()
         assert offboard.is_active()
-        assert _wait(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 3.0)
+        assert wait_for(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 3.0)
 
         # A few setpoints: climb 3 m, then 3 m east, each a 3 s minimum-jerk segment.
         for (dn, de, dd) in ((0.0, 0.0, -3.0), (0.0, 3.0, 0.0)):
@@ -165,11 +156,11 @@ def test_mavsdk_canonical_offboard_example_from_the_ground(make_fleet):
 
         offboard.stop()  # MAVSDK switches to Hold
         assert not offboard.is_active()
-        assert _wait(lambda: telemetry.flight_mode() == FlightMode.HOLD, 3.0)
+        assert wait_for(lambda: telemetry.flight_mode() == FlightMode.HOLD, 3.0)
         action.land()
-        assert _wait(lambda: telemetry.landed_state() == LandedState.ON_GROUND, 15.0)
+        assert wait_for(lambda: telemetry.landed_state() == LandedState.ON_GROUND, 15.0)
         # COM_DISARM_LAND (2 s): PX4 disarms by itself and is back in Hold.
-        assert _wait(lambda: not telemetry.armed(), 5.0)
-        assert _wait(lambda: telemetry.flight_mode() == FlightMode.HOLD, 3.0)
+        assert wait_for(lambda: not telemetry.armed(), 5.0)
+        assert wait_for(lambda: telemetry.flight_mode() == FlightMode.HOLD, 3.0)
     finally:
         mavsdk.destroy()

@@ -24,7 +24,7 @@ from companion.mission import load_mission
 from companion.sim import SimFleet
 from companion.upload import DaemonSession
 
-from conftest import free_port_block
+from conftest import free_port_block, wait_for
 
 ROOT = Path(__file__).resolve().parent.parent
 MISSIONS = ROOT / "mission_configs"
@@ -176,15 +176,6 @@ def test_signing_refuses_unsigned_wrong_and_replayed_and_accepts_the_key(tmp_pat
         assert (tmp_path / "missions" / "m.yaml").read_bytes() == mission.read_bytes()
 
 
-def _wait(predicate, timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
-
-
 @contextmanager
 def daemon_listening(tmp_path: Path):
     """A daemon whose gcs link listens (udpin), as for clients that send first (MAVSDK)."""
@@ -215,7 +206,7 @@ def test_mavftp_and_mavsdk_uploads_land_byte_identical_and_are_planned(tmp_path)
         sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         try:
             sdk.add_any_connection(f"udpout://127.0.0.1:{port}")
-            assert _wait(lambda: any(s.get_system_id() == 7 for s in sdk.get_systems()), 5.0)
+            assert wait_for(lambda: any(s.get_system_id() == 7 for s in sdk.get_systems()), 5.0)
             ftp = Ftp(next(s for s in sdk.get_systems() if s.get_system_id() == 7))
             ftp.set_target_compid(191)
             done, results = threading.Event(), []
@@ -231,7 +222,7 @@ def test_mavftp_and_mavsdk_uploads_land_byte_identical_and_are_planned(tmp_path)
             sdk.destroy()
         for name, source in (("swap4.yaml", MISSIONS / "swap4.yaml"), (ROD.name, ROD)):
             assert (tmp_path / "missions" / name).read_bytes() == source.read_bytes()
-            assert _wait(lambda n=name: (daemon.store.get(n) or None) is not None
+            assert wait_for(lambda n=name: (daemon.store.get(n) or None) is not None
                          and daemon.store.get(n).state != "planning", 30.0)
         # swap4's vehicles are not in this daemon's config: it is refused, with the reason
         assert daemon.store.get("swap4.yaml").state == "rejected"
