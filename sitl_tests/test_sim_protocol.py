@@ -49,10 +49,12 @@ def test_heartbeat_and_onboard_stream_rates(px4):
     assert rate.get("HOME_POSITION", 0) > 0 and rate.get("BATTERY_STATUS", 0) > 0
     status = client.latest["SYS_STATUS"]
     for bit in (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO, mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
-                mav.MAV_SYS_STATUS_SENSOR_3D_MAG, mav.MAV_SYS_STATUS_SENSOR_GPS,
-                mav.MAV_SYS_STATUS_PREARM_CHECK):
+                mav.MAV_SYS_STATUS_SENSOR_3D_MAG, mav.MAV_SYS_STATUS_SENSOR_GPS):
         assert status.onboard_control_sensors_present & bit
         assert status.onboard_control_sensors_health & bit
+    # PX4 reports pre-arm readiness in health only (streams/SYS_STATUS.hpp), never in present
+    assert status.onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK
+    assert not status.onboard_control_sensors_present & mav.MAV_SYS_STATUS_PREARM_CHECK
     assert not status.onboard_control_sensors_present & mav.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
     assert client.latest["EXTENDED_SYS_STATE"].landed_state == mav.MAV_LANDED_STATE_ON_GROUND
 

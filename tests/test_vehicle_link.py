@@ -217,7 +217,8 @@ def test_extended_sys_state(adopted):
 
 
 @pytest.mark.parametrize("present,health,ok", [
-    (True, True, True), (True, False, False), (False, True, False), (False, False, False)])
+    # PX4 sends the bit in health only (present False): that must count as ready
+    (True, True, True), (True, False, False), (False, True, True), (False, False, False)])
 def test_sys_status_prearm_bit(adopted, present, health, ok):
     link, peer = adopted
     bit = mav.MAV_SYS_STATUS_PREARM_CHECK

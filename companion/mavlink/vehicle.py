@@ -67,9 +67,9 @@ class Telemetry:
 
     @property
     def prearm_ok(self) -> bool:
-        """SYS_STATUS says the pre-arm checks pass (PX4 and ArduPilot both set this bit)."""
-        bit = mav.MAV_SYS_STATUS_PREARM_CHECK
-        return bool(self.sensors_present & bit) and bool(self.sensors_health & bit)
+        """SYS_STATUS says the pre-arm checks pass: the PREARM_CHECK bit in *health*. PX4 sets it
+        there only, never in present (streams/SYS_STATUS.hpp); ArduPilot in all three."""
+        return bool(self.sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK)
 
 
 @dataclass

@@ -182,6 +182,9 @@ class _Guided(Behaviour):
 class ArduPilotVehicle(SimVehicle):
     FLAVOR = "ardupilot"
     AUTOPILOT = mav.MAV_AUTOPILOT_ARDUPILOTMEGA
+    # ArduPilot: present always, enabled with ARMING_CHECK, health when the checks pass
+    # (libraries/GCS_MAVLink/GCS.cpp update_sensor_status_flags).
+    PREARM_BIT_PRESENT = True
     PARAM_ENCODING = ParamEncoding.C_CAST
     UNKNOWN_MESSAGE_RESULT = MAV_RESULT_FAILED
     # land_detector.cpp: after touchdown the vertical controller has to wind the throttle

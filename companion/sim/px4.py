@@ -193,6 +193,9 @@ class _Offboard(Behaviour):
 class Px4Vehicle(SimVehicle):
     FLAVOR = "px4"
     AUTOPILOT = mav.MAV_AUTOPILOT_PX4
+    # PX4 v1.14+ sets MAV_SYS_STATUS_PREARM_CHECK in onboard_control_sensors_health only, never
+    # in present/enabled (src/modules/mavlink/streams/SYS_STATUS.hpp).
+    PREARM_BIT_PRESENT = False
     PARAM_ENCODING = ParamEncoding.BYTEWISE
     UNKNOWN_MESSAGE_RESULT = MAV_RESULT_DENIED
     LAND_DETECT_TIME = 0.5

@@ -69,8 +69,9 @@ def sys_status(v: "SimVehicle") -> mav.MAVLink_message:
     if not v.arming_blockers():
         health |= SENSOR_PREARM
     b = v.battery
+    present = SENSORS_PRESENT if v.PREARM_BIT_PRESENT else SENSORS_PRESENT & ~SENSOR_PREARM
     return mav.MAVLink_sys_status_message(
-        SENSORS_PRESENT, SENSORS_PRESENT, health, 150, int(b.voltage * 1000),
+        present, present, health, 150, int(b.voltage * 1000),
         int(b.current * 100), int(round(b.remaining * 100)), 0, 0, 0, 0, 0, 0)
 
 

@@ -132,6 +132,7 @@ class SimVehicle:
 
     FLAVOR = "generic"
     AUTOPILOT = mav.MAV_AUTOPILOT_GENERIC
+    PREARM_BIT_PRESENT = True  # SYS_STATUS: PREARM_CHECK also in present/enabled (flavors say)
     COMPONENT_ID = mav.MAV_COMP_ID_AUTOPILOT1
     PARAM_ENCODING = ParamEncoding.C_CAST
     UNKNOWN_MESSAGE_RESULT = MAV_RESULT_DENIED  # REQUEST_MESSAGE for a message we lack
