@@ -31,7 +31,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 from companion.mission import MissionError, load_mission  # noqa: E402
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
-DAEMON_COMPONENT_ID = 191
+DAEMON_COMPONENT_ID = mav.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 #: This client's MAVLink identity: a ground station (MAV_COMP_ID_MISSIONPLANNER).
 CLIENT_SYSTEM_ID, CLIENT_COMPONENT_ID = 255, 190
 FIND_TIMEOUT_S = 10.0

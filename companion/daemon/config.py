@@ -21,6 +21,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Dict, Optional, Tuple, Union
 
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
 from companion.mission.load import (IDENTIFIER, NOT_BLANK, NOT_EMPTY_LIST, NUMBER, POSITIVE, Check,
                                     Choice, Field, Integer, ListOf, Record, Text, read_document)
 
@@ -29,7 +31,7 @@ FLAVOR_NAMES = ("px4", "ardupilot")
 #: MAVLink system ids are 1..255 (0 is broadcast).
 SYSTEM_ID = Check("in [1, 255]", lambda n: 1 <= n <= 255)
 #: The component id DESIGN.md fixes for the daemon: MAV_COMP_ID_ONBOARD_COMPUTER.
-DAEMON_COMPONENT_ID = 191
+DAEMON_COMPONENT_ID = mav.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 NON_NEGATIVE_DRAG = Check("in [0, 5] 1/s", lambda x: 0 <= x <= 5)
 SETPOINT_RATE = Check("in [5, 200] Hz", lambda r: 5 <= r <= 200)
 
@@ -109,10 +111,6 @@ VEHICLE = Record(
 SIGNING = Record(
     (Field("key_file", Text(), check=NOT_BLANK, doc="file holding the 32-byte MAVLink 2 signing key"),),
 )
-
-
-def _rate(doc: str) -> Check:
-    return Check(doc, lambda x: x > 0)
 
 
 SCHEMA = Record(

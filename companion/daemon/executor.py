@@ -46,6 +46,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from companion.mavlink.flavors import ONE_SHOT, STREAMS, Flavor
 from companion.mavlink.setpoint import SetpointLimits
 from companion.mavlink.vehicle import PendingCommand, SetpointRefused, Telemetry, VehicleLink
+from companion.mission.frames import mission_to_vehicle_ned
 from companion.mission.model import GRAVITY, GeoPoint, Mission
 from companion.plan.planner import Plan
 from companion.plan.trajectory import VehicleTrajectory, in_vehicle_frame
@@ -437,7 +438,6 @@ class MissionExecutor:
             return (f"start point is {climb:.2f} m above the vehicle (its own estimate); "
                     f"at least {MIN_CLIMB_M:g} m needed to take off")
         # The path in the mission frame: straight up to the start height, then across.
-        from companion.mission.frames import mission_to_vehicle_ned
         here = mission_to_vehicle_ned(tel.position, run.origin, self.mission.origin)
         start = run.plan.position[0]
         above = np.array([here[0], here[1], start[2]])

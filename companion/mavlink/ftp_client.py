@@ -26,12 +26,13 @@ from typing import Callable, List, Optional
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavftp  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
 
 from .ftp import MAX_DATA, FtpPayload, Opcode, crc32  # noqa: E402
 
 log = logging.getLogger("companion.mavlink.ftp_client")
 
-DAEMON_COMPONENT = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+DAEMON_COMPONENT = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191: the companion daemon
 WRITE_SIZE = 239  # bytes per WriteFile: the most a payload holds (MAVFTP's default is 80)
 CRC_RETRY_S = 1.0  # resend an unanswered CalcFileCRC32 after this long
 #: MAVFTP gives up on a silent server after this long without sending (its default is 3.7 s;
