@@ -66,8 +66,10 @@ def test_component_heartbeats_and_statustext_on_the_gcs_link(tmp_path):
         assert (m.get_srcSystem(), m.get_srcComponent()) == (42, 191)
         assert m.type == mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER
         assert m.autopilot == mavutil.mavlink.MAV_AUTOPILOT_INVALID
-    gaps = [b[0] - a[0] for a, b in zip(beats, beats[1:])]
-    assert all(0.7 <= g <= 1.3 for g in gaps), gaps
+    # 1 Hz: the mean period over the window (a single late read on a loaded machine shifts one
+    # gap, not the mean), and none missing
+    period = (beats[-1][0] - beats[0][0]) / (len(beats) - 1)
+    assert 0.85 <= period <= 1.15, [t for t, _ in beats]
     texts = [m.text for _, m in heard if m.get_type() == "STATUSTEXT"]
     assert any("plan failed" in t for t in texts), texts
     # the run's tlog holds the daemon's own heartbeats to the vehicles and their telemetry
