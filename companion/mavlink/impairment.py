@@ -1,9 +1,13 @@
-"""Link impairments: packet loss, latency and jitter applied to whole datagrams.
+"""Link impairments: loss, latency, jitter, duplication and reordering of whole datagrams.
 
 An :class:`Impairment` describes one direction of a link; a :class:`DelayLine` applies it,
 holding each surviving datagram until its release time. Times are in seconds on whatever
 monotonic clock the caller passes (the link uses ``time.monotonic``: network delay is wall
 time, even when a simulator runs faster than real time).
+
+These are the faults of real radio and IP links (SiK radios drop and burst, Wi-Fi and LTE
+delay, jitter and reorder, a mesh or a mis-configured router forwards a datagram twice), so
+the daemon is tested against each of them; the bound it flies within is in the README.
 """
 
 from __future__ import annotations
@@ -21,32 +25,39 @@ T = TypeVar("T")
 class Impairment:
     """Per-direction link impairment.
 
-    loss:    probability in [0, 1] that a datagram is dropped (1: the link is cut).
-    latency: fixed one-way delay added to every datagram, s.
-    jitter:  standard deviation of a Gaussian added to the delay, s (the total delay is
-             clipped at 0). Datagrams can therefore be reordered, as on a real network.
+    loss:      probability in [0, 1] that a datagram is dropped (1: the link is cut).
+    latency:   fixed one-way delay added to every datagram, s.
+    jitter:    standard deviation of a Gaussian added to the delay, s (the total delay is
+               clipped at 0), which reorders datagrams closer together than the jitter.
+    duplicate: probability in [0, 1] that a datagram is delivered twice (the copy with its
+               own delay draw).
+    reorder:   probability in [0, 1] that a datagram is held back ``reorder_delay`` s longer,
+               so that datagrams sent after it overtake it.
     """
 
     loss: float = 0.0
     latency: float = 0.0
     jitter: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    reorder_delay: float = 0.05
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.loss <= 1.0:
-            raise ValueError(f"loss must be in [0, 1], got {self.loss}")
-        if self.latency < 0.0 or self.jitter < 0.0:
-            raise ValueError("latency and jitter must be >= 0")
-
-    @property
-    def is_null(self) -> bool:
-        return self.loss == 0.0 and self.latency == 0.0 and self.jitter == 0.0
+        for name in ("loss", "duplicate", "reorder"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:  # also refuses NaN
+                raise ValueError(f"{name} must be in [0, 1], got {value}")
+        for name in ("latency", "jitter", "reorder_delay"):
+            value = getattr(self, name)
+            if not 0.0 <= value < float("inf"):
+                raise ValueError(f"{name} must be a finite value >= 0, got {value}")
 
 
 NO_IMPAIRMENT = Impairment()
 
 
 class DelayLine(Generic[T]):
-    """Drops and delays items according to an :class:`Impairment`."""
+    """Drops, delays, duplicates and reorders items according to an :class:`Impairment`."""
 
     def __init__(self, impairment: Impairment, rng: Optional[random.Random] = None) -> None:
         self.impairment = impairment
@@ -54,6 +65,8 @@ class DelayLine(Generic[T]):
         self._heap: List[Tuple[float, int, T]] = []
         self._counter = itertools.count()
         self.dropped = 0
+        self.duplicated = 0
+        self.reordered = 0
 
     def push(self, item: T, now: float) -> Optional[T]:
         """Offer an item at time ``now``.
@@ -61,17 +74,30 @@ class DelayLine(Generic[T]):
         Returns the item itself when it passes with no delay (the common unimpaired case,
         so callers avoid a queue round trip), None when it was dropped or queued.
         """
-        imp = self.impairment
-        if imp.loss > 0.0 and self._rng.random() < imp.loss:
+        imp, rng = self.impairment, self._rng
+        if imp.loss > 0.0 and rng.random() < imp.loss:
             self.dropped += 1
             return None
+        copies = 1
+        if imp.duplicate > 0.0 and rng.random() < imp.duplicate:
+            self.duplicated += 1
+            copies = 2
+        delays = [self._delay() for _ in range(copies)]
+        if copies == 1 and delays[0] <= 0.0 and not self._heap:
+            return item
+        for delay in delays:
+            heapq.heappush(self._heap, (now + delay, next(self._counter), item))
+        return None
+
+    def _delay(self) -> float:
+        imp, rng = self.impairment, self._rng
         delay = imp.latency
         if imp.jitter > 0.0:
-            delay = max(0.0, delay + self._rng.gauss(0.0, imp.jitter))
-        if delay <= 0.0 and not self._heap:
-            return item
-        heapq.heappush(self._heap, (now + delay, next(self._counter), item))
-        return None
+            delay = max(0.0, delay + rng.gauss(0.0, imp.jitter))
+        if imp.reorder > 0.0 and rng.random() < imp.reorder:
+            self.reordered += 1
+            delay += imp.reorder_delay
+        return delay
 
     def pop_due(self, now: float) -> List[T]:
         """Items whose release time has come, in release order."""
@@ -86,9 +112,3 @@ class DelayLine(Generic[T]):
 
     def __len__(self) -> int:
         return len(self._heap)
-
-
-def parse_impairment(loss: float = 0.0, latency: float = 0.0, jitter: float = 0.0) -> Impairment:
-    """Build an impairment from CLI-style values (latency and jitter in seconds)."""
-    return Impairment(loss=float(loss), latency=float(latency), jitter=float(jitter))
-
