@@ -8,105 +8,27 @@ while it flies, and from what the vehicles received on the wire.
 
 from __future__ import annotations
 
-import threading
 import time
-from contextlib import contextmanager
-from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from companion.daemon.config import DaemonConfig, VehicleConfig
 from companion.daemon.executor import MissionState, Phase
-from companion.daemon.service import Daemon, MissionRejected
-from companion.demo import SIM_DRAG_PER_S, sim_specs
+from companion.daemon.service import MissionRejected
 from companion.mavlink.impairment import Impairment
 from companion.mission import load_mission, parse_mission
-from companion.scvx.geometry import segment_point_distance
-from companion.sim import SimFleet
 
 from conftest import MavClient, free_port_block, wait_for
+from flights import MISSIONS, assert_rod_and_pillar, flight_window, fly_and_land, flying, truth_mode, wait_flying
 
-ROOT = Path(__file__).resolve().parent.parent
-MISSIONS = ROOT / "mission_configs"
-
-
-class TruthRecorder:
-    """Samples every vehicle's true mission-frame position at ~50 Hz in a thread."""
-
-    def __init__(self, fleet: SimFleet, names) -> None:
-        self.fleet, self.names = fleet, list(names)
-        self.samples = []  # (wall time, {name: position})
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            self.samples.append((time.time(), {n: np.array(self.fleet.mission_position(n)) for n in self.names}))
-            self._stop.wait(0.02)
-
-    def between(self, t_from: float, t_to: float):
-        return [s for t, s in self.samples if t_from <= t <= t_to]
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=1.0)
-
-
-@contextmanager
-def flying(mission, flavor: str, tmp_path: Path, gcs_port: int = 0, **config):
-    origin, specs = sim_specs(mission, flavor)
-    base = free_port_block(len(specs))
-    cfg = DaemonConfig(
-        vehicles=tuple(VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", flavor, drag_per_s=SIM_DRAG_PER_S)
-                       for i, v in enumerate(mission.vehicles)),
-        log_dir=tmp_path, mission_dir=tmp_path, health_timeout_s=30.0, hold_then_land_s=1.5, **config)
-    with SimFleet(specs, api_port_base=base, gcs_port=gcs_port, mission_origin=origin) as fleet, \
-            Daemon(cfg, run_name="flight") as daemon:
-        recorder = TruthRecorder(fleet, [v.name for v in mission.vehicles])
-        try:
-            yield fleet, daemon, recorder
-        finally:
-            recorder.stop()
-
-
-def _flight_window(daemon):
-    start = daemon.events.find("mission_start")[0]["t0_unix"]
-    end = daemon.events.find("mission_complete")[0]["time"]
-    return start, end
-
-
-def _fly_and_land(daemon, mission):
-    run = daemon.fly(mission)
-    state = daemon.wait(timeout=90)
-    assert state is MissionState.COMPLETE, run.executor.outcome.reason
-    run.executor.land()
-    assert daemon.wait(states=(MissionState.FINISHED,), timeout=45) is MissionState.FINISHED
-    return run
-
-
-def _assert_rod_and_pillar(mission, samples, rod_tolerance_rel=0.05):
-    link = mission.links[0]
-    a, b = link.between
-    lengths = np.array([np.linalg.norm(s[a] - s[b]) for s in samples])
-    assert np.abs(lengths - link.length).max() <= rod_tolerance_rel * link.length, \
-        f"rod length {lengths.min():.3f}..{lengths.max():.3f} m, nominal {link.length} m"
-    for cyl in mission.obstacles:
-        centre = np.asarray(cyl.center)
-        pa = np.array([s[a][:2] for s in samples])
-        pb = np.array([s[b][:2] for s in samples])
-        clearance = segment_point_distance(pa, pb, centre) - cyl.radius
-        assert clearance.min() > 0.0, f"rod segment entered the pillar by {-clearance.min():.3f} m"
 
 
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
 def test_rod_around_pillar_flown_by_the_daemon(flavor, tmp_path):
     mission = load_mission(MISSIONS / "rod_around_pillar.yaml")
     with flying(mission, flavor, tmp_path) as (fleet, daemon, recorder):
-        _fly_and_land(daemon, mission)
-        t0, t_end = _flight_window(daemon)
+        fly_and_land(daemon, mission)
+        t0, t_end = flight_window(daemon)
         samples = recorder.between(t0, t_end)
         # vehicles with different homes: their local frames differ, the mission frame is one
         homes = [fleet.vehicle(i).cfg.home for i in range(len(mission.vehicles))]
@@ -116,14 +38,14 @@ def test_rod_around_pillar_flown_by_the_daemon(flavor, tmp_path):
     for v in mission.vehicles:
         error = np.linalg.norm(final[v.name] - np.array(v.goal.position))
         assert error <= 0.3, f"{v.name} ended {error:.3f} m from its goal"
-    _assert_rod_and_pillar(mission, samples)
+    assert_rod_and_pillar(mission, samples)
 
 
 def test_swap4_keeps_separation(tmp_path):
     mission = load_mission(MISSIONS / "swap4.yaml")
     with flying(mission, "px4", tmp_path) as (_fleet, daemon, recorder):
-        _fly_and_land(daemon, mission)
-        samples = recorder.between(*_flight_window(daemon))
+        fly_and_land(daemon, mission)
+        samples = recorder.between(*flight_window(daemon))
     names = [v.name for v in mission.vehicles]
     closest = min(np.linalg.norm(s[i] - s[j]) for s in samples for k, i in enumerate(names) for j in names[k + 1:])
     # the plan keeps exactly `separation`; allow the tracking error on both vehicles
@@ -132,24 +54,15 @@ def test_swap4_keeps_separation(tmp_path):
         assert np.linalg.norm(samples[-1][v.name] - np.array(v.goal.position)) <= 0.3
 
 
-def _wait_flying(daemon, seconds: float = 1.0):
-    assert daemon.wait(states=(MissionState.FLYING,), timeout=60) is MissionState.FLYING
-    time.sleep(seconds)
-
-
-def _mode(fleet, i):
-    return fleet.truth(i).mode
-
-
 def test_link_cut_mid_flight_others_hold_within_1s(tmp_path):
     mission = load_mission(MISSIONS / "rod_around_pillar.yaml")
     with flying(mission, "px4", tmp_path) as (fleet, daemon, _recorder):
         run = daemon.fly(mission)
-        _wait_flying(daemon)
+        wait_flying(daemon)
         cut = time.monotonic()
         fleet.link(1).set_impairment(Impairment(loss=1.0), Impairment(loss=1.0))  # bravo goes silent
-        assert fleet.wait_until(lambda f: _mode(f, 0) == "AUTO.LOITER", timeout=1.0), \
-            f"alpha is {_mode(fleet, 0)} 1 s after bravo's link was cut"
+        assert fleet.wait_until(lambda f: truth_mode(f, 0) == "AUTO.LOITER", timeout=1.0), \
+            f"alpha is {truth_mode(fleet, 0)} 1 s after bravo's link was cut"
         held_after = time.monotonic() - cut
         faults = daemon.events.find("fault")
         assert faults and faults[0]["vehicle"] == "bravo" and "link lost" in faults[0]["reason"]
@@ -164,10 +77,10 @@ def test_pilot_mode_change_all_hold(tmp_path):
         client = MavClient(gcs, target_system=2)
         try:
             run = daemon.fly(mission)
-            _wait_flying(daemon)
+            wait_flying(daemon)
             client.conn.mav.command_long_send(2, 1, 176, 0, 1, 3, 0, 0, 0, 0, 0)  # DO_SET_MODE POSCTL
-            assert fleet.wait_until(lambda f: _mode(f, 0) == "AUTO.LOITER", timeout=2.0), _mode(fleet, 0)
-            assert _mode(fleet, 1) == "POSCTL"  # the pilot's vehicle is left to the pilot
+            assert fleet.wait_until(lambda f: truth_mode(f, 0) == "AUTO.LOITER", timeout=2.0), truth_mode(fleet, 0)
+            assert truth_mode(fleet, 1) == "POSCTL"  # the pilot's vehicle is left to the pilot
             fault = daemon.events.find("fault")[0]
             assert fault["vehicle"] == "bravo" and "mode changed to POSCTL" in fault["reason"]
             assert run.executor.runs["bravo"].phase is Phase.PILOT
@@ -181,7 +94,7 @@ def test_gust_over_tracking_bound_holds(tmp_path):
     mission = load_mission(MISSIONS / "rod_around_pillar.yaml")
     with flying(mission, "px4", tmp_path, tracking_limit_m=1.0) as (fleet, daemon, _recorder):
         run = daemon.fly(mission)
-        _wait_flying(daemon, 0.5)
+        wait_flying(daemon, 0.5)
 
         def gust(vehicle):
             vehicle.wind = Wind(WindSpec(mean=(0.0, 25.0, 0.0)))  # a 25 m/s blast from the west
@@ -191,7 +104,7 @@ def test_gust_over_tracking_bound_holds(tmp_path):
             (MissionState.ABORTED, MissionState.LANDING)
         fault = daemon.events.find("fault")[0]
         assert fault["vehicle"] == "alpha" and "tracking error" in fault["reason"]
-        assert fleet.wait_until(lambda f: _mode(f, 1) == "AUTO.LOITER", timeout=1.0), _mode(fleet, 1)
+        assert fleet.wait_until(lambda f: truth_mode(f, 1) == "AUTO.LOITER", timeout=1.0), truth_mode(fleet, 1)
         assert run.executor.outcome.reason.startswith("alpha: tracking error")
 
 
@@ -215,7 +128,7 @@ def test_land_commanded_mid_flight_lands_where_it_is(tmp_path):
     mission = load_mission(MISSIONS / "rod_around_pillar.yaml")
     with flying(mission, "px4", tmp_path) as (fleet, daemon, _recorder):
         run = daemon.fly(mission)
-        _wait_flying(daemon, 2.0)
+        wait_flying(daemon, 2.0)
         where = np.array(fleet.mission_position("alpha"))
         run.executor.land()
         assert daemon.wait(states=(MissionState.FINISHED,), timeout=40) is MissionState.FINISHED
@@ -238,7 +151,7 @@ def test_a_pilot_taking_a_holding_vehicle_is_not_fought(tmp_path):
         try:
             run = daemon.fly(mission)
             assert daemon.wait(timeout=90) is MissionState.COMPLETE
-            assert fleet.wait_until(lambda f: _mode(f, 0) == "AUTO.LOITER", timeout=3.0)
+            assert fleet.wait_until(lambda f: truth_mode(f, 0) == "AUTO.LOITER", timeout=3.0)
             assert wait_for(lambda: run.executor.runs["alpha"].mode_seen, 3.0)
             changed_at = time.time()
             client.conn.mav.command_long_send(1, 1, 176, 0, 1, 4, 6, 0, 0, 0, 0)  # the pilot: AUTO.LAND

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from companion.daemon.monitors import (
-    ORIGIN_TOLERANCE_DEG, ORIGIN_TOLERANCE_M, link_lost, mode_changed, origin_moved, tracking_error)
+    ORIGIN_TOLERANCE_DEG, ORIGIN_TOLERANCE_M, link_lost, mode_changed, origin_moved, tracking_distance,
+    tracking_error)
 from companion.daemon.moves import MIN_JERK_PEAK_ACCEL, MIN_JERK_PEAK_SPEED, Hold, StraightMove
 from companion.mission.model import GeoPoint
 
@@ -205,3 +206,14 @@ def test_an_executor_bug_becomes_a_fault_not_a_dead_loop():
             raise RuntimeError("boom")
     assert ex.internal_errors == 3
     assert faults == ["internal error: RuntimeError('boom')"]
+
+
+def test_tracking_judged_against_the_nearest_recent_setpoint():
+    # a setpoint stream moving at 3 m/s along x, 0.5 s of it: a report lagging by a round
+    # trip is near an older setpoint, a GPS jump sideways is near none of them
+    recent = np.array([[3.0 * t, 0.0, -3.0] for t in np.arange(0.0, 0.5, 0.02)])
+    lagging = np.array([0.2, 0.1, -3.0])
+    assert tracking_distance(lagging, recent) == pytest.approx(np.hypot(0.2 - 0.18, 0.1))
+    assert tracking_error(lagging, recent, 1.0) is None
+    jumped = recent[-1] + [0.0, 5.0, 0.0]
+    assert tracking_error(jumped, recent, 2.0) == "tracking error 5.00 m exceeds 2 m"

@@ -79,6 +79,10 @@ class DaemonConfig:
     setpoint_rate_hz: float = 50.0
     tracking_limit_m: float = 2.0  # |position - setpoint| that counts as a tracking fault
     link_timeout_s: float = 0.5  # no message from a vehicle for this long: the link is lost
+    # One-way delay the link may add. A position report is then up to twice this behind the
+    # setpoint stream (setpoint out, position back), so tracking is judged against the
+    # setpoints of that window, not the latest one alone.
+    link_latency_s: float = 0.25
     hold_then_land_s: float = 10.0  # after a fault, hold this long, then land
     health_timeout_s: float = 60.0  # a vehicle not ready to arm by then: the mission fails
     takeoff_timeout_s: float = 60.0  # airborne and at the start point by then, or fail
@@ -123,6 +127,7 @@ SCHEMA = Record(
         Field("setpoint_rate_hz", NUMBER, check=SETPOINT_RATE, doc="setpoint stream rate"),
         Field("tracking_limit_m", NUMBER, check=POSITIVE, doc="tracking-error bound"),
         Field("link_timeout_s", NUMBER, check=POSITIVE, doc="silence that counts as a lost link"),
+        Field("link_latency_s", NUMBER, check=POSITIVE, doc="one-way link delay allowed for when judging tracking"),
         Field("hold_then_land_s", NUMBER, check=POSITIVE, doc="hold time after a fault before landing"),
         Field("health_timeout_s", NUMBER, check=POSITIVE, doc="time for every vehicle to become ready to arm"),
         Field("takeoff_timeout_s", NUMBER, check=POSITIVE, doc="time to be airborne at the start point"),
@@ -181,6 +186,7 @@ def load_config(path: Union[str, Path]) -> DaemonConfig:
         setpoint_rate_hz=float(raw.get("setpoint_rate_hz", _DEFAULT.setpoint_rate_hz)),
         tracking_limit_m=float(raw.get("tracking_limit_m", _DEFAULT.tracking_limit_m)),
         link_timeout_s=float(raw.get("link_timeout_s", _DEFAULT.link_timeout_s)),
+        link_latency_s=float(raw.get("link_latency_s", _DEFAULT.link_latency_s)),
         hold_then_land_s=float(raw.get("hold_then_land_s", _DEFAULT.hold_then_land_s)),
         health_timeout_s=float(raw.get("health_timeout_s", _DEFAULT.health_timeout_s)),
         takeoff_timeout_s=float(raw.get("takeoff_timeout_s", _DEFAULT.takeoff_timeout_s)),

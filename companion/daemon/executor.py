@@ -35,6 +35,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from enum import Enum
@@ -54,7 +55,7 @@ from companion.scvx.geometry import clip_segments_to_band, segment_point_distanc
 
 from .config import DaemonConfig
 from .events import EventLog
-from .monitors import link_lost, mode_changed, origin_moved, tracking_error
+from .monitors import link_lost, mode_changed, origin_moved, tracking_distance, tracking_error
 from .moves import Hold, StraightMove
 
 log = logging.getLogger("companion.daemon")
@@ -137,6 +138,7 @@ class VehicleRun:
     source_t0: float = 0.0
     streaming: bool = False
     setpoint: Optional[np.ndarray] = None  # position of the last setpoint computed
+    recent: deque = field(default_factory=deque)  # (time, position) of the setpoints sent lately
     pending: Optional[PendingCommand] = None
     takeoff_target_z: float = math.nan
     requested_at: float = 0.0  # last time streams / one-shot messages were requested
@@ -538,11 +540,13 @@ class MissionExecutor:
             # Only fresh telemetry is judged: a stale position against a moving setpoint is a
             # link problem (reported by link_lost), not a tracking error.
             fresh = now - tel.position_time <= min(TRACKING_MAX_AGE_S, self.config.link_timeout_s / 2)
-            if run.setpoint is not None and tel.position is not None and fresh:
-                error = float(np.linalg.norm(tel.position - run.setpoint))
-                run.max_tracking_error = max(run.max_tracking_error, error) if run.phase is Phase.FLYING \
-                    else run.max_tracking_error
-                far = tracking_error(tel.position, run.setpoint, self.config.tracking_limit_m)
+            if run.recent and tel.position is not None and fresh:
+                # The position arrives up to a round trip after the setpoint it answers: judge
+                # it against the nearest setpoint of that window, not the latest alone.
+                recent = np.array([p for _, p in run.recent])
+                if run.phase is Phase.FLYING:
+                    run.max_tracking_error = max(run.max_tracking_error, tracking_distance(tel.position, recent))
+                far = tracking_error(tel.position, recent, self.config.tracking_limit_m)
                 if far:
                     self._fault(run, far, now)
 
@@ -650,6 +654,10 @@ class MissionExecutor:
         else:
             p, v, a = run.source.at(now - run.source_t0)
         run.setpoint = p
+        run.recent.append((now, p))
+        window = 2.0 * self.config.link_latency_s
+        while run.recent and run.recent[0][0] < now - window:
+            run.recent.popleft()
         try:
             run.link.send_setpoint(p, v, a, run.limits)
         except SetpointRefused as err:

@@ -27,10 +27,17 @@ def mode_changed(current_name: str, expected_name: str, current: int, expected: 
     return None
 
 
-def tracking_error(position: Optional[np.ndarray], setpoint: np.ndarray, limit_m: float) -> Optional[str]:
+def tracking_distance(position: np.ndarray, setpoints: np.ndarray) -> float:
+    """Distance from the reported position to the nearest of the recent setpoint positions
+    (rows of ``setpoints``): a report that lags the stream by the link's round trip is judged
+    against the setpoint it answers, so latency alone is not a tracking error."""
+    return float(np.min(np.linalg.norm(np.atleast_2d(setpoints) - position, axis=1)))
+
+
+def tracking_error(position: Optional[np.ndarray], setpoints: np.ndarray, limit_m: float) -> Optional[str]:
     if position is None:
         return None
-    error = float(np.linalg.norm(position - setpoint))
+    error = tracking_distance(position, setpoints)
     if error > limit_m:
         return f"tracking error {error:.2f} m exceeds {limit_m:g} m"
     return None
