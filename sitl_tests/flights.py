@@ -64,7 +64,8 @@ def flying(mission, flavor: str, tmp_path: Path, gcs_port: int = 0, vehicle_spec
     cfg = DaemonConfig(
         vehicles=tuple(VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", flavor, drag_per_s=SIM_DRAG_PER_S)
                        for i, v in enumerate(mission.vehicles)),
-        log_dir=tmp_path, mission_dir=tmp_path, health_timeout_s=30.0, hold_then_land_s=1.5, **config)
+        **{"log_dir": tmp_path, "mission_dir": tmp_path, "health_timeout_s": 30.0, "hold_then_land_s": 1.5,
+           **config})
     with SimFleet(specs, api_port_base=base, gcs_port=gcs_port, mission_origin=origin) as fleet, \
             Daemon(cfg, run_name="flight") as daemon:
         recorder = TruthRecorder(fleet, [v.name for v in mission.vehicles])

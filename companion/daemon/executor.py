@@ -18,6 +18,9 @@ Vehicle phases, in order (flavor differences come from :mod:`companion.mavlink.f
     -> FLYING (plan sampled at t - t0) -> AT_GOAL -> HOLDING (the autopilot's hold mode,
     commanded) -> [on command, or hold_then_land_s after a fault] LANDING -> LANDED
 
+A vehicle already flying when the mission begins (a daemon restarted in flight, a pilot) is
+not taken over: the mission is refused and the vehicle left to its pilot or failsafe.
+
 Faults (link lost, a mode change the daemon did not make, tracking error over the bound, a
 refused setpoint, a timeout) on any vehicle: every vehicle of the mission holds — commanded,
 never left to the autopilot's setpoint-loss failsafe — and lands after ``hold_then_land_s``.
@@ -146,6 +149,8 @@ class VehicleRun:
     max_tracking_error: float = 0.0
     ready: bool = False  # WAITING: every readiness condition holds on this tick
     mode_seen: bool = False  # HOLDING / LANDING: the commanded mode has been seen
+    lost_boot_ms: Optional[int] = None  # LOST: the autopilot's boot time in its last position
+    back: bool = False  # LOST: its link came back (reported once; it is not taken back)
 
     @property
     def start_local(self) -> np.ndarray:
@@ -370,7 +375,16 @@ class MissionExecutor:
             else:
                 self._keep_mode(run, tel, flavor.land, now)
         elif phase is Phase.LOST:
-            pass  # left to its failsafe; the mission already reacted
+            # Left to its failsafe; the mission already reacted. If the link comes back, say
+            # what came back, but never take it back into a mission that went on without it.
+            if not run.back and now - tel.last_message <= self.config.link_timeout_s:
+                run.back = True
+                rebooted = (run.lost_boot_ms is not None and tel.position_time > run.since
+                            and tel.position_boot_ms < run.lost_boot_ms)
+                self.events.emit("vehicle_back", vehicle=run.name, after_s=round(age, 2), rebooted=rebooted,
+                                 armed=tel.armed, mode=flavor.mode_name(tel.custom_mode),
+                                 boot_s=tel.position_boot_ms / 1e3 if tel.position_time > run.since else None,
+                                 action="not taken back: left to its pilot or failsafe")
 
     def _wait_ready(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
         if tel.system_id is not None and now - run.requested_at > 2.0:
@@ -382,6 +396,10 @@ class MissionExecutor:
             for message_id in ONE_SHOT:
                 if message_id != mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN or tel.origin is None:
                     run.link.request_message(message_id)
+        airborne = self._airborne_problem(run, tel)
+        if airborne:
+            self._fault(run, airborne, now)
+            return
         missing = self._not_ready(tel, now)
         if run.plan_local is not None and origin_moved(run.origin, tel.origin):
             self.events.emit("vehicle_origin_changed", vehicle=run.name, origin=tel.origin)
@@ -408,8 +426,6 @@ class MissionExecutor:
                 and self.state is MissionState.PREPARING:
             # Every vehicle ready before any arms: a vehicle that never becomes healthy
             # keeps the whole mission on the ground.
-            if tel.armed and tel.landed_state == mav.MAV_LANDED_STATE_IN_AIR:
-                self.events.emit("vehicle_airborne_already", vehicle=run.name)
             if run.flavor.offboard_before_arming:
                 self._enter(run, Phase.ENTERING_GUIDED, now)
                 run.pending = run.link.set_mode(run.flavor.offboard.set_mode_params)
@@ -426,17 +442,29 @@ class MissionExecutor:
             missing.append("no LOCAL_POSITION_NED")
         if tel.altitude_amsl is None:
             missing.append("no GLOBAL_POSITION_INT")
-        airborne = tel.armed and tel.landed_state == mav.MAV_LANDED_STATE_IN_AIR
-        if not tel.prearm_ok and not airborne:
+        if tel.armed:
+            # on the ground (a landing just ended, PX4 disarms 2 s later) or not known yet
+            missing.append("armed: waiting for it to disarm on the ground")
+        elif not tel.prearm_ok:
             missing.append("pre-arm checks not passing (SYS_STATUS)")
         return ", ".join(missing)
+
+    def _airborne_problem(self, run: VehicleRun, tel: Telemetry) -> Optional[str]:
+        """A vehicle flying before the mission is not this mission's: a daemon that died in
+        flight (and was restarted) or a pilot flies it, and its failsafe or pilot holds it.
+        Taking it over would fly a straight transfer from wherever it is, rod or no rod: the
+        mission is refused, the vehicle is left alone (land it first)."""
+        if tel.armed and tel.landed_state in (mav.MAV_LANDED_STATE_IN_AIR, mav.MAV_LANDED_STATE_TAKEOFF,
+                                              mav.MAV_LANDED_STATE_LANDING):
+            return (f"already airborne in {run.flavor.mode_name(tel.custom_mode)} before the mission (not "
+                    "armed by this mission: left to its pilot or failsafe); land it first")
+        return None
 
     def _takeoff_problem(self, run: VehicleRun, tel: Telemetry) -> Optional[str]:
         """Refuse, before anything arms, a start point the vehicle cannot reach safely: less
         than MIN_CLIMB_M above it, or a climb-and-transfer path through an obstacle."""
-        airborne = tel.armed and tel.landed_state == mav.MAV_LANDED_STATE_IN_AIR
         climb = tel.position[2] - run.start_local[2]
-        if not airborne and climb < MIN_CLIMB_M:
+        if climb < MIN_CLIMB_M:
             return (f"start point is {climb:.2f} m above the vehicle (its own estimate); "
                     f"at least {MIN_CLIMB_M:g} m needed to take off")
         # The path in the mission frame: straight up to the start height, then across.
@@ -455,12 +483,9 @@ class MissionExecutor:
         return None
 
     def _after_guided(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
-        if tel.armed and tel.landed_state == mav.MAV_LANDED_STATE_IN_AIR:
-            if run.flavor.offboard_before_arming:
-                self._to_start(run, tel, now)
-            else:
-                self._enter(run, Phase.PRE_STREAMING, now)
-                self._stream(run, Hold(tel.position.copy()), now)
+        airborne = self._airborne_problem(run, tel)  # taken off while entering GUIDED
+        if airborne:
+            self._fault(run, airborne, now)
             return
         self._enter(run, Phase.ARMING, now)
         run.pending = run.link.arm()
@@ -515,6 +540,7 @@ class MissionExecutor:
         lost = link_lost(now, max(tel.last_message, run.since), self.config.link_timeout_s)
         if lost:
             run.streaming = False
+            run.lost_boot_ms = tel.position_boot_ms if tel.position is not None else None
             self._enter(run, Phase.LOST, now, reason=lost)
             self._fault(run, lost, now)
             return

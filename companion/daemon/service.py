@@ -39,6 +39,8 @@ from .missions import MissionStore
 log = logging.getLogger("companion.daemon")
 
 HEARTBEAT_PERIOD_S = 1.0
+#: A vehicle's first report waits this long after its first heartbeat for its landed state.
+SURVEY_WAIT_S = 2.0
 #: At shutdown, how long to keep streaming while the vehicles' hold modes come in.
 SHUTDOWN_HOLD_S = 5.0
 #: Events that also go out as STATUSTEXT, with their severity.
@@ -52,6 +54,9 @@ _STATUSTEXT_EVENTS = {
     "landing": mav.MAV_SEVERITY_WARNING,
     "mission_ended": mav.MAV_SEVERITY_INFO,
     "vehicle_phase": mav.MAV_SEVERITY_INFO,  # progress: each vehicle's phase
+    "vehicle_back": mav.MAV_SEVERITY_WARNING,
+    "vehicle_found": mav.MAV_SEVERITY_INFO,
+    "vehicle_found_flying": mav.MAV_SEVERITY_CRITICAL,
 }
 
 
@@ -100,6 +105,8 @@ class Daemon:
         if config.signing.key is None:
             log.warning("no signing key configured (signing.key_file): the ground-station link is unsigned, "
                         "anyone who can reach it can upload and start missions")
+        self._found: Dict[str, float] = {}  # vehicle -> when its first heartbeat was seen
+        self._surveyed: set = set()
         self._heartbeat = threading.Thread(target=self._heartbeats, name="heartbeat", daemon=True)
         self._heartbeat.start()
         self.events.emit("daemon_started", system_id=config.system_id, component_id=DAEMON_COMPONENT_ID,
@@ -121,8 +128,44 @@ class Daemon:
                                                         mav.MAV_AUTOPILOT_INVALID, 0, 0, state))
             except Exception:  # the heartbeat must outlive any one bad send
                 log.exception("heartbeat failed")
+            try:
+                self._survey(time.monotonic())
+            except Exception:
+                log.exception("vehicle survey failed")
             next_beat += HEARTBEAT_PERIOD_S
             self._stop.wait(max(0.0, next_beat - time.monotonic()))
+
+    def _survey(self, now: float) -> None:
+        """Report once what each vehicle is doing when the daemon first hears it. After a
+        restart in flight this is how the operator learns that vehicles are airborne, in which
+        mode, and that the daemon has not taken them over (see the executor's airborne rule)."""
+        for name, link in self.links.items():
+            if name in self._surveyed:
+                continue
+            tel = link.snapshot()
+            if tel.heartbeats == 0:
+                continue
+            if name not in self._found:
+                self._found[name] = now
+                # ArduPilot streams nothing unasked: ask once for what the report needs.
+                for message_id in (mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
+                    link.request_message(message_id)
+                continue
+            known = tel.landed_state != mav.MAV_LANDED_STATE_UNDEFINED
+            if not known and now - self._found[name] < SURVEY_WAIT_S:
+                continue
+            self._surveyed.add(name)
+            landed = mav.enums["MAV_LANDED_STATE"][tel.landed_state].name if known else "unknown"
+            flying = tel.armed and tel.landed_state != mav.MAV_LANDED_STATE_ON_GROUND
+            fields = dict(vehicle=name, system_id=tel.system_id, armed=tel.armed,
+                          mode=self.flavors[name].mode_name(tel.custom_mode), landed_state=landed,
+                          position=None if tel.position is None else [round(float(x), 2) for x in tel.position])
+            if flying:
+                self.events.emit("vehicle_found_flying", **fields,
+                                 action="not taken over: left to its pilot or failsafe; no mission starts "
+                                        "until it has landed and disarmed")
+            else:
+                self.events.emit("vehicle_found", **fields)
 
     def _statustext_for(self, record) -> None:
         severity = _STATUSTEXT_EVENTS.get(record["event"])
@@ -232,4 +275,10 @@ def _event_text(record) -> str:
         return f"{record['vehicle']}: {record['phase']}"
     if event == "landing":
         return f"landing: {record.get('reason', '')}"
+    if event == "vehicle_back":
+        what = "rebooted" if record.get("rebooted") else "link back"
+        return f"{record['vehicle']}: {what}, {'armed' if record.get('armed') else 'disarmed'} {record.get('mode')}: not taken back"
+    if event in ("vehicle_found", "vehicle_found_flying"):
+        state = "FLYING" if event == "vehicle_found_flying" else ("armed" if record.get("armed") else "disarmed")
+        return f"{record['vehicle']}: found {state} in {record.get('mode')}"
     return f"{name}: {event.replace('_', ' ')}"

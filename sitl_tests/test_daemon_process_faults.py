@@ -1,0 +1,129 @@
+"""Vehicle and process faults: the daemon killed in flight and restarted, a vehicle that never
+becomes healthy, a vehicle that reboots in flight, a GPS jump on one vehicle.
+
+The promises: nothing stale is ever flown (a restarted daemon takes over no airborne vehicle,
+it reports what it found and leaves each to its failsafe), a mission never starts on a vehicle
+that is not ready, and a fault on one vehicle makes every vehicle hold with the reason given.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import yaml
+from pymavlink import mavutil
+
+from companion.daemon.config import DaemonConfig, VehicleConfig
+from companion.daemon.executor import MissionState
+from companion.daemon.service import Daemon
+from companion.demo import SIM_DRAG_PER_S, sim_specs
+from companion.mission import load_mission
+from companion.sim import SimFleet
+
+from conftest import free_port_block, wait_for
+from flights import MISSIONS, flying, truth_mode, wait_flying
+
+ROD = MISSIONS / "rod_around_pillar.yaml"
+
+
+def _events(path: Path):
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except ValueError:  # the line being written when the process was killed
+            pass
+    return out
+
+
+def _setpoints_sent(tlog: Path):
+    log = mavutil.mavlink_connection(str(tlog))
+    n = 0
+    while (m := log.recv_match(type="SET_POSITION_TARGET_LOCAL_NED")) is not None:
+        n += m.get_srcComponent() == 191
+    return n
+
+
+def test_daemon_killed_in_flight_restarted_takes_nothing_over(tmp_path):
+    mission = load_mission(ROD)
+    origin, specs = sim_specs(mission, "px4")
+    base = free_port_block(len(specs))
+    vehicles = [VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", "px4", drag_per_s=SIM_DRAG_PER_S)
+                for i, v in enumerate(mission.vehicles)]
+    config = tmp_path / "companion.yaml"
+    config.write_text(yaml.safe_dump({
+        "vehicles": [{"name": v.name, "url": v.url, "flavor": v.flavor, "drag_per_s": v.drag_per_s} for v in vehicles],
+        "log_dir": "first", "health_timeout_s": 30}))
+    with SimFleet(specs, api_port_base=base, gcs_port=0, mission_origin=origin) as fleet:
+        stderr = (tmp_path / "first.stderr").open("w")  # a file: a full pipe would block the daemon
+        first = subprocess.Popen([sys.executable, "-m", "companion.cli", "daemon", "--config", str(config),
+                                  "--fly", str(ROD)], cwd=tmp_path, env=dict(os.environ, PYTHONUNBUFFERED="1"),
+                                 stdout=subprocess.DEVNULL, stderr=stderr)
+        try:
+            assert wait_for(lambda: any(e["event"] == "mission_start" for f in (tmp_path / "first").glob("*.jsonl")
+                                        for e in _events(f)), 90.0), (tmp_path / "first.stderr").read_text()[-3000:]
+            time.sleep(1.5)  # mid-flight
+            first.send_signal(signal.SIGKILL)  # no shutdown path at all: the process is gone
+            first.wait(timeout=10)
+        finally:
+            if first.poll() is None:
+                first.kill()
+            stderr.close()
+        killed_at = [np.array(fleet.mission_position(i)) for i in range(2)]
+        # Each vehicle falls into its own offboard-loss failsafe (COM_OF_LOSS_T, then
+        # COM_OBL_RC_ACT: POSCTL, which brakes and holds) and stays in the air.
+        assert fleet.wait_until(lambda f: all(truth_mode(f, i) == "POSCTL" for i in range(2)), timeout=5.0), \
+            [truth_mode(fleet, i) for i in range(2)]
+        modes = [truth_mode(fleet, i) for i in range(2)]
+
+        cfg = DaemonConfig(vehicles=tuple(vehicles), log_dir=tmp_path / "second", mission_dir=tmp_path,
+                           health_timeout_s=30.0)
+        time.sleep(2.0)  # braked to a stop
+        settled = [np.array(fleet.mission_position(i)) for i in range(2)]
+        with Daemon(cfg, run_name="restarted") as daemon:
+            assert wait_for(lambda: len(daemon.events.find("vehicle_found_flying")) == 2, 10.0), \
+                daemon.events.find("vehicle_found") + daemon.events.find("vehicle_found_flying")
+            found = {e["vehicle"]: e for e in daemon.events.find("vehicle_found_flying")}
+            assert found["alpha"]["armed"] and found["alpha"]["mode"] == "POSCTL"
+            assert found["alpha"]["landed_state"] == "MAV_LANDED_STATE_IN_AIR"
+            # asked to fly again, it refuses: these vehicles are airborne and not its own
+            run = daemon.fly(mission)
+            assert daemon.wait(states=(MissionState.FAILED,), timeout=10) is MissionState.FAILED
+            assert "already airborne in POSCTL" in run.executor.outcome.reason, run.executor.outcome.reason
+            time.sleep(1.0)
+            tlog = daemon.tlog_path
+        assert [truth_mode(fleet, i) for i in range(2)] == modes  # nobody commanded them
+        assert all(fleet.truth(i).armed for i in range(2))
+        held = [np.array(fleet.mission_position(i)) for i in range(2)]
+    assert _setpoints_sent(tlog) == 0
+    for i in range(2):
+        # coasted on the last setpoint for COM_OF_LOSS_T (1 s at up to 3 m/s), braked, held there
+        assert np.linalg.norm(settled[i] - killed_at[i]) < 6.0, (killed_at[i], settled[i])
+        # and the restarted daemon moved it nowhere
+        assert np.linalg.norm(held[i] - settled[i]) < 0.3, (settled[i], held[i])
+
+
+def test_a_vehicle_that_never_becomes_healthy_keeps_the_mission_on_the_ground(tmp_path):
+    mission = load_mission(ROD)
+
+    def no_gps_on_bravo(i, spec):
+        return spec if i == 0 else replace(spec, gps_delay=1e6)
+
+    with flying(mission, "px4", tmp_path, vehicle_spec=no_gps_on_bravo, health_timeout_s=4.0) as (fleet, daemon, _):
+        run = daemon.fly(mission)
+        assert daemon.wait(states=(MissionState.FAILED,), timeout=15) is MissionState.FAILED
+        reason = run.executor.outcome.reason
+        time.sleep(0.5)
+        assert not fleet.truth(0).armed and not fleet.truth(1).armed
+    assert reason.startswith("bravo: not ready to fly after 4 s") and "no GPS_GLOBAL_ORIGIN" in reason, reason
+    assert daemon.events.find("fault")[0]["action"] == "mission failed, nothing armed"
