@@ -48,16 +48,20 @@ LANDING_TIMEOUT_S = 40.0
 
 
 def write_mission(folder: Path, vehicles: int, duration: float, leg: float = 10.0,
-                  spacing: float = 3.0, altitude: float = 3.0, max_thrust_accel: float = 15.0) -> Path:
+                  spacing: float = 3.0, altitude: float = 3.0, max_thrust_accel: float = 15.0,
+                  back: bool = False) -> Path:
     """A mission YAML (docs/mission_format.md): ``vehicles`` in a row ``spacing`` m apart
-    east, each flying ``leg`` m north at ``altitude``, planned for minimum time (free final
-    time) with ``max_speed = leg / duration``, so the flight takes a little over ``duration``.
+    east, each flying ``leg`` m north at ``altitude`` (south, back to the row, with ``back``),
+    planned for minimum time (free final time) with ``max_speed = leg / duration``, so the
+    flight takes a little over ``duration``.
 
     Not a fixed final time: a fixed-time plan minimises thrust (the seed's CMETP) and for a
     level leg that means a climb and a ballistic arc (zero thrust), which nothing tracks well.
     """
     max_speed = leg / duration
-    lines = [f"name: stream_{vehicles}",
+    name = f"stream_{vehicles}" + ("_back" if back else "")
+    north = (leg, 0.0) if back else (0.0, leg)  # start, goal
+    lines = [f"name: {name}",
              f"origin: {{lat: {ORIGIN[0]}, lon: {ORIGIN[1]}, alt: {ORIGIN[2]}}}",
              "defaults:",
              f"  limits: {{max_speed: {max_speed:.6g}, max_thrust_accel: {max_thrust_accel:g}}}",
@@ -68,9 +72,9 @@ def write_mission(folder: Path, vehicles: int, duration: float, leg: float = 10.
     for i in range(vehicles):
         east = i * spacing
         lines += [f"  - name: v{i}",
-                  f"    start: {{position: [0.0, {east:g}, {-altitude:g}], velocity: [0, 0, 0]}}",
-                  f"    goal:  {{position: [{leg:g}, {east:g}, {-altitude:g}], velocity: [0, 0, 0]}}"]
-    path = Path(folder) / f"stream_{vehicles}.yaml"
+                  f"    start: {{position: [{north[0]:g}, {east:g}, {-altitude:g}], velocity: [0, 0, 0]}}",
+                  f"    goal:  {{position: [{north[1]:g}, {east:g}, {-altitude:g}], velocity: [0, 0, 0]}}"]
+    path = Path(folder) / f"{name}.yaml"
     path.write_text("\n".join(lines) + "\n")
     return path
 
