@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 from typing import Optional, Sequence
 
 import cvxpy as cp
@@ -22,6 +23,9 @@ from companion.mission.model import (
 from companion.scvx.problems.trajectory import TrajectoryProblem, TrajectorySpec, VehicleSpec
 
 ORIGIN = GeoPoint(47.397742, 8.545594, 488.0)
+#: The repository's folders, wherever pytest is started from.
+ROOT = Path(__file__).resolve().parent.parent
+MISSION_CONFIGS = ROOT / "mission_configs"
 
 
 def vehicle(name: str, start, goal, v0=(0, 0, 0), vf=(0, 0, 0), vmax=5.0, amax=15.0) -> Vehicle:

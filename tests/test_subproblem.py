@@ -9,6 +9,8 @@ from companion.mission import load_mission
 from companion.plan.planner import plan_mission
 from companion.scvx import subproblem
 
+from tests.helpers import MISSION_CONFIGS
+
 
 @pytest.fixture
 def chain_count(monkeypatch):
@@ -28,12 +30,12 @@ def chain_count(monkeypatch):
 def test_subproblem_is_canonicalised_once_per_plan(chain_count, name):
     subproblem.clear_cache()
     builds_before = subproblem.BUILD_COUNT
-    plan = plan_mission(load_mission(f"mission_configs/{name}.yaml"))
+    plan = plan_mission(load_mission(MISSION_CONFIGS / f"{name}.yaml"))
     assert plan.iterations >= 3  # several solves ...
     assert subproblem.BUILD_COUNT - builds_before == len(plan.groups) == 1  # ... of one problem
     assert chain_count["chain"] == 1  # canonicalised once, re-solved with new parameters
     # a re-plan of the same shape reuses the canonicalised subproblem
-    again = plan_mission(load_mission(f"mission_configs/{name}.yaml"))
+    again = plan_mission(load_mission(MISSION_CONFIGS / f"{name}.yaml"))
     assert subproblem.BUILD_COUNT - builds_before == 1 and chain_count["chain"] == 1
     assert again.final_time == pytest.approx(plan.final_time, rel=1e-9)
 
@@ -42,7 +44,7 @@ def test_a_reused_subproblem_plans_another_mission_exactly_like_a_fresh_one():
     """Rebinding sets every instance number (boundary states, limits, scales, slope bounds)."""
     import dataclasses
 
-    base = load_mission("mission_configs/rod_around_pillar.yaml")
+    base = load_mission(MISSION_CONFIGS / "rod_around_pillar.yaml")
     a, b = base.vehicles
     moved = dataclasses.replace(base, vehicles=(
         dataclasses.replace(a, goal=dataclasses.replace(a.goal, position=(24.0, -1.0, -4.0)),
@@ -67,7 +69,7 @@ def test_a_reused_subproblem_plans_another_mission_exactly_like_a_fresh_one():
 def test_subproblem_is_dpp():
     from companion.plan.planner import build_problem
 
-    m = load_mission("mission_configs/rod_around_pillar.yaml")
+    m = load_mission(MISSION_CONFIGS / "rod_around_pillar.yaml")
     sub = subproblem.ConvexSubproblem(build_problem(m, m.vehicles))
     assert sub.cvx.is_dcp(dpp=True)
     assert sub.cvx.parameters()  # the linearisation lives in parameters, not constants
