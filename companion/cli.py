@@ -1,16 +1,41 @@
 """The `companion` console script.
 
 Exit codes: 0 success; 1 the mission or plan failed (reason printed); 2 bad usage or bad input.
+`plan` and `validate` never show a traceback for any input: bad input is exit 2 with the
+loader's FILE:LINE: FIELD: REASON lines, and an unexpected exception while planning a valid
+mission is one "internal error: planning: ..." line and exit 1 (set COMPANION_DEBUG=1 to get the
+traceback instead).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 from typing import List, Optional
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+DEBUG_ENV = "COMPANION_DEBUG"
+
+
+def _printable(text: str) -> str:
+    from companion.mission.errors import printable
+
+    return printable(text)
+
+
+def _internal_error(what: str, exc: BaseException) -> int:
+    """One line for an exception that is a bug, not the user's input: the user gets the reason
+    and the exit code, a developer re-runs with COMPANION_DEBUG=1 for the traceback."""
+    if os.environ.get(DEBUG_ENV):
+        raise exc
+    message = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    message = message[:300] + ("..." if len(message) > 300 else "")
+    print(_printable(f"internal error: {what}: {type(exc).__name__}"
+                     + (f": {message}" if message else "")
+                     + f" (set {DEBUG_ENV}=1 for the traceback)"), file=sys.stderr)
+    return EXIT_FAILED
 
 
 def _progress(group: str, rec, cost_si: float) -> None:
@@ -27,25 +52,41 @@ def _load(path: str):
     try:
         return load_mission(path), None
     except MissionError as err:
-        return None, str(err)
+        return None, str(err)  # already one escaped line per problem
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    mission, error = _load(args.mission)
+    try:
+        mission, error = _load(args.mission)
+    except Exception as exc:  # a loader bug: never a traceback for an input  # noqa: BLE001
+        return _internal_error("validating the mission", exc)
     if error:
         print(error, file=sys.stderr)
         return EXIT_BAD_INPUT
     links = f", {len(mission.links)} rod(s)" if mission.links else ""
     obstacles = f", {len(mission.obstacles)} obstacle(s)" if mission.obstacles else ""
-    print(f"{args.mission}: ok — mission '{mission.name}', {len(mission.vehicles)} vehicle(s){links}{obstacles}")
+    print(_printable(f"{args.mission}: ok — mission '{mission.name}', "
+                     f"{len(mission.vehicles)} vehicle(s){links}{obstacles}"))
     return EXIT_OK
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
-    mission, error = _load(args.mission)
+    try:
+        mission, error = _load(args.mission)
+    except Exception as exc:  # noqa: BLE001
+        return _internal_error("validating the mission", exc)
     if error:
         print(error, file=sys.stderr)
         return EXIT_BAD_INPUT
+    try:
+        return _plan(args, mission)
+    except MemoryError as exc:  # the limits in mission/load.py should make this unreachable
+        return _internal_error("planning (out of memory)", exc)
+    except Exception as exc:  # noqa: BLE001 - a planner bug on a valid mission
+        return _internal_error("planning", exc)
+
+
+def _plan(args: argparse.Namespace, mission) -> int:
     from companion.plan.output import plan_to_json
     from companion.plan.planner import plan_mission
 
@@ -55,16 +96,16 @@ def cmd_plan(args: argparse.Namespace) -> int:
         try:
             Path(args.out).write_text(text + "\n")
         except OSError as err:
-            print(f"{args.out}: cannot write the plan: {err.strerror}", file=sys.stderr)
+            print(_printable(f"{args.out}: cannot write the plan: {err.strerror or err}"), file=sys.stderr)
             return EXIT_BAD_INPUT
     if args.plots:
         from companion.plots import write_plots
 
         try:
             for path in write_plots(plan, mission, args.plots):
-                print(f"wrote {path}", file=sys.stderr)
+                print(_printable(f"wrote {path}"), file=sys.stderr)
         except OSError as err:
-            print(f"{args.plots}: cannot write plots: {err}", file=sys.stderr)
+            print(_printable(f"{args.plots}: cannot write plots: {err}"), file=sys.stderr)
             return EXIT_BAD_INPUT
     margins = plan.verification.margins
     summary = (f"{mission.name}: final time {plan.final_time:.3f} s, {plan.iterations} SCvx iterations, "
@@ -75,8 +116,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if not args.out:
         print(text)
     if not plan.feasible:
-        for reason in plan.reasons:
-            print(f"plan failed: {reason}", file=sys.stderr)
+        for reason in plan.reasons or ["not feasible"]:
+            print(_printable(f"plan failed: {reason}"), file=sys.stderr)
         return EXIT_FAILED
     return EXIT_OK
 

@@ -167,11 +167,11 @@ def test_auto_and_free() -> None:
     fixed = parse_mission(_edit(EXAMPLE, "final_time: free", "final_time: 12"))
     assert fixed.planner.final_time == 12.0 and type(fixed.planner.final_time) is float
     _assert_problem(_edit(EXAMPLE, "final_time: free", "final_time: 0"), 6,
-                    "planner.final_time", "must be > 0")
+                    "planner.final_time", "must be in [0.01, 3600] s")
     _assert_problem(_edit(EXAMPLE, "final_time: free", "final_time: fast"), 6,
                     "planner.final_time", "expected a number or 'free'", "'fast'")
     _assert_problem(_edit(EXAMPLE, "virtual_control_weight: 1.0e4", "virtual_control_weight: -1"),
-                    9, "planner.scvx.virtual_control_weight", "must be > 0")
+                    9, "planner.scvx.virtual_control_weight", "must be in [1e-06, 1e+08]")
 
 
 @pytest.mark.parametrize("value, expected", [("1", "1"), ("2", "2"), ("'2'", "2"), ("inf", "inf")])
@@ -220,7 +220,7 @@ def test_thrust_at_or_below_gravity() -> None:
 @pytest.mark.parametrize("value", ["0", "-1.0"])
 def test_non_positive_speed_limit(value: str) -> None:
     _assert_problem(_edit(EXAMPLE, "max_speed: 5.0", f"max_speed: {value}"), 4,
-                    "defaults.limits.max_speed", "must be > 0")
+                    "defaults.limits.max_speed", "must be in [0.01, 100] m/s")
 
 
 def test_missing_limits_name_the_vehicle_field() -> None:
@@ -252,7 +252,7 @@ def test_duplicate_key() -> None:
     "old, new, line, field, fragment",
     [
         ("length: 2.0", "length: true", 18, "links[0].length", "got the boolean true"),
-        ("length: 2.0", "length: yes", 18, "links[0].length", "boolean"),
+        ("length: 2.0", "length: yes", 18, "links[0].length", "the string 'yes' (a YAML 1.1 boolean"),
         ("length: 2.0", "length: '2.0'", 18, "links[0].length", "got the string '2.0'"),
         ("nodes: 40", "nodes: 40.0", 7, "planner.nodes", "expected an integer"),
         ("nodes: 40", "nodes: many", 7, "planner.nodes", "expected an integer"),
@@ -272,17 +272,17 @@ def test_duplicate_key() -> None:
         ("name: rod_around_pillar", "name: [a]", 1, "name", "expected a string"),
         ("name: rod_around_pillar", "name: ''", 1, "name", "must not be empty"),
         ("name: bravo", "name: 'bra vo'", 14, "vehicles[1].name", "not a valid name"),
-        ("nodes: 40", "nodes: 2", 7, "planner.nodes", "2 must be >= 3"),
-        ("max_iterations: 50", "max_iterations: 0", 9, "planner.scvx.max_iterations", ">= 1"),
+        ("nodes: 40", "nodes: 2", 7, "planner.nodes", "2 must be in [3, 400]"),
+        ("max_iterations: 50", "max_iterations: 0", 9, "planner.scvx.max_iterations", "in [1, 200]"),
         ("nodes: 40", "nodes:", 7, "planner.nodes", "empty value"),
         ("nodes: 40", "nodes: !!int abc", 7, "planner.nodes", "cannot read 'abc'"),
         ("lat: 47.397742", "lat: 91", 2, "origin.lat", "in [-90, 90]"),
         ("lon: 8.545594", "lon: -180.5", 2, "origin.lon", "in [-180, 180]"),
-        ("radius: 1.5", "radius: 0", 20, "obstacles[0].radius", "> 0"),
-        ("margin: 0.3", "margin: -0.1", 20, "obstacles[0].margin", ">= 0"),
+        ("radius: 1.5", "radius: 0", 20, "obstacles[0].radius", "in [0.01, 10000] m"),
+        ("margin: 0.3", "margin: -0.1", 20, "obstacles[0].margin", "in [0, 10000] m"),
         ("max_slope_deg: 15", "max_slope_deg: 0", 18, "links[0].max_slope_deg", "in (0, 90]"),
         ("max_slope_deg: 15", "max_slope_deg: 91", 18, "links[0].max_slope_deg", "in (0, 90]"),
-        ("separation: 1.0", "separation: -1", 21, "separation", "> 0"),
+        ("separation: 1.0", "separation: -1", 21, "separation", "in [0.01, 1000] m"),
         ("margin: 0.3}", "margin: 0.3, z_range: [-1, -5]}", 20, "obstacles[0].z_range",
          "first value must be below the second"),
         ("  limits: {max_speed", "  limits: [1, 2]\n  x: {max_speed", 4, "defaults.limits",
@@ -319,7 +319,7 @@ def test_rho_ordering_and_trust_region_bounds() -> None:
     # Blamed on the key written in the file, not on the defaulted max_trust_region.
     _assert_problem(text, 9, "planner.scvx.min_trust_region", "must be >= min_trust_region = 20")
     text = _edit(EXAMPLE, "max_iterations: 50", "max_iterations: 50, shrink: 1")
-    _assert_problem(text, 9, "planner.scvx.shrink", "> 1")
+    _assert_problem(text, 9, "planner.scvx.shrink", "in (1, 100]")
 
 
 def test_boundary_speed_over_max_speed() -> None:

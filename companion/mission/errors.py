@@ -13,6 +13,15 @@ from dataclasses import dataclass
 from typing import Iterable, Optional, Tuple
 
 
+def printable(text: str) -> str:
+    """``text`` with every non-printable character escaped as Python does in a repr (``\\x1b``,
+    ``\\n``, ``\\u202e``): a message built from a hostile file must not drive the terminal (an
+    ANSI escape sequence), hide text (a bidi override) or forge lines (a newline)."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 @dataclass(frozen=True)
 class Problem:
     """One thing wrong with a mission.
@@ -28,8 +37,9 @@ class Problem:
     reason: str
 
     def __str__(self) -> str:
+        # The last line of defence: whatever a reason quotes, it is printed escaped, one line.
         where = self.file if self.line is None else f"{self.file}:{self.line}"
-        return f"{where}: {self.field}: {self.reason}"
+        return printable(f"{where}: {self.field}: {self.reason}")
 
 
 class MissionError(Exception):
