@@ -29,8 +29,11 @@ What a client sees (as with ArduCopter 4.6 / 4.7 SITL):
   which keeps its state when the target is re-sent; with velocity / acceleration the
   target is tracked directly
   (feed-forward). Between targets the position target is advanced by velocity * dt and the
-  velocity target by acceleration * dt every loop (mode_guided.cpp). FORCE_SET is ignored
-  only when the acceleration fields are used.
+  velocity target by acceleration * dt every loop (mode_guided.cpp). The type_mask is read
+  per group (one ignored axis ignores the whole position / velocity / acceleration); a
+  combination Copter cannot fly, an unsupported frame, FORCE_SET with the acceleration
+  used, a NaN or over-1000 m/s velocity (and, here, any non-finite position or
+  acceleration) make GUIDED stop and hold (``mode_guided.init(true)``).
 * GUID_TIMEOUT (default 3 s): when no new target arrives for that long, the velocity and
   acceleration parts of the last target are zeroed: the vehicle stops at the (advanced)
   position target, or where it is if the target had no position; the mode stays GUIDED.
@@ -50,14 +53,16 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.mavlink.modes import CopterMode, copter_mode_name
 from companion.mavlink.setpoint import MAV_FRAME_BODY_NED, MAV_FRAME_BODY_OFFSET_NED, \
-    MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_OFFSET_NED, LocalSetpoint
+    MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_OFFSET_NED
 
 from .behaviours import (ArduPilotTakeoff, Behaviour, Estimate, ExternalSetpoint, GoTo, Hold,
                          Idle, Land, ReturnToLaunch, RtlConfig, ShapedPosition, ShapeLimits)
 from .controller import ControlGains, Setpoint
 from .params import ParamDef, ParamEncoding, ParamType
+from .targets import RawTarget
 from . import telemetry
-from .vec3 import ZERO, Vec, add, finite, nan_to, rotate_yaw
+from .vec3 import NAN_VEC, ZERO, Vec, add, finite, nan_to, rotate_yaw
+from .wire import f32, sat_f32
 from .vehicle import (MAV_RESULT_ACCEPTED, MAV_RESULT_FAILED,
                       MAV_RESULT_UNSUPPORTED, SimVehicle, VehicleLink, param)
 
@@ -127,9 +132,27 @@ _NOT_ARMABLE = {C.RTL, C.LAND, C.AUTO, C.CIRCLE, C.SMART_RTL, C.AUTO_RTL}
 
 
 def _advance(x: Vec, rate: Vec, dt: float) -> Vec:
-    """x + rate * dt on the axes where both are finite (the others are left as they are)."""
-    return tuple(a + r * dt if a == a and r == r else a  # type: ignore[return-value]
+    """x + rate * dt on the axes where both are finite (the others are left as they are),
+    saturated to the float32 range: a huge acceleration target integrated every loop must
+    not grow the target past what POSITION_TARGET_LOCAL_NED (float32) can carry."""
+    return tuple(sat_f32(a + r * dt) if a == a and r == r else a  # type: ignore[return-value]
                  for a, r in zip(x, rate))
+
+
+#: GCS_MAVLINK_Copter::sane_vel_or_acc_vector: a velocity component above this (m/s) or NaN
+#: makes the target invalid.
+SANE_VELOCITY = 1000.0
+_TARGET_FRAMES = (MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_OFFSET_NED, MAV_FRAME_BODY_NED,
+                  MAV_FRAME_BODY_OFFSET_NED)
+_BODY_FRAMES = (MAV_FRAME_BODY_NED, MAV_FRAME_BODY_OFFSET_NED)
+
+
+def _sane(v: Vec) -> bool:
+    return all(c == c and abs(c) <= SANE_VELOCITY for c in v)
+
+
+def _f32_vec(v: Vec) -> Vec:
+    return (f32(v[0]), f32(v[1]), f32(v[2]))
 
 
 class _Guided(Behaviour):
@@ -197,6 +220,7 @@ class ArduPilotVehicle(SimVehicle):
     def __init__(self, cfg) -> None:
         self.mode: int = C.STABILIZE
         self.external = ExternalSetpoint()
+        self._guided_stop_logged = False  # log the first refused target only
         super().__init__(cfg)
         if "MAV_SYSID" not in cfg.params:
             self.params.set("MAV_SYSID", cfg.system_id)
@@ -409,49 +433,97 @@ class ArduPilotVehicle(SimVehicle):
             self.behaviour, ReturnToLaunch) and self.behaviour.landing)
 
     # ------------------------------------------------------------------ guided targets
-    def handle_position_target(self, sp: LocalSetpoint, frame: int) -> None:
-        if frame not in (MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_OFFSET_NED, MAV_FRAME_BODY_NED,
-                         MAV_FRAME_BODY_OFFSET_NED):
-            return
-        if sp.force and sp.has_acceleration:
-            return  # "Force inputs are not supported" (only when acceleration is used)
-        if self.mode != C.GUIDED or not self.armed or self.landed or sp.is_empty:
+    def handle_position_target(self, target: RawTarget, frame: int) -> None:
+        """GCS_Mavlink.cpp handle_message_set_position_target_local_ned (Copter 4.6 / 4.7).
+
+        The type_mask is read per group -- one ignore bit among X/Y/Z ignores the position,
+        likewise velocity and acceleration (MAVLINK_SET_POS_TYPE_MASK_*_IGNORE) -- and the
+        groups used must be one of position, velocity (+ acceleration), position + velocity
+        (+ acceleration) or acceleration. Anything else, an unsupported frame, FORCE_SET
+        with the acceleration used, or a velocity with a NaN or a component above 1000 m/s
+        (sane_vel_or_acc_vector) calls ``mode_guided.init(true)``: the vehicle stops (zero
+        velocity and acceleration target) and holds. ArduPilot takes a NaN / infinite
+        position or acceleration as it comes; the simulator stops on those too rather than
+        fly them. Body frames are rotated by the yaw in float32, offsets added to the
+        current position.
+        """
+        if self.mode != C.GUIDED or not self.armed or self.landed:
             return  # ArduPilot ignores targets until airborne in GUIDED
         # A target during the takeoff climb supersedes the takeoff (ArduPilot switches the
         # GUIDED sub-mode at once; DroneKit's docs warn about exactly this).
+        if frame not in _TARGET_FRAMES:
+            return self._guided_stop("coordinate frame unsupported")
+        if target.force and not target.acc_ignored:
+            return self._guided_stop("force inputs are not supported")
         est = self.estimate()
-        pos, vel, acc = sp.position, sp.velocity, sp.acceleration
-        if frame in (MAV_FRAME_BODY_NED, MAV_FRAME_BODY_OFFSET_NED):
-            # rotate_body_frame_to_NE: x / y of position, velocity, acceleration by yaw.
-            pos, vel, acc = (rotate_yaw(v, est.yaw) if math.isfinite(v[0]) and
-                             math.isfinite(v[1]) else v for v in (pos, vel, acc))
-        if frame != MAV_FRAME_LOCAL_NED:
-            pos = add(pos, est.position)
-        ext = self.external
-        ext.received_at = self.t
-        ext.has_position, ext.has_velocity = sp.has_position, sp.has_velocity
-        ext.has_acceleration = sp.has_acceleration
-        if sp.has_position and not sp.has_velocity and not sp.has_acceleration:
+        body = frame in _BODY_FRAMES
+        pos = vel = acc = NAN_VEC
+        if not target.pos_ignored:
+            pos = target.position
+            if body:
+                pos = _f32_vec(rotate_yaw(pos, est.yaw))
+            if frame != MAV_FRAME_LOCAL_NED:
+                pos = _f32_vec(add(pos, est.position))
+            if not finite(pos):
+                return self._guided_stop("position not finite")
+        if not target.vel_ignored:
+            vel = target.velocity
+            if not _sane(vel):
+                return self._guided_stop("velocity NaN or above 1000 m/s")
+            if body:
+                vel = rotate_yaw(vel, est.yaw)
+        if not target.acc_ignored:
+            acc = target.acceleration
+            if body:
+                acc = _f32_vec(rotate_yaw(acc, est.yaw))
+            if not finite(acc):
+                return self._guided_stop("acceleration not finite")
+        yaw = target.yaw if math.isfinite(target.yaw) else math.nan
+        yaw_rate = target.yaw_rate if math.isfinite(target.yaw_rate) else math.nan
+        has_pos, has_vel, has_acc = (not target.pos_ignored, not target.vel_ignored,
+                                     not target.acc_ignored)
+        if has_pos and not has_vel and not has_acc:
             # Position-only target: AC_PosControl::input_pos_xyz shapes the move at WPNAV
             # speeds from the controller's current kinematic state; a re-sent target only
             # moves the goal (mode_guided.cpp set_destination -> pos_control_run).
-            target = nan_to(pos, est.position)
-            yaw = sp.yaw if math.isfinite(sp.yaw) else est.yaw
+            self._set_external(pos, NAN_VEC, NAN_VEC, yaw, yaw_rate)
+            self.external.received_at = math.inf  # position targets do not time out
+            yaw = yaw if math.isfinite(yaw) else est.yaw
             if isinstance(self.behaviour, ShapedPosition):
-                self.behaviour.retarget(target, yaw)
+                self.behaviour.retarget(pos, yaw)
             else:
                 start = self.setpoint.position if finite(self.setpoint.position) \
                     else est.position
                 start_vel = self.setpoint.velocity if finite(self.setpoint.velocity) \
                     else est.velocity
-                self.behaviour = ShapedPosition(start, start_vel, target, yaw,
+                self.behaviour = ShapedPosition(start, start_vel, pos, yaw,
                                                 self._xy_limits(), self._z_limits())
-            ext.received_at = math.inf  # position targets do not time out
             return
-        ext.setpoint = Setpoint(position=pos, velocity=vel, acceleration=acc, yaw=sp.yaw,
-                                yaw_rate=sp.yaw_rate)
+        if not (has_vel or (has_acc and not has_pos)):
+            # position + acceleration without velocity, or nothing at all
+            return self._guided_stop("no valid combination of position, velocity, "
+                                     "acceleration")
+        self._set_external(pos, vel, acc, yaw, yaw_rate)
         if not isinstance(self.behaviour, _Guided):
-            self.behaviour = _Guided(self, ext)
+            self.behaviour = _Guided(self, self.external)
+
+    def _set_external(self, pos: Vec, vel: Vec, acc: Vec, yaw: float, yaw_rate: float) -> None:
+        ext = self.external
+        ext.setpoint = Setpoint(position=pos, velocity=vel, acceleration=acc, yaw=yaw,
+                                yaw_rate=yaw_rate)
+        ext.received_at = self.t
+        ext.has_position, ext.has_velocity = finite(pos), finite(vel)
+        ext.has_acceleration = finite(acc)
+
+    def _guided_stop(self, why: str) -> None:
+        """``copter.mode_guided.init(true)``: velaccel control with zero velocity and
+        acceleration targets -- brake and hold (mode_guided.cpp init / hold_position)."""
+        if not self._guided_stop_logged:
+            self._guided_stop_logged = True
+            self._log(f"guided target refused ({why}): stopping")
+        self._set_external(NAN_VEC, ZERO, ZERO, math.nan, math.nan)
+        if not isinstance(self.behaviour, _Guided):
+            self.behaviour = _Guided(self, self.external)
 
     # ------------------------------------------------------------------ stream requests
     def handle_other(self, msg, link: VehicleLink) -> None:

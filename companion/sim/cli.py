@@ -196,6 +196,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     log.info("stopped after %.1f s: %d physics steps, worst step lateness %.1f ms, "
              "fleet thread CPU %.0f%%", st.wall, st.steps, st.worst_lateness * 1e3,
              100.0 * st.thread_cpu / max(st.wall, 1e-9))
+    if st.faults:  # isolated failures (each logged once when it first happened)
+        log.warning("isolated faults: handlers %s, telemetry %s, vehicle steps %s, links %s",
+                    st.handler_errors, st.telemetry_errors, st.step_errors, st.link_errors)
     return 0
 
 

@@ -98,6 +98,37 @@ def _constrain_xy(v0x: float, v0y: float, v1x: float, v1y: float, limit: float):
     return v0x + ux * k, v0y + uy * k
 
 
+def px4_setpoint_valid(sp: Setpoint) -> bool:
+    """Would PX4's PositionControl accept ``sp``? (PositionControl.cpp, v1.14/1.15: update()
+    returns ``_inputValid() && _acc_sp.isAllFinite() && _thr_sp.isAllFinite()``).
+
+    _inputValid: every axis needs a position, velocity or acceleration setpoint, and x and y
+    come in pairs (a position with only x, as a hostile probe sent, is invalid: it does not
+    fly x and leave y alone). PX4 passes +-inf through from MAVLink; its float math turns an
+    infinite horizontal position or velocity (ControlMath::constrainXY normalises inf / inf)
+    or any infinite acceleration into a NaN acceleration / thrust, which update() reports as
+    a failure too. Vertically an infinite position or velocity is clamped to
+    MPC_Z_VEL_MAX_UP/DN like any other (unless both are infinite with opposite signs: NaN).
+    The caller then flies MulticopterPositionControl's failsafe setpoint instead."""
+    p, v, a = sp.position, sp.velocity, sp.acceleration
+    for i in range(3):
+        if not (math.isfinite(p[i]) or math.isfinite(v[i]) or math.isfinite(a[i])):
+            return False
+    for x in (p, v, a):
+        if math.isfinite(x[0]) != math.isfinite(x[1]):
+            return False
+    if any(math.isinf(c) for c in (p[0], p[1], v[0], v[1], a[0], a[1], a[2])):
+        return False
+    if math.isinf(p[2]) and math.isinf(v[2]) and (p[2] > 0) != (v[2] > 0):
+        return False
+    return True
+
+
+#: MulticopterPositionControl::generateFailsafeSetpoint with a valid velocity estimate
+#: (always, here): "stop and wait" -- zero velocity on all axes, nothing else controlled.
+PX4_FAILSAFE_SETPOINT = Setpoint(velocity=ZERO)
+
+
 class PositionController:
     """One vehicle's position controller; call :meth:`update` every physics step."""
 

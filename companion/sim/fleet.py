@@ -14,6 +14,13 @@ Each link answers whoever last sent to it, so a client may also talk first from 
 Time: simulated time advances by ``dt = 1 / physics_rate`` per step, with steps scheduled
 on the wall clock at ``dt / speedup`` (real time by default). Telemetry schedules and all
 timeouts (COM_OF_LOSS_T, GUID_TIMEOUT, ...) run on simulated time; link latency is wall time.
+
+Faults: the loop never dies from vehicle code. A message whose handling raises is dropped,
+a telemetry stream whose builder (or packing) raises is skipped that tick, a vehicle step
+that raises is abandoned for that tick; each is counted in :class:`FleetStats` by kind and
+logged once per kind (:mod:`.isolation`), and every other message, stream and vehicle goes
+on. The flavors refuse bad input before it gets that far, so the counters stay at zero
+unless the simulator has a bug.
 """
 
 from __future__ import annotations
@@ -36,6 +43,7 @@ from companion.mavlink.tlog import TlogWriter
 from .ardupilot import ArduPilotVehicle
 from .environment import NoiseSpec, WindSpec
 from .geo import GeoPoint, LocalProjection, offset
+from .isolation import FaultCounter
 from .physics import AirframeParams
 from .px4 import Px4Vehicle
 from .vehicle import SimVehicle, TruthState, VehicleConfig, VehicleLink
@@ -87,6 +95,20 @@ class FleetStats:
     #: step lateness histogram: upper bucket edges in s -> number of steps
     lateness_histogram: Dict[float, int] = field(
         default_factory=lambda: {0.001: 0, 0.004: 0, 0.010: 0, 0.050: 0, math.inf: 0})
+    #: inbound messages whose handling raised (each one dropped), by message type
+    handler_errors: Dict[str, int] = field(default_factory=dict)
+    #: telemetry messages not sent because building or packing raised, by message name
+    telemetry_errors: Dict[str, int] = field(default_factory=dict)
+    #: vehicle steps (physics, mode logic) that raised, by vehicle name
+    step_errors: Dict[str, int] = field(default_factory=dict)
+    #: link receive / service calls that raised, by link name
+    link_errors: Dict[str, int] = field(default_factory=dict)
+
+    @property
+    def faults(self) -> int:
+        """All isolated failures so far (0 on a healthy run)."""
+        return sum(sum(d.values()) for d in (self.handler_errors, self.telemetry_errors,
+                                              self.step_errors, self.link_errors))
 
     def record_lateness(self, lateness: float) -> None:
         for edge in self.lateness_histogram:
@@ -126,6 +148,11 @@ class SimFleet:
         self.max_catchup = max_catchup
         self.mission_origin = mission_origin
         self.stats = FleetStats()
+        stats = self.stats
+        self._handler_faults = FaultCounter("message handler", stats.handler_errors, log)
+        self._telemetry_faults = FaultCounter("telemetry", stats.telemetry_errors, log)
+        self._step_faults = FaultCounter("vehicle step", stats.step_errors, log)
+        self._link_faults = FaultCounter("link", stats.link_errors, log)
         self.vehicles: List[SimVehicle] = []
         self._by_name: Dict[str, SimVehicle] = {}
         self._links: List[tuple[SimVehicle, VehicleLink]] = []
@@ -382,16 +409,32 @@ class SimFleet:
             sel.close()
 
     def _receive(self, vehicle: SimVehicle, vl: VehicleLink) -> None:
-        for msg in vl.link.receive():
-            self.stats.messages_in += 1
+        try:
+            msgs = vl.link.receive()
+        except Exception as exc:  # the link drops undecodable data itself; belt and braces
+            self._link_faults.record(vl.link.name, exc)
+            return
+        for msg in msgs:
+            self._deliver(vehicle, vl, msg)
+
+    def _deliver(self, vehicle: SimVehicle, vl: VehicleLink, msg) -> None:
+        """Hand one message to its vehicle; a handler that raises drops only that message."""
+        self.stats.messages_in += 1
+        try:
             vehicle.handle(msg, vl)
+        except Exception as exc:
+            self._handler_faults.record(_message_type(msg), exc, vehicle.name)
 
     def _service_delayed_and_flush(self) -> None:
         for vehicle, vl in self._links:
             if vl.link.next_deadline() is not None:
-                for msg in vl.link.service():
-                    self.stats.messages_in += 1
-                    vehicle.handle(msg, vl)
+                try:
+                    msgs = vl.link.service()
+                except Exception as exc:
+                    self._link_faults.record(vl.link.name, exc)
+                    continue
+                for msg in msgs:
+                    self._deliver(vehicle, vl, msg)
         for _, vl in self._links:
             vl.link.flush()  # command ACKs, PARAM_VALUEs ... go out now
 
@@ -399,9 +442,17 @@ class SimFleet:
         t = step * self.dt
         self.t = t
         for vehicle in self.vehicles:
-            vehicle.step(t, self.dt)
+            try:
+                vehicle.step(t, self.dt)
+            except Exception as exc:
+                self._step_faults.record(vehicle.name, exc)
         for vehicle in self.vehicles:
-            vehicle.emit_telemetry(t)
+            def failed(name: str, exc: Exception, v: SimVehicle = vehicle) -> None:
+                self._telemetry_faults.record(name, exc, v.name)
+            try:
+                vehicle.emit_telemetry(t, failed)
+            except Exception as exc:  # the stream schedule itself
+                self._telemetry_faults.record("(stream schedule)", exc, vehicle.name)
         for _, vl in self._links:
             vl.link.flush()
         self.stats.steps = step
@@ -447,3 +498,10 @@ class SimFleet:
             lines.append(f"{v.name}: {v.FLAVOR} sysid {v.system_id} home {h.lat:.7f},"
                          f"{h.lon:.7f},{h.alt:.1f} | {links}")
         return lines
+
+
+def _message_type(msg) -> str:
+    try:
+        return str(msg.get_type())
+    except Exception:  # a message object too broken to name itself
+        return type(msg).__name__

@@ -22,6 +22,14 @@ What a client sees (as with PX4 v1.14/1.15 SITL, no RC connected):
   trajectory setpoint (ignored fields are NaN = not controlled). MAV_FRAME_BODY_NED: velocity
   rotated by the current yaw, acceleration by the attitude, position ignored (as PX4's
   mavlink_receiver). FORCE_SET is refused only when the acceleration fields are used.
+  Used fields are copied as received, NaN and inf included, as mavlink_receiver does; a
+  setpoint PositionControl cannot fly (an axis without any setpoint, x without y, an
+  infinite horizontal value: ``controller.px4_setpoint_valid``) makes mc_pos_control fly
+  its failsafe setpoint instead -- stop and hold, velocity 0 within the MPC_* limits --
+  for as long as it is the current setpoint. MPC_XY_VEL_MAX / MPC_Z_VEL_MAX_UP/DN bound
+  every velocity setpoint, whatever fields the setpoint carries; an acceleration
+  setpoint is bounded only by MPC_TILTMAX_AIR and the thrust limits, as in PX4 (which
+  does not apply MPC_ACC_* to offboard accelerations, PX4-Autopilot issues #18033, #18855).
 * COMMAND_LONG / COMMAND_INT / PARAM_* must carry PX4's own system id (target_system 0 is
   ignored) except REQUEST_AUTOPILOT_CAPABILITIES / REQUEST_PROTOCOL_VERSION; SET_MODE is
   acknowledged with command 176 (PX4 turns it into DO_SET_MODE).
@@ -44,14 +52,16 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from companion.mavlink.modes import (PX4_ALTCTL, PX4_HOLD, PX4_LAND, PX4_MISSION, PX4_OFFBOARD,
                                      PX4_POSCTL, PX4_RTL, PX4_TAKEOFF, Px4AutoSubMode,
                                      Px4MainMode, Px4Mode)
-from companion.mavlink.setpoint import MAV_FRAME_BODY_NED, MAV_FRAME_LOCAL_NED, LocalSetpoint
+from companion.mavlink.setpoint import MAV_FRAME_BODY_NED, MAV_FRAME_LOCAL_NED
 
 from .behaviours import (Behaviour, Brake, Estimate, ExternalSetpoint, GoTo, Hold, Idle, Land,
                          Px4Takeoff, ReturnToLaunch, RtlConfig, Takeoff)
-from .controller import ControlGains, Setpoint
+from .controller import PX4_FAILSAFE_SETPOINT, ControlGains, Setpoint, px4_setpoint_valid
 from .geo import GeoPoint
 from .params import ParamDef, ParamEncoding, ParamType
-from .vec3 import NAN_VEC, any_finite, body_to_ned, finite, rotate_yaw
+from .targets import RawTarget
+from .vec3 import NAN_VEC, Vec, any_finite, body_to_ned, rotate_yaw
+from .wire import f32, lat_lon_ok
 from .vehicle import (MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED,
                       MAV_RESULT_TEMPORARILY_REJECTED, MAV_RESULT_UNSUPPORTED, SimVehicle,
                       VehicleLink, param)
@@ -149,6 +159,14 @@ PX4_PARAMS: List[ParamDef] = [
     ParamDef("SYS_AUTOSTART", 4001, I32, 0, 9999999),
 ]
 
+#: Largest |altitude| (m) MAVLink's int32 millimetre altitude fields can carry.
+MAX_ALT = 0x7FFFFFFF / 1000.0
+
+
+def _f32_vec(v: Vec) -> Vec:
+    return (f32(v[0]), f32(v[1]), f32(v[2]))
+
+
 # COM_OBL_RC_ACT values.
 OBL_POSITION, OBL_ALTITUDE, OBL_MANUAL, OBL_RETURN, OBL_LAND, OBL_HOLD, OBL_TERMINATE, \
     OBL_DISARM = range(8)
@@ -198,6 +216,9 @@ class Px4Vehicle(SimVehicle):
     PREARM_BIT_PRESENT = False
     PARAM_ENCODING = ParamEncoding.BYTEWISE
     UNKNOWN_MESSAGE_RESULT = MAV_RESULT_DENIED
+    # mavlink_receiver.cpp set_message_interval: "if (msgId == MAVLINK_MSG_ID_HEARTBEAT)
+    # return PX4_ERROR" -- a client cannot silence the heartbeat.
+    FIXED_STREAMS = frozenset({M.MAVLINK_MSG_ID_HEARTBEAT})
     LAND_DETECT_TIME = 0.5
     ACCEPT_BROADCAST = False
     BROADCAST_COMMANDS = frozenset({M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
@@ -216,6 +237,7 @@ class Px4Vehicle(SimVehicle):
         self.stream = OffboardSignal()
         self._mode_after_disarm: Px4Mode = PX4_HOLD  # UserModeIntention's
         self._takeoff_alt_amsl = math.nan
+        self._invalid_setpoint = False
         super().__init__(cfg)
         if "MAV_SYS_ID" not in cfg.params:
             self.params.set("MAV_SYS_ID", cfg.system_id)
@@ -456,59 +478,91 @@ class Px4Vehicle(SimVehicle):
             self.behaviour = self._behaviour_for(self.mode)
 
     def _cmd_reposition(self, p: Sequence[float]) -> int:
+        """DO_REPOSITION (navigator): NaN lat / lon / alt keep the current ones; a
+        latitude / longitude outside the globe or an altitude out of MAVLink's int32 mm is
+        DENIED (check_latlng-style, as for DO_SET_HOME). The ground speed is capped at
+        MPC_XY_VEL_MAX, as FlightTaskAuto caps the cruise speed it is given."""
         if not self.armed or self.landed or self.projection is None:
             return MAV_RESULT_TEMPORARILY_REJECTED
         est = self.estimate()
         here = self.projection.to_geo(*est.position)
         lat, lon = param(p[4], here.lat), param(p[5], here.lon)
         alt = param(p[6], here.alt)
+        if not (lat_lon_ok(lat, lon) and abs(alt) <= MAX_ALT):
+            return MAV_RESULT_DENIED
         target = self.projection.to_local(GeoPoint(lat, lon, alt))
         speed = param(p[0], -1.0)
         if speed <= 0:
             speed = self.params["MPC_XY_CRUISE"]
+        speed = min(speed, self.params["MPC_XY_VEL_MAX"])
         yaw = float(p[3]) if math.isfinite(p[3]) else est.yaw  # PX4: param4 is radians
         self._set_mode(PX4_HOLD, "reposition",
                        GoTo(est.position, target, speed, yaw, self.params["MPC_Z_V_AUTO_UP"]))
         return MAV_RESULT_ACCEPTED
 
     def _cmd_set_home(self, p: Sequence[float]) -> int:
+        """commander's VEHICLE_CMD_DO_SET_HOME: param1 > 0.5 -> here; otherwise param5..7,
+        DENIED unless finite (Commander.cpp), TEMPORARILY_REJECTED without a global local
+        frame (HomePosition::setManually). PX4 checks nothing more and would then stream
+        lat * 1e7 wrapped in HOME_POSITION's int32; the simulator also DENIES a latitude
+        outside +-90, a longitude outside +-180 (ArduPilot's check_latlng, its DENIED for
+        DO_SET_HOME) and an altitude HOME_POSITION's int32 millimetres cannot carry."""
         if self.projection is None:
             return MAV_RESULT_TEMPORARILY_REJECTED
         if param(p[0], 0) > 0.5:
             self.set_home_here()
             return MAV_RESULT_ACCEPTED
-        if not all(math.isfinite(x) for x in (p[4], p[5], p[6])):
+        lat, lon, alt = p[4], p[5], p[6]
+        if not (lat_lon_ok(lat, lon) and math.isfinite(alt) and abs(alt) <= MAX_ALT):
             return MAV_RESULT_DENIED
-        self.home = GeoPoint(p[4], p[5], p[6])
+        self.home = GeoPoint(lat, lon, alt)
         self.home_local = self.projection.to_local(self.home)
         return MAV_RESULT_ACCEPTED
 
     # ------------------------------------------------------------------ offboard setpoints
-    def handle_position_target(self, sp: LocalSetpoint, frame: int) -> None:
-        position, velocity, acceleration = sp.position, sp.velocity, sp.acceleration
+    def handle_position_target(self, target: RawTarget, frame: int) -> None:
+        """mavlink_receiver.cpp handle_message_set_position_target_local_ned: the fields the
+        type_mask uses are copied verbatim (NaN = not controlled; +-inf is left to
+        PositionControl, see :meth:`control_setpoint`)."""
+        position, velocity, acceleration = target.position, target.velocity, target.acceleration
         if frame == MAV_FRAME_BODY_NED:
-            # mavlink_receiver: velocity rotated by yaw, acceleration by the attitude, position
-            # not supported in this frame. PX4 tests "type_mask & (VX|VY|VZ _IGNORE)", so a
-            # vector with any ignored axis is dropped as a whole.
+            # Velocity rotated by yaw, acceleration by the attitude, position not supported
+            # in this frame. PX4 tests "type_mask & (VX|VY|VZ _IGNORE)", so a vector with
+            # any ignored axis is dropped as a whole. PX4 rotates in float32: a component
+            # beyond its range becomes +-inf there (f32), not a larger finite number.
             s = self.body.state
             position = NAN_VEC
-            velocity = rotate_yaw(velocity, s.yaw) if finite(velocity) else NAN_VEC
-            acceleration = (body_to_ned(acceleration, s.roll, s.pitch, s.yaw)
-                            if finite(acceleration) else NAN_VEC)
+            velocity = NAN_VEC if target.vel_ignored else _f32_vec(rotate_yaw(velocity, s.yaw))
+            acceleration = NAN_VEC if target.acc_ignored else _f32_vec(
+                body_to_ned(acceleration, s.roll, s.pitch, s.yaw))
         elif frame != MAV_FRAME_LOCAL_NED:
             return  # PX4: "coordinate frame unsupported"
+        has_pos, has_vel = any_finite(position), any_finite(velocity)
         has_acc = any_finite(acceleration)
-        if sp.force and has_acc:
+        if target.force and has_acc:
             return  # PX4: "force not supported" (only when the acceleration is used)
-        if not (any_finite(position) or any_finite(velocity) or has_acc):
+        if not (has_pos or has_vel or has_acc):
             return  # PX4: "invalid, missing position, velocity or acceleration"
-        self.stream.received(self.t, any_finite(position), any_finite(velocity))
+        self.stream.received(self.t, has_pos, has_vel)
         ext = self.external
         ext.setpoint = Setpoint(position=position, velocity=velocity,
-                                acceleration=acceleration, yaw=sp.yaw, yaw_rate=sp.yaw_rate)
+                                acceleration=acceleration, yaw=target.yaw,
+                                yaw_rate=target.yaw_rate)
         ext.received_at = self.t
-        ext.has_position, ext.has_velocity = any_finite(position), any_finite(velocity)
-        ext.has_acceleration = has_acc
+        ext.has_position, ext.has_velocity, ext.has_acceleration = has_pos, has_vel, has_acc
+
+    def control_setpoint(self, sp: Setpoint) -> Setpoint:
+        """mc_pos_control: ``if (!_control.update(dt))`` fly generateFailsafeSetpoint (stop
+        and wait, MPC_XY_VEL_MAX / MPC_Z_VEL_MAX_UP/DN) -- MulticopterPositionControl.cpp.
+        PX4 prints "invalid setpoints" on its console (no MAVLink message), only when armed;
+        the simulator logs the start of each such episode."""
+        if px4_setpoint_valid(sp):
+            self._invalid_setpoint = False
+            return sp
+        if self.armed and not self._invalid_setpoint:
+            self._invalid_setpoint = True
+            self._log("invalid setpoints -- Failsafe: stop and wait")
+        return PX4_FAILSAFE_SETPOINT
 
     # ------------------------------------------------------------------ per-step logic
     def update_logic(self, dt: float) -> None:

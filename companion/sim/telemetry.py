@@ -4,6 +4,12 @@ Builders read the vehicle's navigation *estimate* (truth plus the configured noi
 an autopilot reports its EKF output, except where a message is defined as raw sensor data
 (GPS_RAW_INT). Anything position-related is withheld until the vehicle has a GPS fix and
 therefore a local origin, as PX4 and ArduPilot do.
+
+Every integer goes through :func:`~companion.sim.wire.clamp_int` and every float that can
+come from a client (setpoints, home) through :func:`~companion.sim.wire.sat_f32` before it
+is packed: pymavlink raises on a value that does not fit its field, where the autopilots'
+C casts would merely wrap. Commands and setpoints that could push a field out of range are
+refused where they arrive; this is the second line.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from companion.mavlink.setpoint import MAV_FRAME_LOCAL_NED, LocalSetpoint, type_mask_for
 
 from .physics import quaternion_from_euler
+from .wire import INT16, INT32, UINT16, clamp_int, sat_f32
 
 if TYPE_CHECKING:  # pragma: no cover
     from .vehicle import SimVehicle
@@ -46,12 +53,37 @@ SENSORS_ALWAYS_OK = (SENSOR_GYRO | SENSOR_ACCEL | SENSOR_MAG | SENSOR_BARO | SEN
 SENSORS_PRESENT = SENSORS_ALWAYS_OK | SENSOR_GPS | SENSOR_BATTERY | SENSOR_PREARM
 
 
+def message_name(msg_id: int) -> str:
+    """The MAVLink name of a message id (for logs and FleetStats), or the id as text."""
+    cls = mav.mavlink_map.get(msg_id)
+    return getattr(cls, "msgname", None) or str(msg_id)
+
+
 def _ms(v: "SimVehicle") -> int:
     return int(v.t * 1000) & 0xFFFFFFFF
 
 
 def _us(v: "SimVehicle") -> int:
     return int(v.t * 1e6)
+
+
+def _e7(deg: float) -> int:
+    """Degrees as the int32 degE7 of MAVLink's lat / lon fields."""
+    return clamp_int(deg * 1e7, INT32)
+
+
+def _mm(m: float) -> int:
+    return clamp_int(m * 1000.0, INT32)
+
+
+def _cms(v: float) -> int:
+    """m/s as the int16 cm/s of GLOBAL_POSITION_INT's velocities."""
+    return clamp_int(v * 100.0, INT16)
+
+
+def _cdeg(yaw: float) -> int:
+    """A heading (rad) in centidegrees 0..35999 (uint16)."""
+    return clamp_int(math.degrees(yaw) % 360.0 * 100, UINT16) % 36000 if yaw == yaw else 0
 
 
 def heartbeat(v: "SimVehicle") -> mav.MAVLink_message:
@@ -71,8 +103,9 @@ def sys_status(v: "SimVehicle") -> mav.MAVLink_message:
     b = v.battery
     present = SENSORS_PRESENT if v.PREARM_BIT_PRESENT else SENSORS_PRESENT & ~SENSOR_PREARM
     return mav.MAVLink_sys_status_message(
-        present, present, health, 150, int(b.voltage * 1000),
-        int(b.current * 100), int(round(b.remaining * 100)), 0, 0, 0, 0, 0, 0)
+        present, present, health, 150, clamp_int(b.voltage * 1000, UINT16),
+        clamp_int(b.current * 100, INT16), clamp_int(b.remaining * 100, (0, 100)),
+        0, 0, 0, 0, 0, 0)
 
 
 def extended_sys_state(v: "SimVehicle") -> mav.MAVLink_message:
@@ -110,17 +143,14 @@ def global_position_int(v: "SimVehicle") -> Optional[mav.MAVLink_message]:
         # its (zero-initialised) location anyway.
         vel = v.est_vel
         return mav.MAVLink_global_position_int_message(
-            _ms(v), 0, 0, 0, 0, int(round(vel[0] * 100)), int(round(vel[1] * 100)),
-            int(round(vel[2] * 100)), int(round(math.degrees(v.body.state.yaw) % 360.0 * 100))
-            % 36000)
+            _ms(v), 0, 0, 0, 0, _cms(vel[0]), _cms(vel[1]), _cms(vel[2]),
+            _cdeg(v.body.state.yaw))
     p, vel = v.est_pos, v.est_vel
     geo = v.projection.to_geo(p[0], p[1], p[2])
     home_alt = v.home.alt if v.home is not None else v.projection.origin.alt
-    hdg = int(round(math.degrees(v.body.state.yaw) % 360.0 * 100)) % 36000
     return mav.MAVLink_global_position_int_message(
-        _ms(v), int(round(geo.lat * 1e7)), int(round(geo.lon * 1e7)), int(round(geo.alt * 1000)),
-        int(round((geo.alt - home_alt) * 1000)), int(round(vel[0] * 100)),
-        int(round(vel[1] * 100)), int(round(vel[2] * 100)), hdg)
+        _ms(v), _e7(geo.lat), _e7(geo.lon), _mm(geo.alt), _mm(geo.alt - home_alt),
+        _cms(vel[0]), _cms(vel[1]), _cms(vel[2]), _cdeg(v.body.state.yaw))
 
 
 def gps_raw_int(v: "SimVehicle") -> mav.MAVLink_message:
@@ -130,11 +160,10 @@ def gps_raw_int(v: "SimVehicle") -> mav.MAVLink_message:
     p, vel = v.est_pos, v.est_vel
     geo = v.projection.to_geo(p[0], p[1], p[2])
     ground = math.hypot(vel[0], vel[1])
-    cog = int(round(math.degrees(math.atan2(vel[1], vel[0])) % 360.0 * 100)) % 36000
+    cog = _cdeg(math.atan2(vel[1], vel[0]))
     return mav.MAVLink_gps_raw_int_message(
-        _us(v), mav.GPS_FIX_TYPE_3D_FIX, int(round(geo.lat * 1e7)), int(round(geo.lon * 1e7)),
-        int(round(geo.alt * 1000)), 70, 110, int(round(ground * 100)), cog, 14,
-        int(round(geo.alt * 1000)), 500, 800, 200, 0, 0)
+        _us(v), mav.GPS_FIX_TYPE_3D_FIX, _e7(geo.lat), _e7(geo.lon), _mm(geo.alt), 70, 110,
+        clamp_int(ground * 100, UINT16), cog, 14, _mm(geo.alt), 500, 800, 200, 0, 0)
 
 
 def home_position(v: "SimVehicle") -> Optional[mav.MAVLink_message]:
@@ -143,16 +172,15 @@ def home_position(v: "SimVehicle") -> Optional[mav.MAVLink_message]:
     h, hl = v.home, v.home_local
     q = quaternion_from_euler(0.0, 0.0, v.home_yaw)
     return mav.MAVLink_home_position_message(
-        int(round(h.lat * 1e7)), int(round(h.lon * 1e7)), int(round(h.alt * 1000)),
-        hl[0], hl[1], hl[2], q, 0.0, 0.0, 0.0, _us(v))
+        _e7(h.lat), _e7(h.lon), _mm(h.alt), sat_f32(hl[0]), sat_f32(hl[1]), sat_f32(hl[2]), q,
+        0.0, 0.0, 0.0, _us(v))
 
 
 def gps_global_origin(v: "SimVehicle") -> Optional[mav.MAVLink_message]:
     if v.projection is None:
         return None
     o = v.projection.origin
-    return mav.MAVLink_gps_global_origin_message(int(round(o.lat * 1e7)), int(round(o.lon * 1e7)),
-                                                 int(round(o.alt * 1000)), _us(v))
+    return mav.MAVLink_gps_global_origin_message(_e7(o.lat), _e7(o.lon), _mm(o.alt), _us(v))
 
 
 def position_target_local_ned(v: "SimVehicle") -> Optional[mav.MAVLink_message]:
@@ -162,11 +190,11 @@ def position_target_local_ned(v: "SimVehicle") -> Optional[mav.MAVLink_message]:
     reported = LocalSetpoint(position=tuple(sp.position), velocity=tuple(sp.velocity),
                              acceleration=tuple(sp.acceleration), yaw=sp.yaw, yaw_rate=sp.yaw_rate)
     mask = type_mask_for(reported)
-    p = [c if math.isfinite(c) else 0.0 for c in sp.position]
-    vel = [c if math.isfinite(c) else 0.0 for c in sp.velocity]
-    acc = [c if math.isfinite(c) else 0.0 for c in sp.acceleration]
-    yaw = sp.yaw if math.isfinite(sp.yaw) else 0.0
-    yaw_rate = sp.yaw_rate if math.isfinite(sp.yaw_rate) else 0.0
+    p = [sat_f32(c) if math.isfinite(c) else 0.0 for c in sp.position]
+    vel = [sat_f32(c) if math.isfinite(c) else 0.0 for c in sp.velocity]
+    acc = [sat_f32(c) if math.isfinite(c) else 0.0 for c in sp.acceleration]
+    yaw = sat_f32(sp.yaw) if math.isfinite(sp.yaw) else 0.0
+    yaw_rate = sat_f32(sp.yaw_rate) if math.isfinite(sp.yaw_rate) else 0.0
     return mav.MAVLink_position_target_local_ned_message(
         _ms(v), MAV_FRAME_LOCAL_NED, mask, p[0], p[1], p[2], vel[0], vel[1], vel[2],
         acc[0], acc[1], acc[2], yaw, yaw_rate)
@@ -174,10 +202,11 @@ def position_target_local_ned(v: "SimVehicle") -> Optional[mav.MAVLink_message]:
 
 def battery_status(v: "SimVehicle") -> mav.MAVLink_message:
     b = v.battery
-    cells = [int(b.voltage * 1000 / b.cells)] * b.cells + [65535] * (10 - b.cells)
+    cells = [clamp_int(b.voltage * 1000 / b.cells, UINT16)] * b.cells + [65535] * (10 - b.cells)
     return mav.MAVLink_battery_status_message(
         0, mav.MAV_BATTERY_FUNCTION_ALL, mav.MAV_BATTERY_TYPE_LIPO, 2500, cells,
-        int(b.current * 100), int(b.consumed_mah), -1, int(round(b.remaining * 100)))
+        clamp_int(b.current * 100, INT16), clamp_int(b.consumed_mah, INT32), -1,
+        clamp_int(b.remaining * 100, (0, 100)))
 
 
 def altitude(v: "SimVehicle") -> Optional[mav.MAVLink_message]:
@@ -195,8 +224,8 @@ def vfr_hud(v: "SimVehicle") -> mav.MAVLink_message:
     vel = v.est_vel
     alt = v.projection.origin.alt - float(v.est_pos[2]) if v.projection else 0.0
     s = v.body.state
-    throttle = int(round(100 * s.thrust / v.airframe.max_thrust_accel))
-    hdg = int(round(math.degrees(s.yaw) % 360.0)) % 360
+    throttle = clamp_int(100 * s.thrust / v.airframe.max_thrust_accel, UINT16)
+    hdg = _cdeg(s.yaw) // 100
     return mav.MAVLink_vfr_hud_message(math.hypot(vel[0], vel[1]), math.hypot(vel[0], vel[1]),
                                        hdg, throttle, alt, -float(vel[2]))
 

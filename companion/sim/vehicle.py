@@ -16,22 +16,23 @@ import logging
 import math
 import random
 from dataclasses import dataclass, field
-from typing import Dict, List, Mapping, Optional, Sequence
+from typing import Callable, Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.mavlink.link import UdpLink
-from companion.mavlink.setpoint import LocalSetpoint, decode_position_target
 
 from .behaviours import Behaviour, Estimate, Idle
 from .controller import ControlGains, PositionController, Setpoint
 from .environment import NavNoise, NoiseSpec, Wind, WindSpec
 from .geo import GeoPoint, LocalProjection
 from .params import ParamDef, ParamEncoding, ParamStore
-from .physics import GRAVITY, UP, AirframeParams, Quadrotor
-from .vec3 import Vec, scale
+from .physics import GRAVITY, UP, AirframeParams, Quadrotor, wrap_pi
+from .vec3 import Vec, finite, scale
 from .streams import StreamSchedule
+from .targets import RawTarget, raw_position_target
+from .wire import INT32, UINT16, clamp_int, message_id
 from . import telemetry
 
 log = logging.getLogger("companion.sim")
@@ -136,6 +137,8 @@ class SimVehicle:
     COMPONENT_ID = mav.MAV_COMP_ID_AUTOPILOT1
     PARAM_ENCODING = ParamEncoding.C_CAST
     UNKNOWN_MESSAGE_RESULT = MAV_RESULT_DENIED  # REQUEST_MESSAGE for a message we lack
+    #: Streams SET_MESSAGE_INTERVAL may not change (PX4: HEARTBEAT).
+    FIXED_STREAMS: frozenset = frozenset()
     LAND_DETECT_TIME = 0.5  # s on the ground before "landed"
     #: Accept target_system 0 (broadcast) in COMMAND_LONG / COMMAND_INT / PARAM_* (ArduPilot
     #: does; PX4 wants its own system id, see BROADCAST_COMMANDS).
@@ -191,6 +194,7 @@ class SimVehicle:
         self.setpoint = Setpoint.hold(self.est_pos, cfg.yaw)
         self._yaw_hold = cfg.yaw
         self._idle_thrust = scale(UP, cfg.airframe.idle_thrust_accel)
+        self._logged_once: set = set()
 
     # ================================================================== flavor hooks
     def param_defs(self) -> Sequence[ParamDef]:
@@ -216,8 +220,14 @@ class SimVehicle:
         """Flavor commands; return a MAV_RESULT."""
         return MAV_RESULT_UNSUPPORTED
 
-    def handle_position_target(self, sp: LocalSetpoint, frame: int) -> None:
-        """A SET_POSITION_TARGET_LOCAL_NED addressed to us arrived."""
+    def handle_position_target(self, target: RawTarget, frame: int) -> None:
+        """A SET_POSITION_TARGET_LOCAL_NED addressed to us arrived (fields as received:
+        each flavor applies its autopilot's rules to NaN, inf and partial type masks)."""
+
+    def control_setpoint(self, sp: Setpoint) -> Setpoint:
+        """The setpoint the position controller actually flies for ``sp`` (flavor hook: PX4
+        replaces one its PositionControl would reject by its failsafe setpoint)."""
+        return sp
 
     def handle_set_mode_message(self, base_mode: int, custom_mode: int) -> int:
         return MAV_RESULT_UNSUPPORTED
@@ -361,16 +371,23 @@ class SimVehicle:
         self.update_logic(dt)
 
         est = self.estimate()
-        sp = self.behaviour.setpoint(est, dt)
+        sp = self.control_setpoint(self.behaviour.setpoint(est, dt))
         self.setpoint = sp
         if math.isfinite(sp.yaw):
-            self._yaw_hold = sp.yaw
+            self._yaw_hold = wrap_pi(sp.yaw)
         elif math.isfinite(sp.yaw_rate):
-            self._yaw_hold += sp.yaw_rate * dt
+            # Wrapped so that a huge (finite float32) yaw rate cannot grow it without bound.
+            self._yaw_hold = wrap_pi(self._yaw_hold + sp.yaw_rate * dt)
 
         motors = self.armed
         if self.armed and (not self.landed or self._wants_climb(sp)):
             thrust = self.controller.update(sp, self.est_pos, self.est_vel, s.acceleration, dt)
+            if not finite(thrust):
+                # Last line of defence (the flavors refuse what could cause this): never let
+                # a NaN reach the physics, hover-level thrust straight up instead.
+                self._log_once("controller output not finite; integrators reset")
+                self.controller.reset()
+                thrust = scale(UP, GRAVITY)
         else:
             # Landed: motors idle (or stopped), nothing integrates (PX4 / ArduPilot keep
             # the position-control integrators in reset until takeoff).
@@ -378,6 +395,12 @@ class SimVehicle:
             thrust = self._idle_thrust
         self.body.step(thrust, self._yaw_hold, motors, wind, dt)
         self.battery.step(s.thrust / GRAVITY, self.armed, dt)  # hover thrust is 1 g
+
+    def _log_once(self, text: str) -> None:
+        if text not in self._logged_once:
+            self._logged_once.add(text)
+            log.warning("%s (%s sys %d) t=%.2f: %s", self.name, self.FLAVOR, self.system_id,
+                        self.t, text)
 
     def _wants_climb(self, sp: Setpoint) -> bool:
         z = self.est_pos[2]
@@ -416,13 +439,24 @@ class SimVehicle:
         return mav.MAV_LANDED_STATE_ON_GROUND if self.landed else mav.MAV_LANDED_STATE_IN_AIR
 
     # ================================================================== telemetry
-    def emit_telemetry(self, t: float) -> None:
+    def emit_telemetry(self, t: float,
+                       on_error: Optional[Callable[[str, Exception], None]] = None) -> None:
+        """Send the streams due at ``t``. A builder (or the packing of its message) that
+        raises skips that one stream this tick and is reported to ``on_error(message name,
+        exception)``; without ``on_error`` the exception propagates."""
         for vl in self.links:
             for msg_id in vl.streams.due(t):
                 builder = telemetry.BUILDERS.get(msg_id)
-                msg = builder(self) if builder else None
-                if msg is not None:
-                    vl.link.send(msg)
+                if builder is None:
+                    continue
+                try:
+                    msg = builder(self)
+                    if msg is not None:
+                        vl.link.send(msg)
+                except Exception as exc:
+                    if on_error is None:
+                        raise
+                    on_error(telemetry.message_name(msg_id), exc)
 
     def can_build(self, msg_id: int) -> bool:
         return msg_id in telemetry.BUILDERS
@@ -432,7 +466,7 @@ class SimVehicle:
         mtype = msg.get_type()
         if mtype == "SET_POSITION_TARGET_LOCAL_NED":
             if self._addressed(msg):
-                self.handle_position_target(decode_position_target(msg), msg.coordinate_frame)
+                self.handle_position_target(raw_position_target(msg), msg.coordinate_frame)
         elif mtype == "COMMAND_LONG":
             if self._command_addressed(msg):
                 p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
@@ -484,14 +518,10 @@ class SimVehicle:
         if command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self._cmd_set_message_interval(p, vl)
         elif command == mav.MAV_CMD_GET_MESSAGE_INTERVAL:
-            msg_id = int(param(p[0], -1))
-            interval = vl.streams.interval(msg_id)
-            self.send(vl, mav.MAVLink_message_interval_message(
-                msg_id, -1 if interval is None else int(round(interval * 1e6))))
-            result = MAV_RESULT_ACCEPTED
+            result = self._cmd_get_message_interval(p, vl)
         elif command == mav.MAV_CMD_REQUEST_MESSAGE:
-            msg_id = int(param(p[0], -1))
-            builder = telemetry.BUILDERS.get(msg_id)
+            msg_id = message_id(p[0])
+            builder = telemetry.BUILDERS.get(msg_id) if msg_id is not None else None
             reply = builder(self) if builder else None
             result = MAV_RESULT_ACCEPTED if reply is not None else self.UNKNOWN_MESSAGE_RESULT
             self._ack(vl, command, result, msg)
@@ -506,17 +536,38 @@ class SimVehicle:
             result = self.handle_command(command, p, msg, vl)
         self._ack(vl, command, result, msg)
 
-    def _cmd_set_message_interval(self, p: Sequence[float], vl: VehicleLink) -> int:
-        msg_id = int(param(p[0], -1))
-        interval_us = param(p[1], 0.0)
-        if msg_id not in telemetry.BUILDERS:
+    def _cmd_get_message_interval(self, p: Sequence[float], vl: VehicleLink) -> int:
+        """MESSAGE_INTERVAL echoes the id in a uint16: an id that is NaN, infinite, negative
+        or above 65535 cannot be answered and is refused (ArduPilot's
+        handle_command_get_message_interval: ``mavlink_id >= 2 << 15`` -> FAILED; PX4 casts
+        ``(int)roundf(param1)``, undefined for such values, so the simulator refuses with
+        PX4's DENIED instead of echoing a wrapped id)."""
+        msg_id = message_id(p[0], limit=UINT16[1])
+        if msg_id is None:
             return self.UNKNOWN_MESSAGE_RESULT
+        interval = vl.streams.interval(msg_id)
+        self.send(vl, mav.MAVLink_message_interval_message(
+            msg_id, -1 if interval is None else _interval_us(interval)))
+        return MAV_RESULT_ACCEPTED
+
+    def _cmd_set_message_interval(self, p: Sequence[float], vl: VehicleLink) -> int:
+        """As PX4's set_message_interval (mavlink_receiver.cpp): < 0 stops the stream, 0 (or
+        NaN, which fails both of PX4's comparisons) restores the default, > 0 is the
+        interval in us -- capped at the int32 microseconds MESSAGE_INTERVAL can report
+        (about 36 min). A message id that names no stream (NaN, inf, out of MAVLink 2's 24
+        bits, or one we do not send) or a fixed stream is FAILED, as both autopilots answer
+        (PX4: set_message_interval's error -> VEHICLE_RESULT_FAILED; ArduPilot:
+        set_mavlink_message_id_interval false -> MAV_RESULT_FAILED)."""
+        msg_id = message_id(p[0])
+        interval_us = p[1] if p[1] == p[1] else 0.0
+        if msg_id not in telemetry.BUILDERS or msg_id in self.FIXED_STREAMS:
+            return MAV_RESULT_FAILED
         if interval_us < 0:
             vl.streams.set_interval(msg_id, None, self.t)
         elif interval_us == 0:
             vl.streams.reset_default(msg_id, self.t)
         else:
-            vl.streams.set_interval(msg_id, interval_us * 1e-6, self.t)
+            vl.streams.set_interval(msg_id, min(interval_us, INT32[1]) * 1e-6, self.t)
         return MAV_RESULT_ACCEPTED
 
     # ------------------------------------------------------------------ parameters
@@ -565,6 +616,11 @@ class SimVehicle:
             landed=self.landed, failsafe=self.failsafe,
             setpoint_position=a(sp.position), setpoint_velocity=a(sp.velocity),
             setpoint_acceleration=a(sp.acceleration))
+
+
+def _interval_us(interval_s: float) -> int:
+    """A stream interval (s) as MESSAGE_INTERVAL.interval_us (int32)."""
+    return clamp_int(interval_s * 1e6, INT32)
 
 
 def _param_id(raw) -> str:
