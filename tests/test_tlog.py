@@ -304,3 +304,4 @@ def test_mav_connection_send_before_any_peer_does_not_raise(tmp_path):
         assert conn.stats.messages_out == 1
     finally:
         conn.close()  # never started: close still works
+

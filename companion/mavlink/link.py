@@ -260,7 +260,8 @@ class UdpLink:
             msgs = self.mav.parse_buffer(data)
         except Exception:  # pymavlink raises on some malformed input even when robust
             self.stats.bad_data += 1
-            return []
+            msgs = None
+        self._end_of_datagram()
         if not msgs:
             return []
         good = []
@@ -273,6 +274,19 @@ class UdpLink:
                     self.tlog.write(m.get_msgbuf())
         self.stats.messages_in += len(good)
         return good
+
+    def _end_of_datagram(self) -> None:
+        """Forget a partial packet at the end of a datagram. Every MAVLink sender on UDP (PX4,
+        ArduPilot, MAVSDK, pymavlink) puts whole packets in a datagram, so what is left is a
+        truncated packet or a lying length field; kept, it would swallow the packets of the
+        next datagrams while the parser waits for the bytes it promised."""
+        mav = self.mav
+        if mav.buf_len() > 0:
+            self.stats.bad_data += 1
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        mav.have_prefix_error = False
 
     # ------------------------------------------------------------------ lifetime
     def close(self) -> None:
