@@ -127,3 +127,48 @@ def test_a_vehicle_that_never_becomes_healthy_keeps_the_mission_on_the_ground(tm
         assert not fleet.truth(0).armed and not fleet.truth(1).armed
     assert reason.startswith("bravo: not ready to fly after 4 s") and "no GPS_GLOBAL_ORIGIN" in reason, reason
     assert daemon.events.find("fault")[0]["action"] == "mission failed, nothing armed"
+
+
+def _sent_to(tlog: Path, system_id: int, after_unix: float):
+    log = mavutil.mavlink_connection(str(tlog))
+    out = []
+    while (m := log.recv_match(type=["SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG"])) is not None:
+        if m.get_srcComponent() == 191 and m.target_system == system_id and m._timestamp > after_unix:
+            out.append(m.get_type())
+    return out
+
+
+def test_a_vehicle_rebooting_in_flight_is_lost_reported_and_never_taken_back(tmp_path):
+    mission = load_mission(ROD)
+    with flying(mission, "px4", tmp_path) as (fleet, daemon, _recorder):
+        run = daemon.fly(mission)
+        wait_flying(daemon)
+        fleet.power_cycle(1, downtime_s=3.0)  # bravo's autopilot resets: it falls, silent, reboots
+        assert fleet.wait_until(lambda f: truth_mode(f, 0) == "AUTO.LOITER", timeout=1.5), truth_mode(fleet, 0)
+        fault = daemon.events.find("fault")[0]
+        assert fault["vehicle"] == "bravo" and "link lost" in fault["reason"], fault
+        assert wait_for(lambda: daemon.events.find("vehicle_back"), 8.0)
+        back = daemon.events.find("vehicle_back")[0]
+        assert back["vehicle"] == "bravo" and back["rebooted"] is True and back["armed"] is False, back
+        assert daemon.wait(states=(MissionState.FINISHED,), timeout=40) is MissionState.FINISHED
+        assert run.executor.outcome.phases["bravo"] == "lost"
+        time.sleep(1.0)
+        tlog = daemon.tlog_path
+    assert _sent_to(tlog, 2, back["time"]) == []  # nothing commanded or streamed to it once back
+
+
+def test_a_gps_jump_on_one_vehicle_is_a_tracking_fault_and_every_vehicle_holds(tmp_path):
+    mission = load_mission(ROD)
+    with flying(mission, "px4", tmp_path) as (fleet, daemon, _recorder):
+        run = daemon.fly(mission)
+        wait_flying(daemon)
+        jumped = time.monotonic()
+        fleet.gps_jump(0, (0.0, 5.0, 0.0))  # alpha's estimate: 5 m east, at once
+        assert daemon.wait(states=(MissionState.ABORTED, MissionState.LANDING), timeout=5) in \
+            (MissionState.ABORTED, MissionState.LANDING)
+        reacted = time.monotonic() - jumped
+        fault = daemon.events.find("fault")[0]
+        assert fault["vehicle"] == "alpha" and "tracking error" in fault["reason"], fault
+        assert fleet.wait_until(lambda f: truth_mode(f, 1) == "AUTO.LOITER", timeout=1.5), truth_mode(fleet, 1)
+        assert run.executor.outcome.reason.startswith("alpha: tracking error")
+    assert reacted < 0.5

@@ -84,6 +84,8 @@ POSITION_STALE_FACTOR = 2.0
 POSITION_STALE_MIN_S = 1.0
 #: A landing not confirmed (on the ground or disarmed) by then is left to the pilot.
 LANDING_TIMEOUT_S = 120.0
+#: A lost vehicle whose link is back is reported at its first position, or after this long.
+BACK_REPORT_WAIT_S = 2.0
 #: Takeoff counts as done within this much of the target height.
 TAKEOFF_TOLERANCE_M = 0.5
 
@@ -150,7 +152,8 @@ class VehicleRun:
     ready: bool = False  # WAITING: every readiness condition holds on this tick
     mode_seen: bool = False  # HOLDING / LANDING: the commanded mode has been seen
     lost_boot_ms: Optional[int] = None  # LOST: the autopilot's boot time in its last position
-    back: bool = False  # LOST: its link came back (reported once; it is not taken back)
+    back_at: Optional[float] = None  # LOST: when its link came back (it is not taken back)
+    back_reported: bool = False
 
     @property
     def start_local(self) -> np.ndarray:
@@ -377,13 +380,17 @@ class MissionExecutor:
         elif phase is Phase.LOST:
             # Left to its failsafe; the mission already reacted. If the link comes back, say
             # what came back, but never take it back into a mission that went on without it.
-            if not run.back and now - tel.last_message <= self.config.link_timeout_s:
-                run.back = True
-                rebooted = (run.lost_boot_ms is not None and tel.position_time > run.since
-                            and tel.position_boot_ms < run.lost_boot_ms)
-                self.events.emit("vehicle_back", vehicle=run.name, after_s=round(age, 2), rebooted=rebooted,
-                                 armed=tel.armed, mode=flavor.mode_name(tel.custom_mode),
-                                 boot_s=tel.position_boot_ms / 1e3 if tel.position_time > run.since else None,
+            if run.back_at is None and now - tel.last_message <= self.config.link_timeout_s:
+                run.back_at = now
+            if run.back_at is not None and not run.back_reported and \
+                    (tel.position_time > run.back_at or now - run.back_at > BACK_REPORT_WAIT_S):
+                # A position's boot time tells a reboot from a link that was only cut.
+                run.back_reported = True
+                fresh = tel.position_time > run.back_at
+                rebooted = fresh and run.lost_boot_ms is not None and tel.position_boot_ms < run.lost_boot_ms
+                self.events.emit("vehicle_back", vehicle=run.name, after_s=round(run.back_at - run.since, 2),
+                                 rebooted=rebooted, armed=tel.armed, mode=flavor.mode_name(tel.custom_mode),
+                                 boot_s=tel.position_boot_ms / 1e3 if fresh else None,
                                  action="not taken back: left to its pilot or failsafe")
 
     def _wait_ready(self, run: VehicleRun, tel: Telemetry, now: float) -> None:

@@ -245,6 +245,14 @@ class SimFleet:
         with self._lock:
             return fn(self.vehicle(key))
 
+    def power_cycle(self, key: Union[int, str], downtime_s: float = 3.0) -> None:
+        """Reboot one vehicle's autopilot now, in flight or not (see SimVehicle.power_cycle)."""
+        self.call(lambda v: v.power_cycle(downtime_s), key)
+
+    def gps_jump(self, key: Union[int, str], offset) -> None:
+        """Shift one vehicle's position estimate by ``offset`` (NED, m), see SimVehicle.gps_jump."""
+        self.call(lambda v: v.gps_jump(offset), key)
+
     def api_address(self, key: Union[int, str]) -> tuple[str, int]:
         """Local (host, port) of a vehicle's API link, for clients that send first."""
         v = self.vehicle(key)

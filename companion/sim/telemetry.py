@@ -60,11 +60,12 @@ def message_name(msg_id: int) -> str:
 
 
 def _ms(v: "SimVehicle") -> int:
-    return int(v.t * 1000) & 0xFFFFFFFF
+    """time_boot_ms: since this boot (a power cycle restarts it)."""
+    return int((v.t - v.boot_time) * 1000) & 0xFFFFFFFF
 
 
 def _us(v: "SimVehicle") -> int:
-    return int(v.t * 1e6)
+    return int((v.t - v.boot_time) * 1e6)
 
 
 def _e7(deg: float) -> int:

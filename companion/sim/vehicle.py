@@ -195,6 +195,9 @@ class SimVehicle:
         self._yaw_hold = cfg.yaw
         self._idle_thrust = scale(UP, cfg.airframe.idle_thrust_accel)
         self._logged_once: set = set()
+        self.boot_time = 0.0  # simulated time of this boot (time_boot_ms counts from it)
+        self.down_until: Optional[float] = None  # power-cycling: silent, motors off, until then
+        self.nav_offset: Vec = (0.0, 0.0, 0.0)  # a GPS jump the estimator accepted, m NED
 
     # ================================================================== flavor hooks
     def param_defs(self) -> Sequence[ParamDef]:
@@ -353,7 +356,45 @@ class SimVehicle:
         return Estimate(self.est_pos, self.est_vel, self.body.state.yaw, self.body.ground_z,
                         self.landed)
 
+    # ================================================================== injected faults
+    def power_cycle(self, downtime_s: float) -> None:
+        """The autopilot reboots now (a brown-out, a watchdog reset, a reboot command obeyed in
+        flight): for ``downtime_s`` it is silent, reads nothing and its motors are off (in the
+        air, it falls); then it boots afresh: disarmed, its boot mode, default streams, a new
+        GPS fix, time_boot_ms from zero. Parameters survive (they are in flash)."""
+        self.down_until = self.t + max(0.0, float(downtime_s))
+        self._log(f"power cycle: down for {downtime_s:g} s")
+
+    @property
+    def down(self) -> bool:
+        return self.down_until is not None
+
+    def _boot_again(self, t: float) -> None:
+        body, wind, noise, params, links = self.body, self.wind, self.noise, self.params, self.links
+        self.__init__(self.cfg)  # every piece of autopilot state as at power-on
+        self.body, self.wind, self.noise, self.params, self.links = body, wind, noise, params, links
+        self.t = self.boot_time = t
+        self.est_pos, self.est_vel = body.state.position, body.state.velocity
+        self.landed = body.state.on_ground
+        self.behaviour = Idle(self.est_pos, body.state.yaw)
+        for vl in links:  # the same sockets; the streams a fresh boot sends
+            vl.streams = StreamSchedule(self.stream_rates(vl.kind), start=t)
+        self._log("booted")
+
+    def gps_jump(self, offset: Vec) -> None:
+        """The position estimate jumps by ``offset`` (NED, m) and stays there: a GPS glitch (or
+        a spoofer) the estimator accepted. The controller then flies the estimate to its
+        setpoint, so the true position moves by -offset."""
+        self.nav_offset = tuple(a + float(b) for a, b in zip(self.nav_offset, offset))
+        self._log(f"GPS jump by {offset}")
+
     def step(self, t: float, dt: float) -> None:
+        if self.down_until is not None:
+            if t < self.down_until:
+                self.t = t
+                self.body.step(self._idle_thrust, self.body.state.yaw, False, self.wind.step(dt), dt)
+                return
+            self._boot_again(t)
         self.t = t
         s = self.body.state
         wind = self.wind.step(dt)
@@ -365,7 +406,9 @@ class SimVehicle:
             self.est_vel = (vx + evx, vy + evy, vz + evz)
         else:
             self.est_pos, self.est_vel = s.position, s.velocity
-        if not self.gps_fix and t >= self.cfg.gps_delay:
+        if self.nav_offset != (0.0, 0.0, 0.0):
+            self.est_pos = tuple(a + b for a, b in zip(self.est_pos, self.nav_offset))
+        if not self.gps_fix and t - self.boot_time >= self.cfg.gps_delay:
             self._acquire_gps()
         self._update_land_detector(dt)
         self.update_logic(dt)
@@ -444,6 +487,8 @@ class SimVehicle:
         """Send the streams due at ``t``. A builder (or the packing of its message) that
         raises skips that one stream this tick and is reported to ``on_error(message name,
         exception)``; without ``on_error`` the exception propagates."""
+        if self.down_until is not None:
+            return  # powered off: silent
         for vl in self.links:
             for msg_id in vl.streams.due(t):
                 builder = telemetry.BUILDERS.get(msg_id)
@@ -463,6 +508,8 @@ class SimVehicle:
 
     # ================================================================== inbound messages
     def handle(self, msg, vl: VehicleLink) -> None:
+        if self.down_until is not None:
+            return  # powered off: nothing is read
         mtype = msg.get_type()
         if mtype == "SET_POSITION_TARGET_LOCAL_NED":
             if self._addressed(msg):
