@@ -78,6 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
     env.add_argument("--loss", type=float, default=0.0, help="packet loss probability per link")
     env.add_argument("--latency", type=float, default=0.0, help="one-way latency, s")
     env.add_argument("--jitter", type=float, default=0.0, help="latency std deviation, s")
+    env.add_argument("--duplicate", type=float, default=0.0, help="probability a datagram arrives twice")
+    env.add_argument("--reorder", type=float, default=0.0,
+                     help="probability a datagram is held back 50 ms (later ones overtake it)")
     env.add_argument("--gps-delay", type=float, default=0.0,
                      help="seconds until GPS fix (no home / arming refused before)")
     sim = p.add_argument_group("simulation")
@@ -151,7 +154,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         if args.noise:
             nv = _floats(args.noise, (1, 2), "--noise")
             noise = NoiseSpec(position_std=nv[0], velocity_std=nv[1] if len(nv) > 1 else 0.0)
-        impairment = Impairment(loss=args.loss, latency=args.latency, jitter=args.jitter)
+        impairment = Impairment(loss=args.loss, latency=args.latency, jitter=args.jitter,
+                                duplicate=args.duplicate, reorder=args.reorder)
         fleet = SimFleet(
             specs, physics_rate=args.physics_rate, speedup=args.speedup,
             api_port_base=args.base_port, api_local_port_base=args.local_port_base or None,
