@@ -113,3 +113,13 @@ def test_stationary_vehicle_with_a_fixed_final_time_hovers_for_that_time():
     plan = plan_mission(mission([v], final_time=10.0))
     tr = plan.trajectories["a"]
     assert plan.feasible and tr.final_time == pytest.approx(10.0) and np.allclose(tr.accel_setpoint, 0.0)
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_the_physical_lower_bound_is_below_the_optimum(plans, name):
+    """The planner imposes T >= (1 - 1e-3) x time_lower_bound on the time step: it must never
+    cut off an optimum (each plan here is the bisection optimum to within 0.5 %)."""
+    from companion.plan.planner import vehicle_spec
+    from companion.scvx.problems.trajectory import time_lower_bound
+
+    assert time_lower_bound(vehicle_spec(CASES[name])) <= plans[name].final_time

@@ -86,3 +86,36 @@ def test_min_time_with_other_trust_region_norms(norm):
     base = plan_mission(mission([v], nodes=30))
     other = plan_mission(mission([v], nodes=30, scvx=ScvxSettings(trust_region_norm=norm)))
     assert other.feasible and other.final_time == pytest.approx(base.final_time, rel=1e-4)
+
+
+def test_converged_means_within_the_feasibility_tolerance():
+    """A loose stopping tolerance stops SCvx while the last full step still carries its
+    linearisation error (the circle's cost pulls every step to the trust-region edge): the
+    point is then polished with shrinking steps until it meets the feasibility tolerance."""
+    loose = dict(trust_region=0.5, tolerance=1e-3, max_iterations=60, initial_guess_feasible=True,
+                 virtual_control_weight=10.0, feasibility_tolerance=1e-9)
+    unpolished = solver.solve(OnUnitCircle(), ScvxSettings(**loose, max_polish_steps=0))
+    assert unpolished.converged and not unpolished.feasible and unpolished.max_violation > 1e-6
+    assert "infeasible point" in unpolished.reason
+    result = solver.solve(OnUnitCircle(), ScvxSettings(**loose, max_polish_steps=10))
+    assert result.converged and result.feasible and result.reason == "converged"
+    assert result.max_violation <= 1e-9
+
+
+@dataclass
+class OnUnitCircleInABox(OnUnitCircle):
+    """The same, inside |x| <= 0.5: the circle is out of reach, the problem infeasible."""
+
+    start: tuple = (0.5, 0.5)
+
+    def convex_constraints(self, z, data):
+        return [z >= -0.5, z <= 0.5]
+
+
+def test_an_infeasible_stationary_point_is_named_not_called_a_solution():
+    settings = ScvxSettings(trust_region=0.5, tolerance=1e-7, max_iterations=60, initial_guess_feasible=True,
+                            virtual_control_weight=10.0)
+    result = solver.solve(OnUnitCircleInABox(), settings)
+    assert result.converged and not result.feasible
+    assert "infeasible point" in result.reason and "virtual control left" in result.reason
+    assert result.max_violation == pytest.approx(0.5, abs=1e-6)  # |z|^2 - 1 at the corner

@@ -15,10 +15,10 @@ from typing import Callable, Dict, List, Optional, Sequence
 import numpy as np
 
 from companion.mission.model import Mission, Vehicle
-from companion.plan.trajectory import VehicleTrajectory, dense_times
-from companion.plan.verify import Verification, verify
+from companion.plan.trajectory import VehicleTrajectory
+from companion.plan.verify import (REFINE_BELOW_M, Tolerances, Verification, check_times, continuous_minimum,
+                                   obstacle_margin, rod_obstacle_margin, separation_margin, verify)
 from companion.scvx import solver as scvx
-from companion.scvx.geometry import clip_segments_to_band, in_height_band, segment_point_distance
 from companion.scvx.graph import connected_components
 from companion.scvx.problems.couplings import CylinderSpec, RodSpec, SeparationSpec
 from companion.scvx.problems.trajectory import G_NED, TrajectoryProblem, TrajectorySpec, VehicleSpec
@@ -36,6 +36,9 @@ class GroupPlan:
     plan_time_s: float
     # positions of every SCvx iterate (accepted or not), for the iteration plot
     iterate_positions: List[Dict[str, np.ndarray]] = field(default_factory=list)
+    #: the final SCvx point meets the non-linear constraints at the nodes (False: SCvx
+    #: converged to an infeasible point, the seed's warning; the reason says so)
+    feasible_point: bool = True
 
 
 @dataclass
@@ -64,8 +67,16 @@ class Plan:
         return sum(g.iterations for g in self.groups)
 
     @property
+    def status(self) -> str:
+        """"feasible" (fly it), "not_converged" (SCvx stopped without converging) or
+        "infeasible" (converged, but the plan misses the true constraints: reasons say where)."""
+        if self.feasible:
+            return "feasible"
+        return "infeasible" if self.converged else "not_converged"
+
+    @property
     def reasons(self) -> List[str]:
-        out = [f"{', '.join(g.vehicles)}: {g.reason}" for g in self.groups if not g.converged]
+        out = [f"{', '.join(g.vehicles)}: {g.reason}" for g in self.groups if not (g.converged and g.feasible_point)]
         return out + self.verification.violations
 
 
@@ -92,7 +103,7 @@ def vehicle_spec(v: Vehicle) -> VehicleSpec:
 
 def _is_stationary(vehicles: Sequence[Vehicle]) -> bool:
     return all(
-        np.allclose(v.start.position, v.goal.position, atol=1e-9)
+        np.allclose(v.start.position, v.goal.position, rtol=0.0, atol=1e-9)
         and not np.any(v.start.velocity) and not np.any(v.goal.velocity)
         for v in vehicles
     )
@@ -105,6 +116,7 @@ def _hover_plan(vehicles: Sequence[Vehicle], nodes: int, final_time: Optional[fl
     out = {}
     for v in vehicles:
         p = np.tile(np.array(v.start.position, float), (nodes, 1))
+        p[-1] = v.goal.position  # "at the goal" is within 1e-9 m: end there exactly
         out[v.name] = VehicleTrajectory(v.name, t.copy(), p, np.zeros((nodes, 3)), np.tile(-G_NED, (nodes, 1)))
     return out
 
@@ -126,6 +138,7 @@ def build_problem(mission: Mission, vehicles: Sequence[Vehicle]) -> TrajectoryPr
                        for i in range(len(vehicles)) for j in range(i + 1, len(vehicles))
                        if frozenset((i, j)) not in linked]
     cylinders = [CylinderSpec(tuple(ob.center), ob.keep_out, ob.z_range) for ob in mission.obstacles]
+    tol = Tolerances()  # what verify() will check: SCvx's "feasible" means the same
     spec = TrajectorySpec(
         vehicles=[vehicle_spec(v) for v in vehicles],
         nodes=planner.nodes,
@@ -134,6 +147,10 @@ def build_problem(mission: Mission, vehicles: Sequence[Vehicle]) -> TrajectoryPr
         rods=rods,
         cylinders=cylinders,
         separations=separations,
+        defect_tolerance_m=tol.defect_m,
+        defect_tolerance_mps=tol.defect_mps,
+        rod_tolerance_rel=tol.rod_node_rel,
+        clearance_tolerance_m=tol.clearance_m,
     )
     return TrajectoryProblem(spec)
 
@@ -180,17 +197,19 @@ def plan_mission(mission: Mission, on_iteration: Optional[ProgressCallback] = No
         trajectories.update(trajectories_from(problem, result.z, vehicles))
         positions = [{v.name: p for v, p in zip(vehicles, problem.unpack(z)["p"])} for z in iterates]
         groups.append(GroupPlan(names, result.converged, result.reason, len(history), history,
-                                time.perf_counter() - t0, positions))
+                                time.perf_counter() - t0, positions, feasible_point=result.feasible))
     ordered = {v.name: trajectories[v.name] for v in mission.vehicles}
     verification = verify(mission, ordered)
     return Plan(mission.name, mission.planner.final_time is None, ordered, groups, verification, time.perf_counter() - start)
 
 
 #: Rounds of "inflate the node constraints by what the dense check found, re-solve".
-DENSE_REFINEMENT_ROUNDS = 4
+DENSE_REFINEMENT_ROUNDS = 8
 DENSE_RATE_HZ = 50.0
-#: Non-linear violation (scaled units) left at convergence that triggers a larger lambda.
-RESIDUAL_VIOLATION = 1e-6
+#: Largest inflation of a node-level bound, relative to the keep-out radius or separation.
+MAX_INFLATION = 0.5
+#: Times lambda is raised x10 when SCvx converged to a point that misses the non-linear
+#: constraints (beyond the problem's feasibility tolerances) with virtual control left.
 LAMBDA_ESCALATIONS = 2
 
 
@@ -202,9 +221,10 @@ def _solve_with_dense_refinement(problem, settings, vehicles, report, scale):
       not an exact penalty here, e.g. a vehicle "jumping" into a cage) -> lambda x 10, at most
       LAMBDA_ESCALATIONS times;
     * keep-out and separation are imposed at the nodes; between two nodes a vehicle flies a
-      chord that can cut a few millimetres into a keep-out. The plan is sampled at the setpoint
-      rate and every constraint whose dense margin is negative gets its node-level bound
-      inflated by the deficit (with 50 % extra), at most DENSE_REFINEMENT_ROUNDS times.
+      chord that can cut a few millimetres into a keep-out. The plan is checked continuously
+      in time, as verify() checks it, and every constraint whose margin goes negative gets its
+      node-level bound inflated by the deficit (with 50 % extra), or by the dip between the
+      two nodes around the worst point if that is more, at most DENSE_REFINEMENT_ROUNDS times.
 
     The final verification is the judge; this only makes it pass where it can.
     """
@@ -215,7 +235,7 @@ def _solve_with_dense_refinement(problem, settings, vehicles, report, scale):
     weight = settings.virtual_control_weight or problem.virtual_control_weight()
     escalations = rounds = 0
     while result.converged:
-        if result.max_violation > RESIDUAL_VIOLATION and escalations < LAMBDA_ESCALATIONS:
+        if not result.feasible and escalations < LAMBDA_ESCALATIONS:
             escalations += 1
             weight *= 10.0
         else:
@@ -223,8 +243,15 @@ def _solve_with_dense_refinement(problem, settings, vehicles, report, scale):
             if not deficits or rounds >= DENSE_REFINEMENT_ROUNDS:
                 break
             rounds += 1
-            for term, deficit in deficits:
-                term.inflation += 1.5 * deficit + 1e-4
+            inflations = [max(term.inflation + 1.5 * deficit, 1.25 * dip) + 1e-4 for term, deficit, dip in deficits]
+            # 50 % over the deficit; and never less than the dip between the nodes, or a fast
+            # crossing between two slack nodes is closed by 1.5^-rounds only. A bound inflated
+            # by half its own size is no longer a repair of a chord (nodes too coarse for this
+            # flight, e.g. a chord spanning a pillar): stop, verification reports it.
+            if any(inflation > MAX_INFLATION * _size(term) for (term, _, _), inflation in zip(deficits, inflations)):
+                break
+            for (term, _, _), inflation in zip(deficits, inflations):
+                term.inflation = inflation
         # the converged point satisfies every convex constraint: judge its first step normally
         resumed = dataclasses.replace(settings, trust_region=settings.trust_region / 4, initial_guess_feasible=True,
                                       virtual_control_weight=weight)
@@ -235,31 +262,41 @@ def _solve_with_dense_refinement(problem, settings, vehicles, report, scale):
     return result, history, iterates
 
 
+def _size(term) -> float:
+    """The metres a term keeps: its keep-out radius or its separation distance."""
+    return term.sep.distance if hasattr(term, "sep") else term.cyl.keep_out
+
+
 def _dense_deficits(problem: TrajectoryProblem, trajectories: Dict[str, VehicleTrajectory]) -> list:
-    """(term, metres short) for each inequality term violated between the nodes, measured
-    exactly as verify() measures it."""
+    """(term, metres short, dip) for each inequality term violated between the nodes, measured
+    exactly as verify() measures it (continuous in time). ``dip`` is how far the margin falls
+    between the two nodes around the worst point below the smaller of their margins: a
+    node-level bound must be inflated by at least that much to lift the worst point clear."""
     tracks = list(trajectories.values())
-    t = dense_times(tracks, DENSE_RATE_HZ)
-    pos = [tr.sample(t).position for tr in tracks]
+    t = check_times(tracks, DENSE_RATE_HZ)
     out = []
+
+    def judge(term, margin, nodes):
+        gap, at = continuous_minimum(margin, t, REFINE_BELOW_M)
+        if not gap < 0:
+            return None
+        i = int(np.clip(np.searchsorted(nodes, at), 1, nodes.size - 1))
+        ends = margin(nodes[i - 1:i + 1])
+        dip = float(ends.min()) - gap if np.isfinite(ends).all() else 0.0
+        out.append((term, -gap, max(dip, 0.0)))
+        return -gap
+
     for term in problem.keep_out_terms:
-        p = pos[term.k]
-        inside = in_height_band(p[:, 2], term.cyl.z_range)
-        if inside.any():
-            gap = (np.linalg.norm(p[inside, :2] - np.asarray(term.cyl.center), axis=1) - term.cyl.keep_out).min()
-            if gap < 0:
-                out.append((term, -gap))
-                out += [(path, -gap) for path in problem.path_keep_out_terms if path.k == term.k and path.cyl is term.cyl]
+        tr = tracks[term.k]
+        short = judge(term, obstacle_margin(tr, term.cyl.center, term.cyl.keep_out, term.cyl.z_range), tr.t)
+        if short is not None:  # the chords' own rows need only the deficit
+            out += [(path, short, 0.0) for path in problem.path_keep_out_terms if path.k == term.k and path.cyl is term.cyl]
     for term in problem.rod_keep_out_terms:
-        pa, pb = clip_segments_to_band(pos[term.rod.i], pos[term.rod.j], term.cyl.z_range)
-        if pa is not None:
-            gap = (segment_point_distance(pa[:, :2], pb[:, :2], np.asarray(term.cyl.center)) - term.cyl.keep_out).min()
-            if gap < 0:
-                out.append((term, -gap))
+        a, b = tracks[term.rod.i], tracks[term.rod.j]
+        judge(term, rod_obstacle_margin(a, b, term.cyl.center, term.cyl.keep_out, term.cyl.z_range), a.t)
     for term in problem.separation_terms:
-        gap = (np.linalg.norm(pos[term.sep.i] - pos[term.sep.j], axis=1) - term.sep.distance).min()
-        if gap < 0:
-            out.append((term, -gap))
+        a, b = tracks[term.sep.i], tracks[term.sep.j]
+        judge(term, separation_margin(a, b, term.sep.distance), a.t)
     return out
 
 

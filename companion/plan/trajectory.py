@@ -73,12 +73,18 @@ class VehicleTrajectory:
         return Sample(t, p, v, a, acc)
 
 
-def dense_times(trajectories: Iterable[VehicleTrajectory], rate_hz: float) -> np.ndarray:
-    """A grid at rate_hz over the longest plan, plus every node time and the end (never empty)."""
+def dense_times(trajectories: Iterable[VehicleTrajectory], rate_hz: float, per_interval: int = 0) -> np.ndarray:
+    """A grid at rate_hz over the longest plan, plus every node time and the end (never empty);
+    with ``per_interval`` > 0 also that many points inside every interval of every plan (a
+    grid that resolves short intervals however short the plan)."""
     tracks = list(trajectories)
     horizon = max(tr.final_time for tr in tracks)
     grid = np.arange(0.0, horizon, 1.0 / rate_hz)
-    return np.unique(np.concatenate([grid, [horizon], *[tr.t for tr in tracks]]))
+    parts = [grid, [horizon], *[tr.t for tr in tracks]]
+    if per_interval > 0:
+        frac = np.arange(1, per_interval + 1) / (per_interval + 1)
+        parts += [(tr.t[:-1, None] + np.diff(tr.t)[:, None] * frac).ravel() for tr in tracks]
+    return np.unique(np.concatenate(parts))
 
 
 def in_vehicle_frame(trajectory: VehicleTrajectory, mission_origin, vehicle_origin) -> VehicleTrajectory:

@@ -4,20 +4,25 @@ SCvx can converge to a point that violates the true constraints (the seed, secti
 vehicle flies between nodes where no constraint was imposed. ``feasible`` is true only if every
 check below passes; the worst margins are reported either way (SI units, negative = violated).
 
-Dense checks sample the trajectories at ``dense_rate_hz`` (the setpoint rate) with the same
-interpolation the daemon streams (:meth:`VehicleTrajectory.sample`).
+Dense checks evaluate the trajectories with the same interpolation the daemon streams
+(:meth:`VehicleTrajectory.sample`), on a grid at ``dense_rate_hz`` (the setpoint rate) plus
+``SAMPLES_PER_INTERVAL`` points inside every interval. Obstacle clearance (vehicles and rods)
+and separation are continuous in time: every local minimum of the sampled margin is refined by
+golden-section search, so a chord that dips into a keep-out between two samples is caught
+(a 50 Hz sampling alone misses cuts of a fraction of a millimetre between its samples).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
-from typing import Dict, List
+from typing import Callable, Dict, List, Tuple
 
 import numpy as np
 
 from companion.mission.model import Mission
 from companion.plan.trajectory import VehicleTrajectory, dense_times
-from companion.scvx.geometry import clip_segments_to_band, in_height_band, segment_point_distance
+from companion.scvx.geometry import band_segment_distance, clip_segments_to_band, in_height_band, segment_point_distance
 from companion.scvx.problems.trajectory import G_NED
 
 
@@ -39,6 +44,11 @@ class Verification:
     violations: List[str] = field(default_factory=list)
 
 
+def _m(x: float) -> str:
+    """metres for a message: millimetres shown, smaller amounts not rounded away to 0.000"""
+    return f"{x:.3f}" if abs(x) >= 1e-3 else f"{x:.1e}"
+
+
 class _Checker:
     def __init__(self) -> None:
         self.margins: Dict[str, float] = {}
@@ -53,20 +63,146 @@ class _Checker:
         self.violations.append(message)
 
 
+#: Points inside every interval on top of the setpoint-rate grid (see the module docstring).
+SAMPLES_PER_INTERVAL = 8
+#: Golden-section steps refining each local minimum: the bracket (two grid steps) shrinks by
+#: 0.618 per step, to below a nanosecond.
+GOLDEN_STEPS = 40
+#: Only local minima of a sampled margin below this (m) are refined: between two samples of
+#: this grid a margin cannot fall by anything near 0.1 m (that would take a curvature of
+#: thousands of m/s^2), so higher ones cannot hide a violation. Hold phases and parallel
+#: flight make long plateaus of equal samples: each is refined once.
+REFINE_BELOW_M = 0.1
+MAX_REFINED = 512
+
+
+def check_times(trajectories, rate_hz: float) -> np.ndarray:
+    """The grid of the dense checks (shared with the planner's refinement)."""
+    return dense_times(list(trajectories), rate_hz, per_interval=SAMPLES_PER_INTERVAL)
+
+
+def continuous_minimum(f: Callable[[np.ndarray], np.ndarray], times: np.ndarray,
+                       refine_below: float = math.inf) -> Tuple[float, float]:
+    """(min, where) of f over [times[0], times[-1]]: the sampled minimum, with every local
+    minimum of the samples below ``refine_below`` refined by golden-section search over its two
+    neighbouring grid steps (a plateau once, at its start; the MAX_REFINED lowest if there are
+    more). ``f`` maps an array of times to values (+inf where it does not apply); ``where`` is
+    nan if f never applies."""
+    t = np.asarray(times, float)
+    v = np.asarray(f(t), float)
+    if t.size == 0 or not np.isfinite(v).any():
+        return math.inf, math.nan
+    k0 = int(np.argmin(v))
+    best, at = float(v[k0]), float(t[k0])
+    if t.size < 2:
+        return best, at
+    left, right = np.r_[math.inf, v[:-1]], np.r_[v[1:], math.inf]
+    k = np.flatnonzero(np.isfinite(v) & (v <= left) & (v <= right) & (v != left) & (v < refine_below))
+    if k.size == 0:
+        return best, at
+    if k.size > MAX_REFINED:
+        k = k[np.argsort(v[k], kind="stable")[:MAX_REFINED]]
+    a, b = t[np.maximum(k - 1, 0)], t[np.minimum(k + 1, t.size - 1)]
+    r = (math.sqrt(5.0) - 1.0) / 2.0
+    c, d = b - r * (b - a), a + r * (b - a)
+    fc, fd = np.asarray(f(c), float), np.asarray(f(d), float)
+    for _ in range(GOLDEN_STEPS):
+        lower = fc < fd  # the minimum is in [a, d]: drop (d, b]
+        b = np.where(lower, d, b)
+        a = np.where(lower, a, c)
+        new = np.where(lower, b - r * (b - a), a + r * (b - a))
+        f_new = np.asarray(f(new), float)
+        c, d, fc, fd = (np.where(lower, new, d), np.where(lower, c, new),
+                        np.where(lower, f_new, fd), np.where(lower, fc, f_new))
+    for x, fx in ((c, fc), (d, fd)):
+        j = int(np.argmin(fx))
+        if fx[j] < best:
+            best, at = float(fx[j]), float(x[j])
+    return best, at
+
+
+def obstacle_margin(tr: VehicleTrajectory, center, keep_out: float, z_range) -> Callable[[np.ndarray], np.ndarray]:
+    """t -> horizontal distance to the axis minus keep_out, where the vehicle is inside the
+    height band (+inf elsewhere)."""
+    centre = np.asarray(center, float)
+
+    def margin(t):
+        p = tr.sample(t).position
+        return np.where(in_height_band(p[:, 2], z_range), np.linalg.norm(p[:, :2] - centre, axis=1) - keep_out, math.inf)
+    return margin
+
+
+def rod_obstacle_margin(tr_a: VehicleTrajectory, tr_b: VehicleTrajectory, center, keep_out: float,
+                        z_range) -> Callable[[np.ndarray], np.ndarray]:
+    """The same for the rod, the segment between two vehicles (its part inside the band)."""
+    centre = np.asarray(center, float)
+
+    def margin(t):
+        return band_segment_distance(tr_a.sample(t).position, tr_b.sample(t).position, centre, z_range) - keep_out
+    return margin
+
+
+def separation_margin(tr_a: VehicleTrajectory, tr_b: VehicleTrajectory, distance: float) -> Callable[[np.ndarray], np.ndarray]:
+    """t -> distance between two vehicles minus the separation."""
+    def margin(t):
+        return np.linalg.norm(tr_a.sample(t).position - tr_b.sample(t).position, axis=1) - distance
+    return margin
+
+
 def verify(mission: Mission, trajectories: Dict[str, VehicleTrajectory], tol: Tolerances = Tolerances()) -> Verification:
     c = _Checker()
     for v in mission.vehicles:
         _check_vehicle(c, v, trajectories[v.name], tol)
-    times = dense_times(trajectories.values(), tol.dense_rate_hz)
-    dense = {name: tr.sample(times) for name, tr in trajectories.items()}
+    times = check_times(trajectories.values(), tol.dense_rate_hz)
     nodes = {name: tr.position for name, tr in trajectories.items()}
     # Node-wise pairing is valid: a rod or a separation constraint puts both vehicles on one
     # time grid (see planner.coupled_groups).
-    for where, pos in (("nodes", nodes), ("dense", {n: s.position for n, s in dense.items()})):
-        _check_obstacles(c, mission, pos, where, tol)
-        _check_links(c, mission, pos, where, tol)
-        _check_separation(c, mission, pos, where, tol)
+    _check_obstacles(c, mission, nodes, "nodes", tol)
+    _check_links(c, mission, nodes, "nodes", tol)
+    _check_separation(c, mission, nodes, "nodes", tol)
+    _check_obstacles_continuous(c, mission, trajectories, times, tol)
+    _check_links(c, mission, {name: tr.sample(times).position for name, tr in trajectories.items()}, "dense", tol)
+    _check_separation_continuous(c, mission, trajectories, times, tol)
     return Verification(not c.violations, c.margins, c.violations)
+
+
+def _check_obstacles_continuous(c: _Checker, mission: Mission, tracks: Dict[str, VehicleTrajectory],
+                                times: np.ndarray, tol: Tolerances) -> None:
+    for j, ob in enumerate(mission.obstacles):
+        for name, tr in tracks.items():
+            clearance, _ = continuous_minimum(obstacle_margin(tr, ob.center, ob.keep_out, ob.z_range), times,
+                                              REFINE_BELOW_M)
+            if not math.isfinite(clearance):
+                continue
+            c.worst("obstacle_clearance_dense_m", clearance)
+            if clearance < -tol.clearance_m:
+                c.fail(f"{name} enters obstacle {j} keep-out by {_m(-clearance)} m (dense)")
+        for link in mission.links:
+            a, b = link.between
+            clearance, _ = continuous_minimum(
+                rod_obstacle_margin(tracks[a], tracks[b], ob.center, ob.keep_out, ob.z_range), times, REFINE_BELOW_M)
+            if not math.isfinite(clearance):
+                continue
+            c.worst("rod_obstacle_clearance_dense_m", clearance)
+            if clearance < -tol.clearance_m:
+                c.fail(f"rod {a}-{b} enters obstacle {j} keep-out by {_m(-clearance)} m (dense)")
+
+
+def _check_separation_continuous(c: _Checker, mission: Mission, tracks: Dict[str, VehicleTrajectory],
+                                 times: np.ndarray, tol: Tolerances) -> None:
+    if mission.separation is None:
+        return
+    linked = {frozenset(link.between) for link in mission.links}
+    names = [v.name for v in mission.vehicles]
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            if frozenset((a, b)) in linked:
+                continue
+            margin, _ = continuous_minimum(separation_margin(tracks[a], tracks[b], mission.separation), times,
+                                           REFINE_BELOW_M)
+            c.worst("separation_margin_dense_m", margin)
+            if margin < -tol.clearance_m:
+                c.fail(f"{a} and {b} closer than separation {mission.separation:g} m by {_m(-margin)} m (dense)")
 
 
 def _check_vehicle(c: _Checker, v, tr: VehicleTrajectory, tol: Tolerances) -> None:
@@ -112,7 +248,7 @@ def _check_obstacles(c: _Checker, mission: Mission, pos: Dict[str, np.ndarray], 
             clearance = (np.linalg.norm(p[inside, :2] - centre, axis=1) - ob.keep_out).min()
             c.worst(f"obstacle_clearance_{where}_m", clearance)
             if clearance < -tol.clearance_m:
-                c.fail(f"{name} enters obstacle {j} keep-out by {-clearance:.3f} m ({where})")
+                c.fail(f"{name} enters obstacle {j} keep-out by {_m(-clearance)} m ({where})")
         for link in mission.links:
             a, b = link.between
             pa, pb = clip_segments_to_band(pos[a], pos[b], ob.z_range)
@@ -121,7 +257,7 @@ def _check_obstacles(c: _Checker, mission: Mission, pos: Dict[str, np.ndarray], 
             clearance = (segment_point_distance(pa[:, :2], pb[:, :2], centre) - ob.keep_out).min()
             c.worst(f"rod_obstacle_clearance_{where}_m", clearance)
             if clearance < -tol.clearance_m:
-                c.fail(f"rod {a}-{b} enters obstacle {j} keep-out by {-clearance:.3f} m ({where})")
+                c.fail(f"rod {a}-{b} enters obstacle {j} keep-out by {_m(-clearance)} m ({where})")
 
 
 def _check_links(c: _Checker, mission: Mission, pos: Dict[str, np.ndarray], where: str, tol: Tolerances) -> None:
@@ -153,4 +289,4 @@ def _check_separation(c: _Checker, mission: Mission, pos: Dict[str, np.ndarray],
             margin = (np.linalg.norm(pos[a] - pos[b], axis=1) - mission.separation).min()
             c.worst(f"separation_margin_{where}_m", margin)
             if margin < -tol.clearance_m:
-                c.fail(f"{a} and {b} closer than separation {mission.separation:g} m by {-margin:.3f} m ({where})")
+                c.fail(f"{a} and {b} closer than separation {mission.separation:g} m by {_m(-margin)} m ({where})")

@@ -61,6 +61,25 @@ def clip_segments_to_band(pa: np.ndarray, pb: np.ndarray, z_range):
     return (pa + lo[:, None] * d)[keep], (pa + hi[:, None] * d)[keep]
 
 
+def band_segment_distance(pa: np.ndarray, pb: np.ndarray, c: np.ndarray, z_range) -> np.ndarray:
+    """Horizontal distance from the axis c to the part of each segment [pa[i], pb[i]] (3-D)
+    inside the height band z_range (row-aligned; +inf where no part of it is in the band)."""
+    if z_range is None:
+        return segment_point_distance(pa[:, :2], pb[:, :2], c)
+    z0, z1 = z_range
+    dz = pb[:, 2] - pa[:, 2]
+    flat = dz == 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s_lo = np.where(flat, -np.inf, (z0 - pa[:, 2]) / np.where(flat, 1.0, dz))
+        s_hi = np.where(flat, np.inf, (z1 - pa[:, 2]) / np.where(flat, 1.0, dz))
+    first, last = np.minimum(s_lo, s_hi), np.maximum(s_lo, s_hi)
+    lo, hi = np.where(flat, 0.0, np.clip(first, 0, 1)), np.where(flat, 1.0, np.clip(last, 0, 1))
+    keep = np.where(flat, (pa[:, 2] >= z0) & (pa[:, 2] <= z1), (last >= 0) & (first <= 1))
+    d = pb - pa
+    a, b = pa + lo[:, None] * d, pa + hi[:, None] * d
+    return np.where(keep, segment_point_distance(a[:, :2], b[:, :2], c), np.inf)
+
+
 def rod_clearance(p1: np.ndarray, p2: np.ndarray, c: np.ndarray, r: float):
     """The seed's (appendix A) windowed rod-vs-cylinder constraint, in the horizontal plane.
 

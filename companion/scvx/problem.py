@@ -135,3 +135,9 @@ class ScvxProblem(ABC):
     def virtual_control_weight(self) -> float:
         """lambda sized to this problem's scaling (exact-penalty threshold with margin)."""
         return 10.0
+
+    def feasibility_tolerances(self) -> Optional[tuple]:
+        """Per-row tolerances (eq, ineq), scaled units, within which a point counts as meeting
+        the non-convex constraints (|h| <= eq, s <= ineq): what the problem's users will
+        check, so that "converged" means it. None: the settings' scalar tolerance for all."""
+        return None

@@ -30,6 +30,12 @@ class ScvxSettings:
     grow: float = 2.0
     min_trust_region: float = 1e-6
     max_trust_region: float = 10.0
+    # Scaled violation of the non-convex constraints within which a point counts as feasible,
+    # for problems without their own per-row tolerances (ScvxProblem.feasibility_tolerances).
+    feasibility_tolerance: float = 1e-6
+    # At convergence, steps taken to remove what is left of a linearisation error (the model
+    # met the constraints without virtual control, the point misses them by a little).
+    max_polish_steps: int = 5
     # True when the initial guess already satisfies the convex constraints (then iteration 1
     # is judged like any other); False: the first subproblem solution is always accepted.
     initial_guess_feasible: bool = False

@@ -11,7 +11,15 @@ and of the subproblem's solution, the linear model's prediction::
 rho = (J(zr) - J(z*)) / (J(zr) - L(z*)) decides acceptance and the trust-region update (see
 ScvxSettings). The loop stops, converged, when the predicted decrease J(zr) - L(z*) falls below
 the tolerance. Convergence says nothing about feasibility (the seed warns SCvx can converge to
-an infeasible point): the result reports the non-linear constraint violation separately.
+an infeasible point): the result reports the non-linear constraint violation separately
+(``feasible``, ``max_violation``), judged against the problem's own per-row tolerances.
+
+One refinement of the stopping rule: when the model sees nothing left to gain but the point
+still misses the non-linear constraints by what is left of the linearisation error of the last
+step (the model met them without virtual control), the loop takes up to ``max_polish_steps``
+more steps from it, each with the radius shrunk (the error is second order in the step),
+before it stops. Without them a "converged" point can miss a 1e-6 m/s defect check by its last
+step's second-order term.
 """
 
 from __future__ import annotations
@@ -58,6 +66,9 @@ class ScvxResult:
     iterations: int
     history: List[IterationRecord] = field(default_factory=list)
     max_violation: float = math.inf  # max non-linear violation at z, scaled units
+    #: z meets the non-linear constraints within the problem's tolerances (max violation /
+    #: tolerance <= 1, see ScvxProblem.feasibility_tolerances)
+    feasible: bool = False
     wall_time_s: float = 0.0
     iterates: List[np.ndarray] = field(default_factory=list)  # each subproblem's solution
 
@@ -72,6 +83,15 @@ def merit(problem: ScvxProblem, z: np.ndarray, weight: float,
 
 
 IterationCallback = Callable[[IterationRecord], None]
+
+
+def violation_ratio(eq: np.ndarray, ineq: np.ndarray, tolerances: Optional[tuple], scalar: float) -> float:
+    """max over rows of violation / tolerance (<= 1: within tolerance); ``eq``, ``ineq`` are
+    the rows' values h(z), s(z), or the virtual control of a subproblem solution."""
+    eq_tol, in_tol = tolerances if tolerances is not None else (scalar, scalar)
+    r_eq = np.abs(np.asarray(eq, float)) / eq_tol
+    r_in = np.maximum(np.asarray(ineq, float), 0.0) / in_tol
+    return float(max(r_eq.max(initial=0.0), r_in.max(initial=0.0)))
 
 
 def solve(
@@ -96,7 +116,11 @@ def solve(
     history: List[IterationRecord] = []
     iterates: List[np.ndarray] = []
     converged, reason = False, f"no convergence in {settings.max_iterations} iterations"
-    failures = 0
+    failures = polishes = 0
+    tolerances = problem.feasibility_tolerances()
+
+    def ratio(evaluation) -> float:
+        return violation_ratio(evaluation[0].values, evaluation[1].values, tolerances, settings.feasibility_tolerance)
 
     for k in range(1, settings.max_iterations + 1):
         sol: SubproblemSolution = sub.solve(z_ref, *ref_eval, radius, weight)
@@ -141,7 +165,25 @@ def solve(
             _notify(on_iteration, history[-1])
             if accept:
                 z_ref, j_ref, viol_ref, ref_eval = sol.z, j_new, viol_new, new_eval
-            converged, reason = True, "converged"
+            left = ratio(ref_eval)
+            if left <= 1.0:
+                converged, reason = True, "converged"
+                break
+            # The model removed (nearly) all of it without virtual control: what is left is the
+            # last step's linearisation error, not an infeasible point.
+            nu = violation_ratio(sol.nu_eq, sol.nu_ineq, tolerances, settings.feasibility_tolerance)
+            model_met = nu <= max(1.0, 0.1 * left)
+            if model_met and polishes < settings.max_polish_steps:
+                # a linearisation error, not an infeasible point: step again, with a smaller
+                # radius (the error of a step is second order in its length)
+                polishes += 1
+                radius = max(radius / settings.shrink, settings.min_trust_region)
+                continue
+            converged = True
+            reason = (f"converged to an infeasible point: non-linear constraints violated by up to "
+                      f"{left:.3g} x their tolerance"
+                      + (f" (a linearisation error left after {polishes} polishing steps)" if model_met
+                         else " (virtual control left)"))
             break
         rho = actual / predicted if predicted > 0 else -math.inf
         accept = rho >= settings.rho0
@@ -163,6 +205,7 @@ def solve(
         iterations=len(history),
         history=history,
         max_violation=viol_ref,
+        feasible=ratio(ref_eval) <= 1.0,
         wall_time_s=time.perf_counter() - start,
         iterates=iterates,
     )

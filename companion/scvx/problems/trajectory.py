@@ -16,8 +16,10 @@ Conventions (SI, NED, gravity g = [0, 0, +9.80665]):
 
 Scaling (so that the SCvx radii, lambda and tolerance are order-1 numbers for any mission):
   position p = centre + L*p^, velocity v = Vs*v^, thrust a = As*a^, time step dt = tau*dt^,
-  with L the largest start-goal distance, Vs the largest max_speed, As the largest thrust
-  limit and tau = T_ref/(N-1). Cost T/T_ref. Position defects are divided by L and velocity
+  with L the largest start-goal distance (or stopping distance, see characteristic_length;
+  never floored at a fixed length), Vs the largest max_speed, As the largest thrust limit and
+  tau = T_ref/(N-1), T_ref the physical estimate of the flight time (time_estimate; a user's
+  time_guess only seeds the initial guess, clamped, and never sets a scale). Cost T/T_ref. Position defects are divided by L and velocity
   defects by As*T_ref: a unit scaled defect then moves T/T_ref by O(1), which is what lets one
   lambda be an exact penalty without being so large that it stalls the trust region.
 """
@@ -77,6 +79,11 @@ class TrajectorySpec:
     separations: Sequence[SeparationSpec] = ()
     state_trust_factor: float = 0.0  # >0 adds p and v to the trust region (x radius)
     time_trust_factor: float = 1.0  # dt^ radius relative to the thrust radius
+    # What the plan's users check (SI): SCvx calls a point feasible only within half of these
+    defect_tolerance_m: float = 1e-6  # position dynamics defect per interval
+    defect_tolerance_mps: float = 1e-6  # velocity dynamics defect per interval
+    rod_tolerance_rel: float = 1e-3  # rod length at the nodes, relative to the length
+    clearance_tolerance_m: float = 1e-6  # keep-outs and separation
 
     @property
     def free_time(self) -> bool:
@@ -117,20 +124,73 @@ def time_estimate(vehicle: VehicleSpec) -> float:
     Straight-line motion along the displacement with the boundary velocities projected on it,
     accelerating and braking with the largest kinematic acceleration the thrust bound allows
     along that line against gravity, capped by max_speed (a trapezoidal profile). It is exact
-    for rest-to-rest flights in continuous time and within tens of percent otherwise.
+    for rest-to-rest flights in continuous time and within tens of percent otherwise. When the
+    boundary velocities do not fit the displacement (a short leg flown at speed, a vehicle
+    that must turn round), the per-axis bound of :func:`axis_time_bound` takes over.
     """
+    return max(_line_time(vehicle, relaxed=False), axis_time_bound(vehicle))
+
+
+def time_lower_bound(vehicle: VehicleSpec) -> float:
+    """A lower bound on one vehicle's minimum time: the same profile for the motion projected
+    on the displacement, where the kinematic acceleration along it can reach amax + u.g (any
+    sideways thrust allowed, no tilt bound), and the per-axis bound. Every feasible flight
+    projects onto a feasible motion of each relaxation, so none is faster."""
+    return max(_line_time(vehicle, relaxed=True), axis_time_bound(vehicle))
+
+
+def axis_time_bound(vehicle: VehicleSpec) -> float:
+    """A lower bound from each axis of NED alone: the motion along axis e is a double
+    integrator whose acceleration e.(a + g) lies in [e.g - amax, e.g + amax] and whose speed
+    is at most max_speed; its minimum time (bang-bang, overshoot and return included) bounds
+    the flight's. This is what sees that a vehicle moving down at 1 m/s and asked to end 1 cm
+    lower, moving down again, must first stop, climb and come back."""
+    d = np.asarray(vehicle.goal_position, float) - np.asarray(vehicle.start_position, float)
+    v0, vf = np.asarray(vehicle.start_velocity, float), np.asarray(vehicle.goal_velocity, float)
+    amax, vmax = vehicle.max_thrust_accel, vehicle.max_speed
+    out = 0.0
+    for e in range(3):
+        up, down = amax + G_NED[e], amax - G_NED[e]  # largest acceleration along +e and along -e
+        out = max(out, _bang_bang_time(d[e], v0[e], vf[e], up, down), abs(d[e]) / vmax)
+    return out
+
+
+def _bang_bang_time(d: float, v0: float, vf: float, up: float, down: float) -> float:
+    """Minimum time of x'' in [-down, up] from (0, v0) to (d, vf), no speed bound: one switch,
+    either "push then brake" or "brake then push" (each with either sign of the switching
+    speed); the fastest of the valid ones."""
+    best = math.inf
+    # push (+up) then brake (-down): vm^2 (1/2up + 1/2down) = d + v0^2/2up + vf^2/2down
+    s1 = (d + v0 * v0 / (2 * up) + vf * vf / (2 * down)) / (1 / (2 * up) + 1 / (2 * down))
+    # brake (-down) then push (+up): vm^2 (1/2down + 1/2up) = v0^2/2down + vf^2/2up - d
+    s2 = (v0 * v0 / (2 * down) + vf * vf / (2 * up) - d) / (1 / (2 * down) + 1 / (2 * up))
+    eps = 1e-12 * (1.0 + abs(v0) + abs(vf))
+    for sq, first, second, sign in ((s1, up, down, 1.0), (s2, down, up, -1.0)):
+        if sq < 0:
+            continue
+        for vm in (math.sqrt(sq), -math.sqrt(sq)):
+            t1, t2 = sign * (vm - v0) / first, sign * (vm - vf) / second
+            if t1 >= -eps and t2 >= -eps:
+                best = min(best, max(t1, 0.0) + max(t2, 0.0))
+    return 0.0 if not math.isfinite(best) else best
+
+
+def _line_time(vehicle: VehicleSpec, relaxed: bool) -> float:
     d = np.asarray(vehicle.goal_position, float) - np.asarray(vehicle.start_position, float)
     dist = float(np.linalg.norm(d))
     amax, vmax = vehicle.max_thrust_accel, vehicle.max_speed
     # A tilt bound caps the horizontal thrust at g tan(tilt) while holding altitude.
-    horizontal = math.inf if vehicle.max_tilt is None else GRAVITY * math.tan(vehicle.max_tilt)
+    horizontal = math.inf if vehicle.max_tilt is None or relaxed else GRAVITY * math.tan(vehicle.max_tilt)
     if dist < 1e-9:
         dv = float(np.linalg.norm(np.asarray(vehicle.goal_velocity) - np.asarray(vehicle.start_velocity)))
-        return dv / max(amax - GRAVITY, 1e-3)
+        return dv / (amax + GRAVITY) if relaxed else dv / max(amax - GRAVITY, 1e-3)
     u = d / dist
     ug = float(u @ G_NED)
-    root = math.sqrt(max(ug * ug + amax * amax - GRAVITY * GRAVITY, 0.0))
-    acc, dec = ug + root, -ug + root  # kinematic accel available along +u and -u
+    if relaxed:
+        acc, dec = amax + ug, amax - ug
+    else:
+        root = math.sqrt(max(ug * ug + amax * amax - GRAVITY * GRAVITY, 0.0))
+        acc, dec = ug + root, -ug + root  # kinematic accel available along +u and -u
     along_h = math.hypot(u[0], u[1])
     if along_h > 1e-9:
         acc, dec = min(acc, horizontal / along_h), min(dec, horizontal / along_h)
@@ -147,6 +207,39 @@ def time_estimate(vehicle: VehicleSpec) -> float:
     return t_acc + t_dec + max(dist - d_acc - d_dec, 0.0) / vmax
 
 
+#: The time step's lower bound is the physical lower bound less this (relative): the bound is
+#: never the optimum, and the margin keeps its rounding from cutting one off.
+MIN_TIME_SLACK = 1e-3
+#: A final-time hint is taken within [lower bound, GUESS_FACTOR x estimate] of the physics.
+GUESS_FACTOR = 2.0
+
+
+def characteristic_length(vehicles: Sequence[VehicleSpec]) -> float:
+    """The position scale L: the longest leg, or, when a vehicle must run out and back to
+    change its velocity, the distance it takes to stop (v^2 / 2a, braking a descent with only
+    amax - g). Not floored at any fixed length: a position defect of one leg must cost what
+    flying it costs, or the virtual control "teleports" a short leg instead of flying it
+    (lambda is an exact penalty only in these units)."""
+    leg = max(float(np.linalg.norm(np.asarray(v.goal_position) - np.asarray(v.start_position))) for v in vehicles)
+    stop = 0.0
+    for v in vehicles:
+        horizontal = math.sqrt(v.max_thrust_accel ** 2 - GRAVITY ** 2)
+        for vel in (np.asarray(v.start_velocity, float), np.asarray(v.goal_velocity, float)):
+            brake_z = v.max_thrust_accel - GRAVITY if vel[2] > 0 else v.max_thrust_accel + GRAVITY
+            stop = max(stop, float(vel[:2] @ vel[:2]) / (2 * horizontal), float(vel[2] ** 2) / (2 * brake_z))
+    return max(leg, stop, 1e-9)
+
+
+def _clamped_guess(hint: float, vehicles: Sequence[VehicleSpec], estimate: float) -> float:
+    """The user's final-time hint, kept where it can be a start: no shorter than the time the
+    relaxed physics needs (below it the guess flies faster than any vehicle can), no longer
+    than GUESS_FACTOR x the estimate (beyond, the guess hovers and every step is spent
+    shrinking the time)."""
+    low = max(time_lower_bound(v) for v in vehicles)
+    high = GUESS_FACTOR * max(estimate, low)
+    return float(min(max(hint, low), high))
+
+
 class TrajectoryProblem(ScvxProblem):
     """Dynamics, bounds and boundary conditions of K vehicles on one time grid."""
 
@@ -161,14 +254,22 @@ class TrajectoryProblem(ScvxProblem):
         vs = spec.vehicles
         ends = np.array([v.start_position for v in vs] + [v.goal_position for v in vs], float)
         self.centre = 0.5 * (ends.min(axis=0) + ends.max(axis=0))
-        self.L = max(max(float(np.linalg.norm(v.goal_position - v.start_position)) for v in vs), 1.0)
+        self.L = characteristic_length(vs)
         self.Vs = max(v.max_speed for v in vs)
         self.As = max(v.max_thrust_accel for v in vs)
         if spec.free_time:
+            # The scale comes from the physics, never from the user's hint: time steps, the
+            # time trust region and the velocity rows are all in units of T_ref.
             estimate = max(time_estimate(v) for v in vs)
-            self.T_ref = spec.time_guess if spec.time_guess else max(estimate, 1e-2)
+            self.T_ref = max(estimate, math.sqrt(self.L / self.As))
+            self.T_guess = self.T_ref if not spec.time_guess else _clamped_guess(spec.time_guess, vs, self.T_ref)
+            # No flight is faster than the physics allows: imposed on the time step, this keeps
+            # SCvx out of the degenerate corner T = 0, where every time derivative of the
+            # dynamics vanishes (v dt, a dt^2) and virtual control would "fly" the mission.
+            self.T_min = (1.0 - MIN_TIME_SLACK) * max(time_lower_bound(v) for v in vs)
         else:
-            self.T_ref = float(spec.final_time)
+            self.T_ref = self.T_guess = float(spec.final_time)
+            self.T_min = 0.0
         self.tau = self.T_ref / (self.N - 1)
         self.pos_row, self.vel_row = self.L, self.As * self.T_ref
         lay, L = self.layout, self.L
@@ -246,6 +347,8 @@ class TrajectoryProblem(ScvxProblem):
             "max_speed": np.repeat([v.max_speed / self.Vs for v in vs], self.N),
             "max_thrust": np.repeat([v.max_thrust_accel / self.As for v in vs], self.N),
         }
+        if self.layout.free_time:
+            d["min_dt"] = np.array(self.T_min / self.T_ref)  # dt^ = T / T_ref
         tilted = [v for v in vs if v.max_tilt is not None]
         if tilted:
             d["tan_tilt"] = np.repeat([math.tan(v.max_tilt) for v in tilted], self.N)
@@ -299,7 +402,7 @@ class TrajectoryProblem(ScvxProblem):
             zj = self._mat(z, rod.j, "p")[1:self.N - 1, 2]
             cons += [zi - zj <= data["max_height_difference"][n], zj - zi <= data["max_height_difference"][n]]
         if self.layout.free_time:
-            cons.append(z[self.layout.dt] >= 0)
+            cons.append(z[self.layout.dt] >= data["min_dt"])
         return cons
 
     # --- non-convex part: free-time dynamics -----------------------------------------------
@@ -372,6 +475,20 @@ class TrajectoryProblem(ScvxProblem):
         return Evaluation(values, jac.ravel(), shared=shared)
 
     # --- algorithm hints -------------------------------------------------------------------
+    def feasibility_tolerances(self) -> tuple:
+        """Per-row tolerances in scaled units: half of the SI tolerances of the spec, divided
+        by each row's scale (dynamics: L and As*T_ref; rods, keep-outs, separation: L)."""
+        spec, half = self.spec, 0.5
+        eq = []
+        if self.layout.free_time:
+            per_interval = np.r_[np.full(3, spec.defect_tolerance_m / self.pos_row),
+                                 np.full(3, spec.defect_tolerance_mps / self.vel_row)]
+            eq.append(np.tile(per_interval, self.K * (self.N - 1)))
+        eq += [np.full(t.n_rows, spec.rod_tolerance_rel * t.rod.length / self.L) for t in self.rod_terms]
+        n_in = sum(t.n_rows for t in self.inequality_terms)
+        eq_tol = half * (np.concatenate(eq) if eq else np.zeros(0))
+        return eq_tol, np.full(n_in, half * spec.clearance_tolerance_m / self.L)
+
     def trust_groups(self) -> List[TrustGroup]:
         lay = self.layout
         thrust = np.concatenate([lay.block(k, "a") for k in range(self.K)])
@@ -384,7 +501,7 @@ class TrajectoryProblem(ScvxProblem):
         return groups
 
     def initial_guess(self) -> np.ndarray:
-        """Straight lines at T_ref, bent to break the symmetries SCvx cannot break itself.
+        """Straight lines at T_guess, bent to break the symmetries SCvx cannot break itself.
 
         Vehicles joined by rods move as one rigid body: their centroid follows the Hermite path
         and their offsets rotate smoothly from the start to the goal attitude (a rod that turns
@@ -398,7 +515,7 @@ class TrajectoryProblem(ScvxProblem):
         Velocities and thrusts are finite differences of the bent paths: the guess is nearly
         dynamically consistent, so the first linearisation is a good one.
         """
-        N, T = self.N, self.T_ref
+        N, T = self.N, self.T_guess
         s = np.linspace(0.0, 1.0, N)
         vs = self.spec.vehicles
         p0, pf = (np.array([getattr(v, f) for v in vs], float)[:, None, :] for f in ("start_position", "goal_position"))

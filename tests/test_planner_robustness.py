@@ -1,0 +1,203 @@
+"""Planner reliability (issue 9): sane missions it used to fail, hints that must not matter, and
+a seeded sweep in which no plan may claim a feasibility that an independent re-check refutes.
+
+The sweep and the re-check are tools/robustness.py's (loaded from the tools folder), so the
+benchmark and this test judge plans the same way.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.mission import parse_mission
+from companion.mission.model import Cylinder
+from companion.plan.planner import plan_mission, vehicle_spec
+from companion.plan.trajectory import VehicleTrajectory
+from companion.plan.verify import continuous_minimum, verify
+from companion.scvx.problems.trajectory import G_NED, time_lower_bound
+from tests.helpers import bisect_min_time, mission, vehicle
+
+_TOOL = Path(__file__).resolve().parents[1] / "tools" / "robustness.py"
+
+
+def _load_tool():
+    spec = importlib.util.spec_from_file_location("companion_tools_robustness", _TOOL)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up while it loads
+    spec.loader.exec_module(module)
+    return module
+
+
+robustness = _load_tool()
+
+MIN_TIME = """\
+name: {name}
+origin: {{lat: 47.397742, lon: 8.545594, alt: 488.0}}
+defaults:
+  limits: {{max_speed: 8.0, max_thrust_accel: 15.0}}
+planner: {{final_time: free, nodes: 40{extra}}}
+vehicles:
+  - name: alpha
+    start: {{position: [0, 0, -2], velocity: [0, 0, 0]}}
+    goal:  {{position: {goal}, velocity: [0, 0, 0]}}
+"""
+
+ROD = """\
+name: rod
+origin: {lat: 47.397742, lon: 8.545594, alt: 488.0}
+defaults:
+  limits: {max_speed: 3.0, max_thrust_accel: 15.0, max_tilt_deg: 35}
+planner: {final_time: free, nodes: 40}
+vehicles:
+  - name: alpha
+    start: {position: [0, -1, -3]}
+    goal:  {position: [20, -1, -3]}
+  - name: bravo
+    start: {position: [0, 1, -3]}
+    goal:  {position: [20, 1, -3]}
+links:
+  - {between: [alpha, bravo], length: 2.0, max_slope_deg: 15}
+obstacles:
+  - {type: cylinder, center: [10, 0], radius: 1.5, margin: 0.3}
+separation: 1.0
+"""
+
+
+def _plan(text: str, time_guess=None):
+    m = parse_mission(text, "<test>")
+    if time_guess is not None:  # the loader bounds the hint; the planner's API does not
+        m = dataclasses.replace(m, planner=dataclasses.replace(m.planner, time_guess=time_guess))
+    return m, plan_mission(m)
+
+
+def _sound(m, plan) -> None:
+    """feasible, and an independent dense re-check (the robustness tool's) agrees"""
+    assert plan.status == "feasible", plan.reasons
+    assert robustness.recheck(m, plan) == []
+
+
+def test_a_1_mm_leg_is_a_short_feasible_flight():
+    """It used to "converge" to T = 5e-14 s with the leg flown by virtual control (the position
+    scale was floored at 1 m, so teleporting 1 mm cost 1/1000 of flying it)."""
+    m, plan = _plan(MIN_TIME.format(name="one_mm", extra="", goal="[0.001, 0, -2]"))
+    _sound(m, plan)
+    t_star = bisect_min_time(m.vehicles[0], m.planner.nodes)
+    assert 0.0 < plan.final_time <= 1.005 * t_star
+    assert plan.final_time >= t_star * (1 - 2e-4)
+    assert plan.iterations <= 10
+
+
+def test_a_sub_millimetre_leg_far_from_the_origin_is_flown_not_hovered():
+    """A 0.1 mm leg 36 m from the origin passed np.allclose's relative tolerance as 'already at
+    the goal' and got a hover plan that ended 0.1 mm off (reported infeasible)."""
+    m, plan = _plan(MIN_TIME.format(name="far", extra="", goal="[20.0001, 30, -2]").replace(
+        "position: [0, 0, -2]", "position: [20, 30, -2]"))
+    _sound(m, plan)
+    assert plan.final_time > 0.0
+
+
+@pytest.fixture(scope="module")
+def unhinted():
+    return {"single": _plan(MIN_TIME.format(name="nohint", extra="", goal="[20, 8, -6]"))[1],
+            "rod": _plan(ROD)[1]}
+
+
+@pytest.mark.parametrize("hint", [1e-12, 1e6])
+def test_a_time_guess_is_only_a_hint(unhinted, hint):
+    """time_guess 1e-12 s used to converge to T ~ 1e-21 s with metre-sized defects, and 1e6 s
+    to a failed subproblem: the hint was the time scale itself. Now the scale is physical and
+    the hint is clamped into [lower bound, 2 x estimate]: same answer as without it."""
+    m, plan = _plan(MIN_TIME.format(name="hint", extra="", goal="[20, 8, -6]"), time_guess=hint)
+    _sound(m, plan)
+    assert plan.final_time == pytest.approx(unhinted["single"].final_time, rel=5e-3)
+    assert plan.iterations <= 10
+
+
+@pytest.mark.parametrize("hint", [1e-12, 1e6])
+def test_a_time_guess_is_only_a_hint_for_a_rod_pair(unhinted, hint):
+    m, plan = _plan(ROD, time_guess=hint)
+    _sound(m, plan)
+    assert plan.final_time == pytest.approx(unhinted["rod"].final_time, rel=5e-3)
+
+
+def test_boundary_velocities_that_force_a_turn_round():
+    """Moving down at 1.1 m/s, to end 3 cm away moving down again: the vehicle must stop, climb
+    and come back. The straight-line estimate said 0.09 s (10x short, so SCvx sat at T ~ 0.02 s
+    on virtual control); the per-axis bound sees the turn-round and the plan is the optimum."""
+    v = vehicle("a", (0, 0, -5), (0.02, -0.02, -5), v0=(0, 0, 1.1), vf=(0, 0.3, 1.3), vmax=5.0, amax=13.5)
+    m = mission([v], nodes=30)
+    plan = plan_mission(m)
+    _sound(m, plan)
+    t_star = bisect_min_time(v, 30)
+    assert time_lower_bound(vehicle_spec(v)) <= t_star
+    assert t_star * (1 - 2e-4) <= plan.final_time <= 1.005 * t_star
+
+
+@pytest.mark.parametrize("hint", [0.05, 600.0])
+def test_the_loaders_extreme_hints_are_harmless(unhinted, hint):
+    m, plan = _plan(MIN_TIME.format(name="hint", extra=f", time_guess: {hint:g}", goal="[20, 8, -6]"))
+    _sound(m, plan)
+    assert plan.final_time == pytest.approx(unhinted["single"].final_time, rel=5e-3)
+
+
+def test_an_impossible_mission_is_reported_never_passed_off():
+    """A goal inside a pillar: never feasible; the status and the reasons say so."""
+    m = mission([vehicle("a", (0, 0, -3), (10, 0.5, -3))], obstacles=[Cylinder((10.0, 0.0), 1.5, 0.3)])
+    plan = plan_mission(m)
+    assert not plan.feasible and plan.status in ("infeasible", "not_converged")
+    assert any("a enters obstacle 0 keep-out" in r for r in plan.reasons), plan.reasons
+
+
+def _flyby(offset: float) -> tuple:
+    """A vehicle at 10 m/s flying straight past a pillar whose axis lies 0.1 m after a 50 Hz
+    sample, `offset` metres inside the keep-out at closest approach."""
+    speed, keep_out = 10.0, 1.0
+    v = vehicle("a", (-10, 0, -3), (10, 0, -3), v0=(speed, 0, 0), vf=(speed, 0, 0), vmax=12.0)
+    m = mission([v], obstacles=[Cylinder((0.1, keep_out - offset), keep_out, 0.0)])
+    t = np.linspace(0.0, 2.0, 3)
+    tr = VehicleTrajectory("a", t, np.array([[-10.0 + speed * s, 0.0, -3.0] for s in t]),
+                           np.tile([speed, 0.0, 0.0], (3, 1)), np.tile(-G_NED, (3, 1)))
+    return m, tr
+
+
+def test_verify_catches_a_keep_out_cut_between_its_samples():
+    m, tr = _flyby(0.001)
+    # every 50 Hz sample (every 0.2 m) stays clear of the keep-out ...
+    s = tr.sample(np.arange(0.0, 2.0, 0.02)).position
+    assert (np.linalg.norm(s[:, :2] - [0.1, 0.999], axis=1) > 1.0).all()
+    # ... but the flight between them does not: the check is continuous in time
+    result = verify(m, {"a": tr})
+    assert not result.feasible
+    assert result.margins["obstacle_clearance_dense_m"] == pytest.approx(-0.001, abs=1e-6)
+    m, tr = _flyby(-0.001)  # clear by 1 mm: feasible
+    assert verify(m, {"a": tr}).feasible
+
+
+def test_continuous_minimum_finds_the_dip_between_samples_and_skips_plateaus():
+    grid = np.linspace(0.0, 1.0, 11)
+    value, at = continuous_minimum(lambda t: np.abs(np.asarray(t) - 0.123456) - 0.01, grid)
+    assert value == pytest.approx(-0.01, abs=1e-8) and at == pytest.approx(0.123456, abs=1e-8)
+    # a hold (constant margin) is one plateau, not a thousand minima to refine
+    calls = []
+
+    def hold(t):
+        calls.append(np.size(t))
+        return np.maximum(np.asarray(t, float) - 0.5, 0.0) + 1.0
+
+    value, _ = continuous_minimum(hold, np.linspace(0.0, 1.0, 2001))
+    assert value == pytest.approx(1.0) and max(calls[1:]) == 1
+
+
+def test_seeded_sweep_has_no_silently_wrong_plan_and_no_crash():
+    drafts = robustness.generate(12, seed=20260209)
+    outcomes = [robustness.run_one(d) for d in drafts]
+    bad = [(o.name, o.result, o.detail) for o in outcomes if o.result in ("SILENT", "CRASH")]
+    assert not bad
+    assert {o.result for o in outcomes} <= {"feasible", "infeasible", "not_converged"}
+    assert sum(o.result == "feasible" for o in outcomes) >= 9, [(o.name, o.result, o.detail) for o in outcomes]
