@@ -23,8 +23,9 @@ from typing import Any, Dict, Optional, Tuple, Union
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from companion.mission.load import (IDENTIFIER, NOT_BLANK, NOT_EMPTY_LIST, NUMBER, POSITIVE, Check,
-                                    Choice, Field, Integer, ListOf, Record, Text, read_document)
+from companion.mission.load import read_document
+from companion.mission.schema_kit import (IDENTIFIER, NOT_BLANK, NOT_EMPTY_LIST, NUMBER, POSITIVE,
+                                          Check, Choice, Field, Integer, ListOf, Record, Text)
 
 FLAVOR_NAMES = ("px4", "ardupilot")
 

@@ -1,0 +1,189 @@
+"""The limits that combine several fields of a mission: what `plan` would allocate and how long
+it would run, checked before the planner sees the mission (the numbers and the estimates are in
+:mod:`companion.mission.limits`).
+
+Single counts first (vehicles x nodes, separation pairs x nodes, the least flight time of each
+vehicle, dense verification samples); the subproblem memory estimate, which combines them, only
+when they pass (one clear reason per mission).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Dict, List, Sequence, Tuple
+
+import numpy as np
+
+from .limits import (
+    DENSE_RATE_HZ,
+    MAX_DENSE_SAMPLES,
+    MAX_FLIGHT_TIME_S,
+    MAX_SEPARATION_PAIR_NODES,
+    MAX_SUBPROBLEM_BYTES,
+    MAX_VEHICLE_NODES,
+    dense_samples,
+    subproblem_estimate,
+)
+from .model import GRAVITY, Link, PlannerSettings, Vehicle
+from .reader import INVALID, Reader, num, show, valid
+
+def _double_integrator_time(dist: float, u0: float, uf: float, acc: float, dec: float,
+                            vmax: float) -> float:
+    """A lower bound on the time to move ``dist`` > 0 along a line from speed ``u0`` to ``uf``
+    with acceleration in [-dec, acc] and |speed| <= vmax: the accelerate-cruise-brake profile,
+    which is the minimum time when it exists; else just dist / vmax."""
+    u0, uf = min(max(u0, -vmax), vmax), min(max(uf, -vmax), vmax)
+    best = dist / vmax
+    # peak speed of accelerate-then-brake: dist = (vp^2 - u0^2)/(2 acc) + (vp^2 - uf^2)/(2 dec)
+    vp2 = (2 * dist + u0 * u0 / acc + uf * uf / dec) / (1 / acc + 1 / dec)
+    if vp2 < max(u0, uf, 0.0) ** 2:  # needs an overshoot: no simple profile, keep the bound
+        return best
+    vp = math.sqrt(vp2)
+    if vp <= vmax:
+        return max(best, (vp - u0) / acc + (vp - uf) / dec)
+    cruise = dist - (vmax * vmax - u0 * u0) / (2 * acc) - (vmax * vmax - uf * uf) / (2 * dec)
+    return max(best, (vmax - u0) / acc + (vmax - uf) / dec + max(cruise, 0.0) / vmax)
+
+
+def least_flight_time(v: Vehicle) -> float:
+    """A lower bound, in s, on ``v``'s flight from start to goal under its limits.
+
+    Projections of the motion are relaxations: along the displacement u the kinematic
+    acceleration u.(a + g) lies in [-(amax - u.g), amax + u.g] (|a| <= amax); horizontally it is
+    at most amax sin(tilt) with a tilt bound; the velocity changes by at most (amax + g) per s.
+    So this never exceeds the true minimum time, and refusing a mission on it is safe."""
+    amax, vmax = v.limits.max_thrust_accel, v.limits.max_speed
+    p0, pf = np.array(v.start.position), np.array(v.goal.position)
+    v0, vf = np.array(v.start.velocity), np.array(v.goal.velocity)
+    best = float(np.linalg.norm(vf - v0)) / (amax + GRAVITY)
+    d = pf - p0
+    dist = float(np.linalg.norm(d))
+    if dist > 0:
+        u = d / dist
+        ug = float(u[2]) * GRAVITY  # gravity is +z (down) in NED
+        best = max(best, _double_integrator_time(dist, float(u @ v0), float(u @ vf),
+                                                 amax + ug, amax - ug, vmax))
+    horizontal = float(np.hypot(d[0], d[1]))
+    if horizontal > 0 and v.limits.max_tilt_deg is not None:
+        h = np.array([d[0], d[1], 0.0]) / horizontal
+        ah = amax * math.sin(math.radians(v.limits.max_tilt_deg))
+        best = max(best, _double_integrator_time(horizontal, float(h @ v0), float(h @ vf), ah, ah,
+                                                 vmax))
+    return best
+
+
+def _coupled_groups(names: Sequence[str], links: Sequence[Link], separation: bool) -> List[List[str]]:
+    """Vehicles sharing one SCvx problem, as plan/planner.py coupled_groups forms them: joined
+    by rods, and all of them together when a separation is set."""
+    if separation:
+        return [list(names)] if names else []
+    parent = {n: n for n in names}
+
+    def root(n: str) -> str:
+        while parent[n] != n:
+            parent[n] = parent[parent[n]]
+            n = parent[n]
+        return n
+
+    for link in links:
+        if all(n in parent for n in link.between):
+            parent[root(link.between[0])] = root(link.between[1])
+    groups: Dict[str, List[str]] = {}
+    for n in names:
+        groups.setdefault(root(n), []).append(n)
+    return list(groups.values())
+
+
+def _names(names: Sequence[str], most: int = 4) -> str:
+    shown = ", ".join(names[:most])
+    return shown + (f" and {len(names) - most} more" if len(names) > most else "")
+
+
+def check_resources(raw: Dict[str, Any], vehicles: List[Tuple[int, Vehicle]],
+                    links: List[Tuple[int, Link]], rd: Reader) -> None:
+    """The limits that depend on several fields (constants in limits.py): what `plan` would
+    allocate and how long it would run. Single counts first; the subproblem estimate, which
+    combines them, only when they pass (one clear reason per mission)."""
+    planner, entries = raw.get("planner", INVALID), raw.get("vehicles", INVALID)
+    separation = raw.get("separation", None)
+    raw_obstacles = raw.get("obstacles", ())
+    if not all(valid(v) for v in (planner, entries, separation, raw_obstacles)):
+        return  # reported already; the counts below would be guesses
+    n, k = planner.nodes, len(entries)
+    fits = _check_counts(k, n, links, separation is not None, rd)
+    horizon, flights_fit = _horizon(planner, vehicles, rd)
+    fits = fits and flights_fit
+    groups = _coupled_groups([v.name for _, v in vehicles], [link for _, link in links],
+                             separation is not None)
+    samples = dense_samples(k, horizon, n, len(groups))
+    if fits and samples > MAX_DENSE_SAMPLES:
+        fits = False
+        rd.report_at("planner.final_time",
+                     f"{k} vehicles flying {num(horizon)} s need {num(samples)} samples to "
+                     f"verify the plan at {DENSE_RATE_HZ:g} Hz, more than the limit of "
+                     f"{MAX_DENSE_SAMPLES}: shorten the flight or use fewer vehicles")
+    if not fits:
+        return
+    _check_subproblems(groups, links, separation is not None, len(raw_obstacles), planner, rd)
+
+
+def _check_counts(k: int, n: int, links: List[Tuple[int, Link]], separated: bool,
+                  rd: Reader) -> bool:
+    """Vehicles x nodes and separation pairs x nodes against their limits; True if both fit."""
+    fits = True
+    if k * n > MAX_VEHICLE_NODES:
+        fits = False
+        rd.report_at("planner.nodes",
+                     f"{k} vehicles x {n} nodes = {k * n}, more than the limit of "
+                     f"{MAX_VEHICLE_NODES} (plan size and planning time): use fewer nodes")
+    linked = {frozenset(link.between) for _, link in links}
+    pairs = k * (k - 1) // 2 - len(linked) if separated else 0
+    if pairs * n > MAX_SEPARATION_PAIR_NODES:
+        fits = False
+        rd.report_at("separation",
+                     f"separation constrains every pair of vehicles not joined by a rod at every "
+                     f"node: {pairs} pairs x {n} nodes = {pairs * n}, more than the limit of "
+                     f"{MAX_SEPARATION_PAIR_NODES}: use fewer vehicles or nodes, or split the fleet")
+    return fits
+
+
+def _horizon(planner: PlannerSettings, vehicles: List[Tuple[int, Vehicle]],
+             rd: Reader) -> Tuple[float, bool]:
+    """(seconds the plans span, whether every flight fits MAX_FLIGHT_TIME_S): the fixed final
+    time, or for a free one the least time any flight can take (reporting those too long)."""
+    if planner.final_time is not None:
+        return planner.final_time, True
+    horizon, fits = planner.time_guess or 0.0, True
+    for i, v in vehicles:
+        least = least_flight_time(v)
+        horizon = max(horizon, least)
+        if least > MAX_FLIGHT_TIME_S:
+            fits = False
+            rd.report_at(
+                f"vehicles[{i}].goal.position",
+                f"the flight from start to goal takes at least {num(least)} s at max_speed = "
+                f"{show(v.limits.max_speed)} m/s and max_thrust_accel = "
+                f"{show(v.limits.max_thrust_accel)} m/s^2, more than the limit of "
+                f"{MAX_FLIGHT_TIME_S:g} s on a flight")
+    return horizon, fits
+
+
+def _check_subproblems(groups: List[List[str]], links: List[Tuple[int, Link]], separated: bool,
+                       obstacles: int, planner: PlannerSettings, rd: Reader) -> None:
+    """Each coupled group's subproblem against MAX_SUBPROBLEM_BYTES; reports the first too big."""
+    n = planner.nodes
+    for group in groups:
+        members = set(group)
+        rods = sum(1 for _, link in links if link.between[0] in members)
+        group_pairs = len(group) * (len(group) - 1) // 2 - rods if separated else 0
+        _, _, size = subproblem_estimate(len(group), rods, group_pairs, obstacles, n,
+                                         planner.final_time is None)
+        if size > MAX_SUBPROBLEM_BYTES:
+            rd.report_at(
+                "planner.nodes",
+                f"planning {_names(group)} ({len(group)} coupled vehicle(s), {rods} rod(s), "
+                f"{group_pairs} separation pair(s), {obstacles} obstacle(s), {n} nodes) needs about "
+                f"{size / 2 ** 20:.0f} MiB to build its convex subproblem, more than the limit of "
+                f"{MAX_SUBPROBLEM_BYTES / 2 ** 20:.0f} MiB: use fewer nodes, obstacles or coupled "
+                f"vehicles")
+            return
