@@ -322,13 +322,6 @@ def test_the_repos_missions_all_validate() -> None:
 # --- the limits follow the planner ---------------------------------------------------------------
 
 
-def test_dense_constants_match_the_planner_and_the_verifier() -> None:
-    from companion.plan import planner, verify
-
-    assert L.DENSE_RATE_HZ == planner.DENSE_RATE_HZ == verify.Tolerances().dense_rate_hz
-    assert L.DENSE_SAMPLES_PER_INTERVAL == verify.SAMPLES_PER_INTERVAL
-
-
 def test_subproblem_estimate_counts_match_cvxpy() -> None:
     """Calibration guard: the estimate's variable and parameter counts against cvxpy's for a
     few small groups (memory was measured as ~25 B x variables x parameters). If this fails, the

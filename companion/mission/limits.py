@@ -51,8 +51,8 @@ MAX_ITERATIONS = 200
 MAX_FLIGHT_TIME_S = 3600.0
 MIN_FLIGHT_TIME_S = 0.01  # a time scale below this underflows the planner's scaling
 #: The dense verification samples every plan at the setpoint rate plus a few points in every
-#: interval of every plan (plan/verify.py check_times; plan/planner.py DENSE_RATE_HZ, the same
-#: numbers; tests/test_mission_limits.py keeps them in step). It evaluates each vehicle there.
+#: interval of every plan, and evaluates each vehicle there. Defined here, where `validate`
+#: bounds its cost; plan/verify.py and plan/planner.py import them.
 DENSE_RATE_HZ = 50.0
 DENSE_SAMPLES_PER_INTERVAL = 8
 #: Vehicles x dense samples: a one-hour flight of 22 vehicles; ~0.5 GiB at the verifier's

@@ -14,6 +14,8 @@ from typing import Any, Dict, List, Sequence, Tuple
 
 import numpy as np
 
+from companion.scvx.graph import connected_components
+
 from .limits import (
     DENSE_RATE_HZ,
     MAX_DENSE_SAMPLES,
@@ -73,25 +75,13 @@ def least_flight_time(v: Vehicle) -> float:
 
 
 def _coupled_groups(names: Sequence[str], links: Sequence[Link], separation: bool) -> List[List[str]]:
-    """Vehicles sharing one SCvx problem, as plan/planner.py coupled_groups forms them: joined
-    by rods, and all of them together when a separation is set."""
+    """Vehicles sharing one SCvx problem, as plan/planner.py coupled_groups forms them (the same
+    graph routine): joined by rods, and all of them together when a separation is set."""
+    index = {n: k for k, n in enumerate(names)}
+    edges = [(index[a], index[b]) for a, b in (link.between for link in links) if a in index and b in index]
     if separation:
-        return [list(names)] if names else []
-    parent = {n: n for n in names}
-
-    def root(n: str) -> str:
-        while parent[n] != n:
-            parent[n] = parent[parent[n]]
-            n = parent[n]
-        return n
-
-    for link in links:
-        if all(n in parent for n in link.between):
-            parent[root(link.between[0])] = root(link.between[1])
-    groups: Dict[str, List[str]] = {}
-    for n in names:
-        groups.setdefault(root(n), []).append(n)
-    return list(groups.values())
+        edges += [(i, j) for i in range(len(names)) for j in range(i + 1, len(names))]
+    return [[names[k] for k in group] for group in connected_components(len(names), edges)]
 
 
 def _names(names: Sequence[str], most: int = 4) -> str:

@@ -14,6 +14,7 @@ from typing import Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 
+from companion.mission.limits import DENSE_RATE_HZ
 from companion.mission.model import Mission, Vehicle
 from companion.plan.trajectory import VehicleTrajectory
 from companion.plan.verify import (REFINE_BELOW_M, Tolerances, Verification, check_times, continuous_minimum,
@@ -205,7 +206,6 @@ def plan_mission(mission: Mission, on_iteration: Optional[ProgressCallback] = No
 
 #: Rounds of "inflate the node constraints by what the dense check found, re-solve".
 DENSE_REFINEMENT_ROUNDS = 8
-DENSE_RATE_HZ = 50.0
 #: Largest inflation of a node-level bound, relative to the keep-out radius or separation.
 MAX_INFLATION = 0.5
 #: Times lambda is raised x10 when SCvx converged to a point that misses the non-linear

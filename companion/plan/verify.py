@@ -20,6 +20,7 @@ from typing import Callable, Dict, List, Tuple
 
 import numpy as np
 
+from companion.mission.limits import DENSE_RATE_HZ, DENSE_SAMPLES_PER_INTERVAL
 from companion.mission.model import Mission
 from companion.plan.trajectory import VehicleTrajectory, dense_times
 from companion.scvx.geometry import band_segment_distance, clip_segments_to_band, in_height_band, segment_point_distance
@@ -34,7 +35,7 @@ class Tolerances:
     rod_node_rel: float = 1e-3  # |p_i - p_j| within length (1 +- tol) at nodes
     rod_dense_rel: float = 1e-2  # ... and between nodes (a rod's ends fly chords, not arcs)
     clearance_m: float = 1e-6  # obstacle clearance and separation >= -tol
-    dense_rate_hz: float = 50.0
+    dense_rate_hz: float = DENSE_RATE_HZ
 
 
 @dataclass
@@ -63,8 +64,9 @@ class _Checker:
         self.violations.append(message)
 
 
-#: Points inside every interval on top of the setpoint-rate grid (see the module docstring).
-SAMPLES_PER_INTERVAL = 8
+#: Points inside every interval on top of the setpoint-rate grid (see the module docstring);
+#: defined with the limits, where `validate` bounds the cost of these checks.
+SAMPLES_PER_INTERVAL = DENSE_SAMPLES_PER_INTERVAL
 #: Golden-section steps refining each local minimum: the bracket (two grid steps) shrinks by
 #: 0.618 per step, to below a nanosecond.
 GOLDEN_STEPS = 40
