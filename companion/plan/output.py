@@ -38,6 +38,7 @@ def plan_to_dict(plan: Plan) -> dict:
         "final_time": float(plan.final_time),
         "converged": plan.converged,
         "feasible": plan.feasible,
+        "status": plan.status,
         "reasons": plan.reasons,
         "scvx": {
             "iterations": plan.iterations,
