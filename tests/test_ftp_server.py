@@ -700,3 +700,45 @@ def test_fuzz_stateful_sessions(area):
     server.close()
     assert os.listdir(area / "outside") == []
     assert not [p for p in (area / "root").rglob(TEMP_PREFIX + "*")]
+
+
+# ---------------------------------------------------------------------------- bounds
+def test_entry_bound_refuses_new_files_and_directories(area):
+    """root holds at most max_entries files and directories, every level together: a client
+    cannot fill the disk with small files. Replacing a file is not a new entry."""
+    server = FtpServer(area / "root", max_entries=3, clock=FakeClock())
+    client = Client(server)
+    assert client.put("a.yaml", b"a").opcode == Opcode.ACK
+    assert client(Opcode.CREATE_DIRECTORY, b"sub").opcode == Opcode.ACK
+    assert client.put("sub/b.yaml", b"b").opcode == Opcode.ACK
+    assert nak(client(Opcode.CREATE_FILE, b"c.yaml")) == (ErrorCode.FAIL_ERRNO, errno.ENOSPC)
+    assert nak(client(Opcode.OPEN_FILE_WO, b"sub/c.yaml")) == (ErrorCode.FAIL_ERRNO, errno.ENOSPC)
+    assert nak(client(Opcode.CREATE_DIRECTORY, b"other")) == (ErrorCode.FAIL_ERRNO, errno.ENOSPC)
+    assert client.put("a.yaml", b"again").opcode == Opcode.ACK  # replaces: allowed
+    assert (area / "root" / "a.yaml").read_bytes() == b"again"
+    assert client(Opcode.REMOVE_FILE, b"sub/b.yaml").opcode == Opcode.ACK
+    assert client.put("c.yaml", b"c").opcode == Opcode.ACK  # room again
+    assert files_in(area / "root") == ["a.yaml", "c.yaml", "sub"]
+
+
+def test_entry_bound_is_checked_again_when_an_upload_commits(area):
+    """Two uploads of new names may both open with one place left; only the first commits."""
+    server = FtpServer(area / "root", max_entries=1, max_write_sessions=2, clock=FakeClock())
+    first, second = Client(server, GCS), Client(server, OTHER)
+    assert first.put("a.yaml", b"a", terminate=False).opcode == Opcode.ACK
+    assert second.put("b.yaml", b"b", terminate=False).opcode == Opcode.ACK
+    assert first(Opcode.TERMINATE_SESSION).opcode == Opcode.ACK
+    assert nak(second(Opcode.TERMINATE_SESSION)) == (ErrorCode.FAIL_ERRNO, errno.ENOSPC)
+    assert files_in(area / "root") == ["a.yaml"]  # and no temp file left
+
+
+def test_only_regular_files_are_opened(area):
+    """A FIFO in root (put there by other means) would block open() for ever, and with it the
+    ground link's reader; it is refused like any non-file."""
+    server = FtpServer(area / "root", clock=FakeClock())
+    os.mkfifo(area / "root" / "pipe.yaml")
+    client = Client(server)
+    for opcode in (Opcode.OPEN_FILE_RO, Opcode.CALC_FILE_CRC32, Opcode.TRUNCATE_FILE, Opcode.OPEN_FILE_WO):
+        assert nak(client(opcode, b"pipe.yaml")) == (ErrorCode.FAIL_ERRNO, errno.EINVAL), opcode
+    assert server.sessions == {}
+    assert files_in(area / "root") == ["pipe.yaml"]

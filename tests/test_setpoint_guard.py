@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -242,3 +243,24 @@ def test_px4_mode_unknown_names():
         Px4Mode.from_name("WARP")
     with pytest.raises(KeyError):
         Px4Mode.from_name("AUTO.WARP")
+
+
+# ---------------------------------------------------------------------------- limits themselves
+@pytest.mark.parametrize("field,value", [
+    ("max_speed", float("nan")), ("max_speed", float("inf")), ("max_thrust_accel", float("nan")),
+    ("max_thrust_accel", -1.0), ("max_distance", float("inf")), ("gravity", float("nan")), ("max_speed", 0.0),
+])
+def test_limits_that_are_not_finite_positive_numbers_refuse_everything(field, value):
+    """A NaN or infinite bound compares false with everything: it would pass any setpoint."""
+    limits = dataclasses.replace(LIMITS, **{field: value})
+    problem = setpoint_problem([0.0, 0.0, -5.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], limits)
+    assert problem is not None and f"limits.{field}" in problem
+
+
+def test_values_that_do_not_fit_float32_are_refused():
+    """The wire carries float32: a finite float64 beyond its range would arrive as inf."""
+    huge = SetpointLimits(max_speed=1e300, max_thrust_accel=1e300, gravity=G, max_distance=1e300)
+    problem = setpoint_problem([1e39, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], huge)
+    assert problem is not None and "float32" in problem
+    assert setpoint_problem([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, -3.5e38], huge) is not None
+    assert setpoint_problem([3.0e38, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], huge) is None

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import os
+import struct
 import time
 
 os.environ.setdefault("MAVLINK20", "1")  # pymavlink's mavutil: speak MAVLink 2
@@ -15,6 +16,7 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
 import companion.mavlink.vehicle as vehicle_module  # noqa: E402
+from companion.mavlink.connection import MavConnection  # noqa: E402
 from companion.mavlink.flavors import PX4  # noqa: E402
 from companion.mavlink.setpoint import MASK_TRAJECTORY, SetpointLimits  # noqa: E402
 from companion.mavlink.vehicle import COMMAND_ATTEMPTS, SetpointRefused, VehicleLink  # noqa: E402
@@ -408,3 +410,259 @@ def test_refused_setpoint_raises_and_sends_nothing(adopted, bad):
     assert (sp.x, sp.y, sp.z) == (5.0, 6.0, -7.0)
     assert peer.recv("SET_POSITION_TARGET_LOCAL_NED", timeout=0.05) is None
     assert link.setpoints_sent == 1
+
+
+# ----------------------------------------------------------------------------- implausible telemetry
+# A corrupted or forged message with the autopilot's own ids can carry anything MAVLink's
+# float32 / int32 fields hold; the link refuses what no vehicle can mean (treated as no data:
+# the last good value stays), counts it per kind and logs each kind once.
+F32_MAX = 3.4028234663852886e38
+LAT_300 = 3_000_000_000 - 2 ** 32  # latitude 300 deg, wrapped into int32 (-129.5 deg)
+
+
+@pytest.mark.parametrize("values,kind", [
+    ((float("nan"), 0, 0, 0, 0, 0), "not finite"),
+    ((0, 0, 0, 0, float("-inf"), 0), "not finite"),
+    ((F32_MAX, 0, 0, 0, 0, 0), "position out of range"),
+    ((0, 0, -2.0e5, 0, 0, 0), "position out of range"),
+    ((0, 0, 0, 1e30, 0, 0), "velocity out of range"),
+    ((0, 0, 0, 0, 0, 250.0), "velocity out of range"),
+])
+def test_implausible_local_position_is_refused(adopted, values, kind):
+    link, peer = adopted
+    peer.send(peer.mav.local_position_ned_encode(10, 1.0, 2.0, -3.0, 0.5, 0.0, 0.0))
+    assert wait_until(lambda: link.telemetry.position is not None)
+    seen_at = link.telemetry.position_time
+    peer.send(peer.mav.local_position_ned_encode(11, *values))
+    _sync(link, peer)
+    tel = link.snapshot()
+    np.testing.assert_array_equal(tel.position, [1.0, 2.0, -3.0])
+    np.testing.assert_array_equal(tel.velocity, [0.5, 0.0, 0.0])
+    assert tel.position_time == seen_at and tel.position_boot_ms == 10  # no fresher position either
+    assert link.refused == {f"LOCAL_POSITION_NED: {kind}": 1}
+
+
+@pytest.mark.parametrize("lat,lon,alt,kind", [
+    (0x7FFFFFFF, 0x7FFFFFFF, 488000, "latitude/longitude out of range"),  # INT32_MAX: "unknown"
+    (LAT_300, 85455940, 488000, "latitude/longitude out of range"),
+    (90 * 10 ** 7 + 1, 85455940, 488000, "latitude/longitude out of range"),
+    (473977420, -180 * 10 ** 7 - 1, 488000, "latitude/longitude out of range"),
+    (0, 0, 488000, "latitude/longitude 0, 0 (no position)"),
+    (473977420, 85455940, 0x7FFFFFFF, "altitude out of range"),
+    (473977420, 85455940, -1_500_000, "altitude out of range"),
+])
+def test_an_origin_that_is_no_place_on_earth_is_never_a_frame_origin(adopted, lat, lon, alt, kind):
+    link, peer = adopted
+    peer.send(peer.mav.gps_global_origin_encode(lat, lon, alt, 0))
+    peer.send(peer.mav.home_position_encode(lat, lon, alt, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0))
+    peer.send(peer.mav.global_position_int_encode(1, lat, lon, alt, 1000, 0, 0, 0, 0))
+    _sync(link, peer)
+    tel = link.snapshot()
+    assert tel.origin is None and tel.home is None and tel.altitude_amsl is None and tel.altitude_above_home is None
+    assert link.refused == {f"GPS_GLOBAL_ORIGIN: {kind}": 1, f"HOME_POSITION: {kind}": 1,
+                            f"GLOBAL_POSITION_INT: {kind}": 1}
+    # a real origin is taken, and a later impossible one does not replace it
+    peer.send(peer.mav.gps_global_origin_encode(473977420, 85455940, 488000, 0))
+    assert wait_until(lambda: link.telemetry.origin is not None)
+    peer.send(peer.mav.gps_global_origin_encode(lat, lon, alt, 0))
+    _sync(link, peer)
+    assert link.telemetry.origin == pytest.approx((47.397742, 8.545594, 488.0), abs=1e-9)
+    assert link.refused[f"GPS_GLOBAL_ORIGIN: {kind}"] == 2
+
+
+def test_relative_altitude_out_of_range_is_refused(adopted):
+    link, peer = adopted
+    peer.send(peer.mav.global_position_int_encode(1, 473977420, 85455940, 491250, 2 ** 31 - 1, 0, 0, 0, 0))
+    _sync(link, peer)
+    assert link.telemetry.altitude_amsl is None and link.telemetry.altitude_above_home is None
+    assert link.refused == {"GLOBAL_POSITION_INT: relative altitude out of range": 1}
+
+
+def test_unknown_landed_state_is_refused(adopted):
+    link, peer = adopted
+    peer.send(peer.mav.extended_sys_state_encode(0, mav.MAV_LANDED_STATE_IN_AIR))
+    assert wait_until(lambda: link.telemetry.landed_state == mav.MAV_LANDED_STATE_IN_AIR)
+    for bogus in (5, 77, 255):
+        peer.send(peer.mav.extended_sys_state_encode(0, bogus))
+    _sync(link, peer)
+    assert link.telemetry.landed_state == mav.MAV_LANDED_STATE_IN_AIR
+    assert link.refused == {"EXTENDED_SYS_STATE: unknown landed_state": 3}
+
+
+def test_heartbeats_that_are_not_this_autopilots_are_refused(adopted):
+    """The autopilot and vehicle type of the first heartbeat taken are the autopilot's: a
+    heartbeat with its ids that is a GCS's, has no autopilot, or is another autopilot's (a
+    forger's, a misconfigured second autopilot) changes nothing."""
+    link, peer = adopted
+    before = link.snapshot()
+    forged = [
+        peer.mav.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_PX4, ARMED, 4 << 16, 4),
+        peer.mav.heartbeat_encode(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_INVALID, ARMED, 4 << 16, 4),
+        peer.mav.heartbeat_encode(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, ARMED, 4, 4),
+        peer.mav.heartbeat_encode(mav.MAV_TYPE_HEXAROTOR, mav.MAV_AUTOPILOT_PX4, ARMED, 4 << 16, 4),
+    ]
+    for msg in forged:
+        peer.send(msg)
+    peer.send(peer.mav.local_position_ned_encode(1, 1.0, 0, 0, 0, 0, 0))  # a marker, no heartbeat
+    assert wait_until(lambda: link.telemetry.position is not None)
+    tel = link.snapshot()
+    assert (tel.heartbeats, tel.base_mode, tel.custom_mode) == (before.heartbeats, before.base_mode, before.custom_mode)
+    assert (tel.autopilot, tel.vehicle_type) == (mav.MAV_AUTOPILOT_PX4, mav.MAV_TYPE_QUADROTOR)
+    assert link.refused == {"HEARTBEAT: not an autopilot's": 2, "HEARTBEAT: autopilot or vehicle type changed": 2}
+    # an unknown custom mode of the same autopilot is its mode: taken (the executor judges it)
+    peer.send(peer.heartbeat(custom_mode=0xDEADBEEF))
+    assert wait_until(lambda: link.telemetry.custom_mode == 0xDEADBEEF)
+
+
+def test_adoption_skips_heartbeats_that_are_no_autopilots(link, peer):
+    peer.send(peer.mav.heartbeat_encode(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_PX4, 0, 0, 0))
+    peer.send(peer.mav.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 0))
+    peer.send(peer.heartbeat())
+    assert wait_until(lambda: link.telemetry.heartbeats == 1)
+    assert link.system_id == 7 and link.telemetry.autopilot == mav.MAV_AUTOPILOT_PX4
+
+
+def test_command_ack_with_no_mav_result_is_not_taken(adopted):
+    link, peer = adopted
+    pending = link.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1,))
+    assert peer.recv("COMMAND_LONG") is not None
+    peer.send(peer.mav.command_ack_encode(mav.MAV_CMD_COMPONENT_ARM_DISARM, 200, 0, 0, 1, 191))
+    _sync(link, peer)
+    assert pending.result is None and not pending.done  # not mistaken for a refusal
+    assert link.refused == {"COMMAND_ACK: unknown result": 1}
+    peer.send(peer.mav.command_ack_encode(mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_RESULT_ACCEPTED, 0, 0, 1, 191))
+    assert wait_until(lambda: pending.accepted)
+
+
+def test_each_refused_kind_is_logged_once(adopted, caplog):
+    link, peer = adopted
+    with caplog.at_level("WARNING", logger="companion.mavlink"):
+        for _ in range(5):
+            peer.send(peer.mav.local_position_ned_encode(1, float("nan"), 0, 0, 0, 0, 0))
+            peer.send(peer.mav.extended_sys_state_encode(0, 99))
+        _sync(link, peer)
+    refusals = [r.getMessage() for r in caplog.records if "refused" in r.getMessage()]
+    assert len(refusals) == 2, refusals
+    assert link.refused == {"LOCAL_POSITION_NED: not finite": 5, "EXTENDED_SYS_STATE: unknown landed_state": 5}
+
+
+# ----------------------------------------------------------------------------- the connection under bad input
+def _raw_v2(msg_id: int, payload: bytes, system: int = 7, component: int = 1, length=None) -> bytes:
+    header = struct.pack("<BBBBBBBHB", 0xFD, len(payload) if length is None else length, 0, 0, 0, system,
+                         component, msg_id & 0xFFFF, msg_id >> 16)
+    crc = bytearray(header[1:] + payload)
+    if msg_id in mav.mavlink_map:
+        crc.append(mav.mavlink_map[msg_id].crc_extra)
+    return header + payload + struct.pack("<H", mavutil.x25crc(crc).crc)
+
+
+def test_a_truncated_packet_does_not_swallow_the_next_datagram(adopted):
+    """pymavlink parses UDP as one byte stream: a datagram holding only the start of a packet
+    (here: "a 255-byte packet follows") would eat the real packets of the datagrams after it."""
+    link, peer = adopted
+    before = link.telemetry.heartbeats
+    for _ in range(20):
+        peer.conn.write(b"\xfd\xff")
+        peer.send(peer.heartbeat())
+    assert wait_until(lambda: link.telemetry.heartbeats == before + 20)
+    assert link.connection.stats.refused["truncated packet"] == 20
+
+
+def test_every_packet_of_a_datagram_is_parsed_before_the_next_datagram(adopted):
+    """A datagram packed with many small broken packets must not leave a backlog in the
+    parser: by the time a message is handled, nothing older is waiting behind it."""
+    link, peer = adopted
+    backlog = []
+    handle = link._handle
+
+    def spy(msg):
+        backlog.append(link.connection.conn.mav.buf_len())
+        handle(msg)
+
+    link.connection._on_message = spy
+    marker = bytes(peer.heartbeat().pack(peer.mav))
+    for _ in range(200):
+        peer.conn.write(b"\xfe\x00" * 200 + marker)  # 50 bad v1 packets, then a heartbeat
+    assert wait_until(lambda: len(backlog) >= 150, 10.0)
+    assert max(backlog) == 0, max(backlog)
+
+
+def test_unknown_message_ids_are_counted_and_never_handed_on(adopted):
+    link, peer = adopted
+    seen = []
+    handle = link._handle
+    link.connection._on_message = lambda m: (seen.append(m.get_type()), handle(m))
+    peer.conn.write(_raw_v2(42424, bytes(20)))
+    peer.conn.write(_raw_v2(0xFFFFFF, b"\x01\x02"))
+    _sync(link, peer)
+    assert seen == ["HEARTBEAT"]
+    assert link.connection.stats.refused["unknown message id"] == 2
+
+
+def test_bad_crc_lengths_and_noise_leave_the_link_working(adopted):
+    link, peer = adopted
+    good = bytearray(peer.mav.local_position_ned_encode(5, 9.0, 0, 0, 0, 0, 0).pack(peer.mav))
+    bad_crc = bytes(good[:-1]) + bytes([good[-1] ^ 0xFF])
+    payload = bytes(good[10:-2])
+    rng = np.random.default_rng(3)
+    for datagram in [bad_crc, _raw_v2(32, payload, length=len(payload) + 7), _raw_v2(32, payload, length=3),
+                     bytes(rng.integers(0, 256, 300, dtype=np.uint8)), b"\xfe" * 40, b"\xfd\x09\x03"]:
+        peer.conn.write(datagram)
+    peer.send(peer.mav.local_position_ned_encode(6, 1.0, 0, 0, 0, 0, 0))
+    assert wait_until(lambda: link.telemetry.position_boot_ms == 6)
+    stats = link.connection.stats
+    assert stats.refused["bad CRC"] >= 1 and stats.reader_errors == 0 and not stats.handler_errors
+    assert link.connection.alive
+
+
+def test_a_failing_tlog_does_not_stop_the_link(port, peer):
+    class FullDisk:
+        def write(self, packet):
+            raise OSError(28, "No space left on device")
+
+    vl = VehicleLink("alpha", f"udpin:127.0.0.1:{port}", source_system=1, source_component=191,
+                     tlog=FullDisk()).start()
+    try:
+        peer.send(peer.heartbeat())
+        peer.send(peer.mav.local_position_ned_encode(1, 1.0, 2.0, 3.0, 0, 0, 0))
+        assert wait_until(lambda: vl.telemetry.position is not None)
+        vl.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1,))  # sending records too
+        assert peer.recv("COMMAND_LONG") is not None
+        assert not vl.connection.stats.handler_errors and vl.connection.alive
+    finally:
+        vl.close()
+
+
+def test_a_forged_future_timestamp_does_not_lock_the_signer_out(port):
+    """pymavlink stores a signing stream's timestamp before checking the signature: one packet
+    with the real sender's ids, a wrong signature and a far-future timestamp would make every
+    later genuine message of that sender a "replay". The connection stores it only for a
+    correct signature."""
+    key = bytes(range(32))
+    got = []
+    conn = MavConnection(f"udpin:127.0.0.1:{port}", source_system=1, source_component=191,
+                         on_message=lambda m: got.append(m.get_type()), name="gcs")
+    conn.enable_signing(key, lambda msg_id: msg_id == mav.MAVLINK_MSG_ID_HEARTBEAT)
+    conn.start()
+    genuine = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=245, source_component=190,
+                                         dialect="ardupilotmega")
+    genuine.setup_signing(key, sign_outgoing=True, link_id=0)
+    forger = mav.MAVLink(None, srcSystem=245, srcComponent=190)
+    forger.signing.secret_key, forger.signing.sign_outgoing = bytes(32), True
+    forger.signing.link_id, forger.signing.timestamp = 0, 2 ** 48 - 2
+    try:
+        command = genuine.mav.command_long_encode(1, 191, mav.MAV_CMD_REQUEST_MESSAGE, 0, 253, 0, 0, 0, 0, 0, 0)
+        genuine.mav.send(command)
+        assert wait_until(lambda: got == ["COMMAND_LONG"])
+        genuine.write(bytes(forger.command_long_encode(1, 191, 512, 0, 253, 0, 0, 0, 0, 0, 0).pack(forger)))
+        genuine.mav.send(genuine.mav.command_long_encode(1, 191, mav.MAV_CMD_REQUEST_MESSAGE, 0, 253, 0, 0, 0, 0, 0, 0))
+        assert wait_until(lambda: got == ["COMMAND_LONG", "COMMAND_LONG"])
+        assert conn.stats.refused["bad signature"] == 1
+        # replays are still refused
+        genuine.write(bytes(command.get_msgbuf()))
+        genuine.mav.send(genuine.mav.heartbeat_encode(6, 8, 0, 0, 0))  # passes unsigned: a marker
+        assert wait_until(lambda: got[-1] == "HEARTBEAT")
+        assert got.count("COMMAND_LONG") == 2 and conn.stats.refused["bad signature"] == 2
+    finally:
+        genuine.close()
+        conn.close()

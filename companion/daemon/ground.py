@@ -23,6 +23,14 @@ nothing to act on, UNSUPPORTED for anything else; the reason follows as STATUSTE
 Signing: with a key, everything sent is signed and every message but HEARTBEAT and
 RADIO_STATUS must arrive correctly signed (pymavlink's check, which also rejects replays per
 (link id, system, component) stream); refused ones are counted and logged, never acted on.
+
+Bounds, so that no input can exhaust the companion: the FTP server's (file size, number of
+files, sessions, see :mod:`companion.mavlink.ftp`); arrived missions are validated and planned
+by one worker, one at a time, from a queue of at most ``MAX_QUEUED_INTAKES`` file names (a name
+already queued is not queued twice; beyond, the upload is stored but not planned, and the
+uploader is told). Commands whose parameter is not a whole finite number where one is needed
+are refused (DENIED / UNSUPPORTED), never rounded. Refusals are counted per kind in
+:attr:`GroundLink.refusals` and logged once per kind.
 """
 
 from __future__ import annotations
@@ -30,6 +38,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import Counter, deque
 from pathlib import Path
 from typing import Optional, Protocol, Tuple
 
@@ -67,6 +76,13 @@ STATUSTEXT_MAX_BYTES = 255 * STATUSTEXT_CHUNK
 UNSIGNED_ALLOWED = frozenset({mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_RADIO_STATUS})
 #: Largest mission file accepted over FTP (the mission loader's own bound is the next issue's).
 MAX_MISSION_BYTES = 256 * 1024
+#: Files and directories mission_dir may hold (so at most 128 * 256 KiB = 32 MiB of missions).
+MAX_MISSION_ENTRIES = 128
+#: An FTP session idle this long is closed and its upload discarded (PX4's MavlinkFTP: 10 s).
+FTP_SESSION_TIMEOUT_S = 10.0
+#: Arrived missions waiting to be planned, at most (each plan takes a fraction of a second to
+#: seconds; one worker plans them in order).
+MAX_QUEUED_INTAKES = 8
 PROGRESS_PERIOD_S = 1.0
 #: How often a refused (unsigned) sender is told why, at most.
 REFUSAL_HINT_PERIOD_S = 2.0
@@ -87,37 +103,58 @@ class GroundLink:
             self.connection.enable_signing(key, lambda msg_id: msg_id in UNSIGNED_ALLOWED)
         self.connection.on_bad_data = self._on_bad_data
         self.ftp = FtpServer(daemon.config.mission_dir, max_file_bytes=MAX_MISSION_BYTES,
+                             max_entries=MAX_MISSION_ENTRIES, session_timeout_s=FTP_SESSION_TIMEOUT_S,
                              write_allowed=self._write_refusal, on_file_written=self._on_mission_file)
         self.ftp_endpoint = FtpEndpoint(self.ftp, self.connection, self.system_id, DAEMON_COMPONENT_ID)
         self._text_id = 0
         self._text_lock = threading.Lock()
         self._starter: Optional[Tuple[int, int]] = None
         self._last_hint = 0.0
-        self._intakes: list = []
-        self.refused = 0
+        self._intake_queue: deque = deque()
+        self._intake_ready = threading.Condition()
+        self.refused = 0  # messages refused by signing
+        #: Every refusal of ground input, by kind (signing, commands); see module docstring.
+        self.refusals: Counter = Counter()
         self._stop = threading.Event()
         self._progress = threading.Thread(target=self._progress_loop, name="gcs-progress", daemon=True)
+        self._intake_worker = threading.Thread(target=self._intake_loop, name="gcs-intake", daemon=True)
 
     def start(self) -> "GroundLink":
         self.connection.start()
         self._progress.start()
+        self._intake_worker.start()
         return self
+
+    @property
+    def alive(self) -> bool:
+        """Every thread of the ground link is running."""
+        return self.connection.alive and self._progress.is_alive() and self._intake_worker.is_alive()
 
     def close(self) -> None:
         self._stop.set()
+        with self._intake_ready:
+            self._intake_queue.clear()  # queued, not started: dropped (the files stay stored)
+            self._intake_ready.notify_all()
         self.connection.close()
         self.ftp.close()  # an upload still open is discarded, never half-committed
         # A plan still running must finish: a thread killed inside the native solver at
         # interpreter exit aborts the whole process.
-        for thread in list(self._intakes):
-            thread.join(timeout=INTAKE_JOIN_S)
+        if self._intake_worker.is_alive():
+            self._intake_worker.join(timeout=INTAKE_JOIN_S)
+
+    def _refuse(self, kind: str, detail: str = "") -> None:
+        self.refusals[kind] += 1
+        if self.refusals[kind] == 1:
+            log.warning("gcs: refused %s%s (counted per kind; further ones not logged)", kind,
+                        f": {detail}" if detail else "")
 
     # ------------------------------------------------------------------ receiving
     def _on_bad_data(self, msg) -> None:
         reason = str(getattr(msg, "reason", ""))
         if "signature" not in reason.lower():
-            return
+            return  # bad CRC, bad prefix, ...: counted per kind by the connection
         self.refused += 1
+        self._refuse("unsigned or wrongly signed message", reason)
         if self.refused <= 3 or self.refused % 100 == 0:  # logged, not flooded
             self.daemon.events.emit("signing_refused", count=self.refused, reason=reason)
         now = time.monotonic()
@@ -154,9 +191,34 @@ class GroundLink:
     def _on_mission_file(self, path: Path) -> None:
         if path.suffix not in (".yaml", ".yml"):
             return
-        thread = threading.Thread(target=self._intake, args=(path,), name=f"intake-{path.name}", daemon=True)
-        self._intakes = [t for t in self._intakes if t.is_alive()] + [thread]
-        thread.start()
+        with self._intake_ready:
+            if path in self._intake_queue:
+                return  # uploaded again while waiting: its planning reads the file as it is now
+            if len(self._intake_queue) >= MAX_QUEUED_INTAKES:
+                full = True
+            else:
+                full = False
+                self._intake_queue.append(path)
+                self._intake_ready.notify()
+        if full:
+            self._refuse("mission intake (queue full)", path.name)
+            self.statustext(f"{path.name}: stored, not planned: {MAX_QUEUED_INTAKES} missions already "
+                            "waiting; upload it again later", mav.MAV_SEVERITY_WARNING)
+
+    def _intake_loop(self) -> None:
+        while True:
+            with self._intake_ready:
+                while not self._intake_queue and not self._stop.is_set():
+                    self._intake_ready.wait()
+                if self._stop.is_set():
+                    return
+                # Off the queue before planning: an upload of the same name arriving meanwhile
+                # is queued again and planned after (MissionStore keeps the newest verdict).
+                path = self._intake_queue.popleft()
+            try:
+                self._intake(path)
+            except Exception:  # this worker must outlive any one mission
+                log.exception("intake of %s failed", path)
 
     def _intake(self, path: Path) -> None:
         self.statustext(f"{path.name}: received, planning")
@@ -216,6 +278,7 @@ class GroundLink:
             try:
                 index = _integer(msg.param1)
                 if index is None:
+                    self._refuse("invalid command parameter", f"DO_SET_MISSION_CURRENT param1 {msg.param1!r}")
                     raise LookupError(f"param1 {msg.param1!r} is not a mission index")
                 entry = daemon.store.select(index)
             except LookupError as err:
@@ -228,6 +291,9 @@ class GroundLink:
             self._ack(msg, mav.MAV_RESULT_ACCEPTED)
             self.statustext(self.status_line())
         else:
+            # Anything else, including a known command with a parameter it does not take (a
+            # DO_PAUSE_CONTINUE whose param1 is NaN is neither pause nor continue).
+            self._refuse("unsupported command", f"{msg.get_type()} {command} param1 {msg.param1!r}")
             self._ack(msg, mav.MAV_RESULT_UNSUPPORTED)
 
     def status_line(self) -> str:

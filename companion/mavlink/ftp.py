@@ -45,6 +45,17 @@ stations:
   one reply); both clients then ask for the next burst from the following offset;
 * ListDirectory answers EOF whenever nothing is left, also at offset 0 of an empty
   directory (an empty ACK there makes pymavlink ask again forever).
+
+Everything a client can make is bounded, so no sequence of requests fills the companion's
+disk or memory: a file holds at most ``max_file_bytes`` (writes beyond, TruncateFile beyond and
+OpenFileWO of a larger file are FailErrno EFBIG); ``root`` holds at most ``max_entries`` files
+and directories, all levels together (CreateFile / OpenFileWO of a new name and
+CreateDirectory beyond it are FailErrno ENOSPC, checked again when an upload commits), so at
+most ``max_entries * max_file_bytes`` bytes; ``max_write_sessions`` uploads and
+``MAX_READ_SESSIONS`` downloads at once, each closed after ``session_timeout_s`` idle;
+``MAX_WRITE_RANGES`` disjoint pieces per upload; the last reply of ``REPLY_CACHE_SENDERS``
+senders. Only regular files are opened, read or truncated: a FIFO or device node inside
+``root`` (put there by other means) would block the server in open() or read for ever.
 """
 
 from __future__ import annotations
@@ -257,7 +268,7 @@ class FtpServer:
     """MAVLink FTP confined to ``root`` (see module docstring). Thread-safe."""
 
     def __init__(self, root: Path, *, max_file_bytes: int = 1_000_000, max_write_sessions: int = 1,
-                 session_timeout_s: float = 10.0,
+                 max_entries: int = 256, session_timeout_s: float = 10.0,
                  write_allowed: Callable[[], Optional[str]] = lambda: None,
                  on_file_written: Callable[[Path], None] = lambda p: None,
                  clock: Callable[[], float] = time.monotonic) -> None:
@@ -266,6 +277,7 @@ class FtpServer:
         self.root = root.resolve(strict=True)
         self.max_file_bytes = int(max_file_bytes)
         self.max_write_sessions = int(max_write_sessions)
+        self.max_entries = int(max_entries)
         self.session_timeout_s = float(session_timeout_s)
         self.write_allowed = write_allowed
         self.on_file_written = on_file_written
@@ -419,7 +431,26 @@ class FtpServer:
             raise _Nak(ErrorCode.FILE_NOT_FOUND)
         if path.is_dir():
             raise _Nak(ErrorCode.FAIL_ERRNO, errno_codes.EISDIR)
+        if not path.is_file():  # a FIFO would block open() for ever (see module docstring)
+            raise _Nak(ErrorCode.FAIL_ERRNO, errno_codes.EINVAL, "not a regular file")
         return path
+
+    def _count_entries(self) -> int:
+        """Files and directories under root, every level, symlinks not followed; uploads in
+        progress (temp files) not counted: they are bounded by the session limit."""
+        count = 0
+        for _folder, dirs, files in os.walk(self.root):
+            count += len(dirs) + sum(not f.startswith(TEMP_PREFIX) for f in files)
+        return count
+
+    def _check_room(self, new_name: Path) -> None:
+        """NAK ENOSPC if making ``new_name`` (which does not exist yet) would put more than
+        ``max_entries`` entries under root."""
+        if new_name.exists() or new_name.is_symlink():
+            return  # replacing, not adding
+        if self._count_entries() >= self.max_entries:
+            raise _Nak(ErrorCode.FAIL_ERRNO, errno_codes.ENOSPC,
+                       f"{self.max_entries} files and directories already stored")
 
     # ------------------------------------------------------------------ sessions
     def _session_for(self, req: FtpPayload, sender: Sender, *, writing: Optional[bool] = None) -> Session:
@@ -583,10 +614,14 @@ class FtpServer:
             raise _Nak(ErrorCode.FAIL_ERRNO, errno_codes.EISDIR)
         if not target.parent.is_dir():
             raise _Nak(ErrorCode.FILE_NOT_FOUND, why="no such directory")
+        self._check_room(target)
         session_id = self._new_session_id(writing=True)
         fh, temp = self._temp_file(target)
         session = Session(session_id, sender, True, target, fh, self.clock(), temp=temp)
-        if keep_content and target.is_file():
+        if keep_content and target.exists():
+            if not target.is_file():  # not a regular file: nothing to keep (and never read)
+                session.discard()
+                raise _Nak(ErrorCode.FAIL_ERRNO, errno_codes.EINVAL, "not a regular file")
             self._copy_existing(session)
         self.sessions[session_id] = session
         return self._ack(req, struct.pack("<I", session.size & 0xFFFFFFFF), session=session_id)
@@ -646,6 +681,7 @@ class FtpServer:
                 raise _Nak(ErrorCode.FAIL, why="upload has holes")
             self._check_writable()
             self._check_inside(session.path)  # the directory could have changed meanwhile
+            self._check_room(session.path)  # another upload may have taken the last place
             session.fh.flush()
             os.fsync(session.fh.fileno())  # a companion computer loses power, not just links
             session.close()
@@ -675,6 +711,7 @@ class FtpServer:
     def _op_mkdir(self, req: FtpPayload, sender: Sender) -> FtpPayload:
         self._check_writable()
         path = self._parse_path(req.body)
+        self._check_room(path)
         try:
             path.mkdir()
         except OSError as err:

@@ -130,6 +130,9 @@ MAX_SETPOINT_DISTANCE_M = 1.0e5
 #: Relative slack on the speed and thrust bounds: the plan meets them to ~1e-6 relative, and
 #: the exact between-node sampling to the same; this absorbs float rounding, nothing more.
 LIMIT_SLACK = 1.0e-3
+#: The largest finite float32: SET_POSITION_TARGET_LOCAL_NED carries float32, and a larger
+#: (finite) float64 would go on the wire as inf.
+FLOAT32_MAX = 3.4028234663852886e38
 
 
 @dataclass(frozen=True)
@@ -148,7 +151,18 @@ class SetpointLimits:
 
 def setpoint_problem(position: Any, velocity: Any, acceleration: Any,
                      limits: SetpointLimits) -> "str | None":
-    """Why this setpoint must not be sent (None if it may). ``acceleration`` is kinematic."""
+    """Why this setpoint must not be sent (None if it may). ``acceleration`` is kinematic.
+
+    Limits that are not finite, positive numbers refuse every setpoint: a NaN or infinite bound
+    compares false with everything and would otherwise pass anything."""
+    for name in ("max_speed", "max_thrust_accel", "gravity", "max_distance"):
+        bound = getattr(limits, name, None)
+        try:
+            number = float(bound)
+        except (TypeError, ValueError):
+            return f"limits.{name} {bound!r} is not a number"
+        if not math.isfinite(number) or number < 0 or (number == 0 and name != "gravity"):
+            return f"limits.{name} {bound!r} is not a finite positive number"
     values = []
     for label, vec in (("position", position), ("velocity", velocity), ("acceleration", acceleration)):
         try:
@@ -159,6 +173,8 @@ def setpoint_problem(position: Any, velocity: Any, acceleration: Any,
             return f"{label} has {len(comps)} components, not 3"
         if not all(math.isfinite(c) for c in comps):
             return f"{label} {comps} is not finite"
+        if any(abs(c) > FLOAT32_MAX for c in comps):
+            return f"{label} {comps} does not fit in float32"
         values.append(comps)
     p, v, acc = values
     if math.sqrt(sum(c * c for c in p)) > limits.max_distance:

@@ -12,15 +12,23 @@ non-blocking, so one executor loop can drive many vehicles at the setpoint rate:
   :mod:`companion.mavlink.setpoint` has passed it: nothing non-finite or out of limits is ever
   put on the wire.
 
+Telemetry is believed only when it is plausible: a message from the autopilot whose values are
+non-finite or out of range (a NaN position, a latitude of 300°, an unknown landed state, a
+heartbeat that is not an autopilot's or not this autopilot's) is refused — treated as no data,
+the last good value kept — counted per kind in :attr:`VehicleLink.refused` and logged once per
+kind. So a GPS_GLOBAL_ORIGIN outside ±90°/±180° is never taken as a frame origin, and the
+executor's staleness monitors see a vehicle that sends only garbage as one that sends nothing.
+
 Nothing here knows about the flavor (PX4 or ArduPilot): that is :mod:`companion.mavlink.flavors`.
 Units: SI; positions and velocities in the vehicle's local NED frame.
 """
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from typing import Deque, Dict, List, Optional, Sequence, Tuple
 
@@ -28,9 +36,52 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from .connection import MavConnection
-from .setpoint import MASK_TRAJECTORY, MAV_FRAME_LOCAL_NED, SetpointLimits, setpoint_problem
+from .setpoint import (MASK_TRAJECTORY, MAV_FRAME_LOCAL_NED, MAX_SETPOINT_DISTANCE_M, SetpointLimits,
+                       setpoint_problem)
+
+log = logging.getLogger("companion.mavlink")
 
 AUTOPILOT_COMPONENT = mav.MAV_COMP_ID_AUTOPILOT1  # 1
+
+# Plausibility bounds on telemetry. MAVLink carries float32 and int32 fields, so a corrupted or
+# forged message can say anything; these are far outside anything a quadcopter mission sees
+# and only there to keep such values out of frames, takeoff altitudes and setpoints.
+#: A local position farther than this from the origin is refused: the setpoint guard's own
+#: bound, so a held "current position" is always one the guard would send.
+MAX_LOCAL_POSITION_M = MAX_SETPOINT_DISTANCE_M
+#: m/s; above the fastest multicopter ever flown (~135 m/s).
+MAX_SPEED_M_S = 200.0
+#: AMSL altitudes (origin, home, GLOBAL_POSITION_INT.alt), m: from well below the Dead Sea
+#: shore (-430 m) to twice the height of Everest.
+ALTITUDE_AMSL_RANGE_M = (-1000.0, 18000.0)
+#: GLOBAL_POSITION_INT.relative_alt, m.
+MAX_RELATIVE_ALTITUDE_M = 18000.0
+#: s: on a ``udpin`` vehicle link, other senders silent this long are forgotten (see
+#: MavConnection): an autopilot streams at tens of Hz, and it is lost long before this.
+UDP_CLIENT_TIMEOUT_S = 5.0
+#: Heartbeats of these types are never an autopilot's.
+NOT_AUTOPILOT_TYPES = frozenset({mav.MAV_TYPE_GCS, mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_TYPE_GIMBAL,
+                                 mav.MAV_TYPE_ADSB, mav.MAV_TYPE_CAMERA})
+
+
+def _enum_values(name: str) -> frozenset:
+    return frozenset(k for k, e in mav.enums[name].items() if not e.name.endswith("_ENUM_END"))
+
+
+LANDED_STATES = _enum_values("MAV_LANDED_STATE")
+MAV_RESULTS = _enum_values("MAV_RESULT")
+
+
+def _geo_problem(lat_e7: int, lon_e7: int, alt_mm: int) -> Optional[str]:
+    """Why a (degE7, degE7, mm AMSL) position is not a usable one, or None."""
+    if not (-90e7 <= lat_e7 <= 90e7 and -180e7 <= lon_e7 <= 180e7):
+        return "latitude/longitude out of range"  # INT32_MAX (0x7fffffff: "unknown") included
+    if lat_e7 == 0 and lon_e7 == 0:
+        return "latitude/longitude 0, 0 (no position)"  # ArduPilot sends it without a fix
+    if not ALTITUDE_AMSL_RANGE_M[0] <= alt_mm / 1000.0 <= ALTITUDE_AMSL_RANGE_M[1]:
+        return "altitude out of range"
+    return None
+
 
 #: Command retry: the MAVLink command protocol's usual 1 s timeout, a few attempts.
 COMMAND_RETRY_S = 1.0
@@ -42,6 +93,8 @@ class Telemetry:
     """The latest of everything the daemon needs from one autopilot (vehicle local NED)."""
 
     system_id: Optional[int] = None
+    autopilot: Optional[int] = None  # HEARTBEAT.autopilot and .type of the first heartbeat taken:
+    vehicle_type: Optional[int] = None  # an autopilot never changes them; a heartbeat that does is refused
     last_message: float = 0.0  # time.monotonic()
     heartbeat_time: float = 0.0
     base_mode: int = 0
@@ -118,9 +171,12 @@ class VehicleLink:
         self._commands: Dict[int, PendingCommand] = {}
         self.setpoints_sent = 0
         self.setpoints_refused = 0
+        #: Telemetry refused as implausible, by kind ("LOCAL_POSITION_NED: not finite", ...).
+        self.refused: Counter = Counter()
         self.connection = MavConnection(url, source_system=source_system,
                                         source_component=source_component,
-                                        on_message=self._handle, tlog=tlog, name=name)
+                                        on_message=self._handle, tlog=tlog, name=name,
+                                        udp_client_timeout_s=UDP_CLIENT_TIMEOUT_S)
 
     def start(self) -> "VehicleLink":
         self.connection.start()
@@ -153,62 +209,110 @@ class VehicleLink:
             if tel.system_id is None:
                 # Not configured: adopt the first autopilot heartbeat (not a GCS, not ourselves).
                 if mtype == "HEARTBEAT" and src_component == AUTOPILOT_COMPONENT and \
-                        msg.autopilot != mav.MAV_AUTOPILOT_INVALID:
+                        _heartbeat_problem(tel, msg) is None:
                     tel.system_id = src_system
                 else:
                     return
             if src_system != tel.system_id or src_component != AUTOPILOT_COMPONENT:
                 return
             now = time.monotonic()
-            tel.last_message = now
+            tel.last_message = now  # the link is alive, whatever the message says
             handler = _HANDLERS.get(mtype)
-            if handler is not None:
-                handler(self, tel, msg, now)
+            if handler is None:
+                return
+            problem = handler(self, tel, msg, now)
+        if problem is not None:
+            self._refuse(f"{mtype}: {problem}", msg)
 
-    def _on_heartbeat(self, tel: Telemetry, msg, now: float) -> None:
+    def _refuse(self, kind: str, msg) -> None:
+        self.refused[kind] += 1
+        if self.refused[kind] == 1:
+            log.warning("%s: refused %s: %s (treated as no data; counted, further ones not logged)",
+                        self.name, kind, str(msg)[:200])
+
+    # Handlers run under self.lock; each returns None, or why the message was refused (a fixed
+    # text per kind: the refusal counters stay small whatever arrives).
+    def _on_heartbeat(self, tel: Telemetry, msg, now: float) -> Optional[str]:
+        problem = _heartbeat_problem(tel, msg)
+        if problem is not None:
+            return problem
+        if tel.autopilot is None:
+            tel.autopilot, tel.vehicle_type = int(msg.autopilot), int(msg.type)
         tel.heartbeat_time = now
         tel.base_mode = int(msg.base_mode)
         tel.custom_mode = int(msg.custom_mode)
         tel.system_status = int(msg.system_status)
         tel.heartbeats += 1
+        return None
 
-    def _on_local_position(self, tel: Telemetry, msg, now: float) -> None:
+    def _on_local_position(self, tel: Telemetry, msg, now: float) -> Optional[str]:
         p = np.array([msg.x, msg.y, msg.z], dtype=float)
         v = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
-        if np.all(np.isfinite(p)) and np.all(np.isfinite(v)):
-            tel.position, tel.velocity = p, v
-            tel.position_time = now
-            tel.position_boot_ms = int(msg.time_boot_ms)
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+            return "not finite"
+        if float(np.linalg.norm(p)) > MAX_LOCAL_POSITION_M:
+            return "position out of range"
+        if float(np.linalg.norm(v)) > MAX_SPEED_M_S:
+            return "velocity out of range"
+        tel.position, tel.velocity = p, v
+        tel.position_time = now
+        tel.position_boot_ms = int(msg.time_boot_ms)
+        return None
 
-    def _on_global_position(self, tel: Telemetry, msg, now: float) -> None:
+    def _on_global_position(self, tel: Telemetry, msg, now: float) -> Optional[str]:
+        problem = _geo_problem(msg.lat, msg.lon, msg.alt)
+        if problem is not None:
+            return problem
+        if abs(msg.relative_alt / 1000.0) > MAX_RELATIVE_ALTITUDE_M:
+            return "relative altitude out of range"
         tel.altitude_amsl = msg.alt / 1000.0
         tel.altitude_above_home = msg.relative_alt / 1000.0
+        return None
 
-    def _on_origin(self, tel: Telemetry, msg, now: float) -> None:
+    def _on_origin(self, tel: Telemetry, msg, now: float) -> Optional[str]:
+        # Never a frame origin unless it is a place on Earth: the plan is shifted through it.
+        problem = _geo_problem(msg.latitude, msg.longitude, msg.altitude)
+        if problem is not None:
+            return problem
         tel.origin = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+        return None
 
-    def _on_home(self, tel: Telemetry, msg, now: float) -> None:
+    def _on_home(self, tel: Telemetry, msg, now: float) -> Optional[str]:
+        problem = _geo_problem(msg.latitude, msg.longitude, msg.altitude)
+        if problem is not None:
+            return problem
         tel.home = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+        return None
 
-    def _on_extended_sys_state(self, tel: Telemetry, msg, now: float) -> None:
+    def _on_extended_sys_state(self, tel: Telemetry, msg, now: float) -> Optional[str]:
+        if int(msg.landed_state) not in LANDED_STATES:
+            return "unknown landed_state"
         tel.landed_state = int(msg.landed_state)
+        return None
 
-    def _on_sys_status(self, tel: Telemetry, msg, now: float) -> None:
+    def _on_sys_status(self, tel: Telemetry, msg, now: float) -> Optional[str]:
+        # Every bit of these uint32 masks is a defined MAV_SYS_STATUS_SENSOR flag: any value is
+        # expressible, there is nothing to refuse.
         tel.sensors_present = int(msg.onboard_control_sensors_present)
         tel.sensors_health = int(msg.onboard_control_sensors_health)
+        return None
 
-    def _on_statustext(self, tel: Telemetry, msg, now: float) -> None:
-        tel.statustexts.append((now, int(msg.severity), str(msg.text)))
+    def _on_statustext(self, tel: Telemetry, msg, now: float) -> Optional[str]:
+        tel.statustexts.append((now, int(msg.severity), str(msg.text)))  # bounded deque
+        return None
 
-    def _on_command_ack(self, tel: Telemetry, msg, now: float) -> None:
+    def _on_command_ack(self, tel: Telemetry, msg, now: float) -> Optional[str]:
         # On a link shared with a ground station, an ACK addressed to someone else is not ours.
         target = getattr(msg, "target_system", 0)
         if target not in (0, self.connection.mav.srcSystem):
-            return
+            return None
+        if int(msg.result) not in MAV_RESULTS:
+            return "unknown result"  # never taken as a refusal of a command we sent
         pending = self._commands.get(int(msg.command))
         if pending is not None:
             pending.result = int(msg.result)
             pending.progress = int(getattr(msg, "progress", 0) or 0)
+        return None
 
     # ------------------------------------------------------------------ commands
     def command(self, command: int, params: Sequence[float] = ()) -> PendingCommand:
@@ -298,3 +402,12 @@ _HANDLERS = {
     "STATUSTEXT": VehicleLink._on_statustext,
     "COMMAND_ACK": VehicleLink._on_command_ack,
 }
+
+
+def _heartbeat_problem(tel: Telemetry, msg) -> Optional[str]:
+    """Why a HEARTBEAT from the autopilot's ids is not its heartbeat, or None."""
+    if msg.autopilot == mav.MAV_AUTOPILOT_INVALID or msg.type in NOT_AUTOPILOT_TYPES:
+        return "not an autopilot's"
+    if tel.autopilot is not None and (msg.autopilot != tel.autopilot or msg.type != tel.vehicle_type):
+        return "autopilot or vehicle type changed"
+    return None
