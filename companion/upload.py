@@ -91,7 +91,10 @@ class DaemonSession:
                 or (self.system_id is not None and msg.get_srcSystem() != self.system_id):
             return
         if mtype == "COMMAND_ACK":
-            self._events.append(("ack", msg))
+            # only acks to us: one meant for another ground station (a second starter's
+            # TEMPORARILY_REJECTED) says nothing about our command
+            if msg.target_system in (0, CLIENT_SYSTEM_ID) and msg.target_component in (0, CLIENT_COMPONENT_ID):
+                self._events.append(("ack", msg))
             return
         text = self.texts.feed(msg)
         if text is not None:

@@ -517,6 +517,9 @@ def test_fuzzed_ground_and_vehicle_links_then_a_fuzzed_flight(tmp_path, monkeypa
                 b.stop()
             gcs.close()
         tlog = daemon.tlog_path
+    # what was refused is in the event log (written at close)
+    refused = daemon.events.find("input_refused")
+    assert refused and refused[0]["gcs"]["link"] and refused[0]["alpha"]["link"], refused
     # every setpoint the daemon sent (its tlog), and every one the forger heard on the wire
     recorded = daemon_setpoints(tlog)
     assert len(recorded) == sent > 100

@@ -248,6 +248,14 @@ class Daemon:
             link.close()
         if self.ground is not None:
             self.ground.close()
+        # What was refused on the way in, so the counts reach the event log.
+        refused = {name: {"telemetry": dict(link.refused), "link": dict(link.connection.stats.refused)}
+                   for name, link in self.links.items()}
+        if self.ground is not None:
+            refused["gcs"] = {"commands": dict(self.ground.refusals),
+                              "link": dict(self.ground.connection.stats.refused)}
+        if any(v for counts in refused.values() for v in counts.values()):
+            self.events.emit("input_refused", **refused)
         self.events.emit("daemon_stopped")
         self.events.close()
         self.tlog.close()
