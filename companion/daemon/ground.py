@@ -46,6 +46,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.mavlink.connection import MavConnection
 from companion.mavlink.ftp import FtpEndpoint, FtpServer
+from companion.mission.limits import MAX_FILE_BYTES
 
 from .config import DAEMON_COMPONENT_ID
 from .executor import MissionState
@@ -74,8 +75,9 @@ STATUSTEXT_CHUNK = 50
 STATUSTEXT_MAX_BYTES = 255 * STATUSTEXT_CHUNK
 #: Messages a ground station may send unsigned to a daemon that has a key.
 UNSIGNED_ALLOWED = frozenset({mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_RADIO_STATUS})
-#: Largest mission file accepted over FTP (the mission loader's own bound is the next issue's).
-MAX_MISSION_BYTES = 256 * 1024
+#: Largest mission file accepted over FTP: the loader's own bound, so nothing arrives that it
+#: would refuse for its size.
+MAX_MISSION_BYTES = MAX_FILE_BYTES
 #: Files and directories mission_dir may hold (so at most 128 * 256 KiB = 32 MiB of missions).
 MAX_MISSION_ENTRIES = 128
 #: An FTP session idle this long is closed and its upload discarded (PX4's MavlinkFTP: 10 s).
