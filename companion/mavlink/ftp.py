@@ -67,108 +67,21 @@ import struct
 import tempfile
 import threading
 import time
-import zlib
 from collections import Counter, OrderedDict
 from dataclasses import dataclass, field
-from enum import IntEnum
 from pathlib import Path
 from typing import IO, Callable, Dict, List, Optional, Tuple
+
+from .ftp_protocol import HEADER_LEN, MAX_DATA, PAYLOAD_LEN, ErrorCode, FtpPayload, Opcode, crc32
 
 log = logging.getLogger("companion.mavlink.ftp")
 
 Sender = Tuple[int, int]  # (system id, component id) of the requester
 
-HEADER = struct.Struct("<HBBBBBBI")  # PX4 mavlink_ftp.h PayloadHeader, packed, little endian
-HEADER_LEN = HEADER.size  # 12
-MAX_DATA = 239  # kMaxDataLength = 251 - sizeof(PayloadHeader)
-PAYLOAD_LEN = HEADER_LEN + MAX_DATA  # FILE_TRANSFER_PROTOCOL.payload is uint8_t[251]
-
 MAX_READ_SESSIONS = 2  # downloads are rare on a companion; uploads are limited by the caller
 TEMP_PREFIX = ".ftp-upload-"  # hidden, refused as a client path, skipped in listings
 MAX_WRITE_RANGES = 4096  # disjoint written ranges tracked per upload (bounds memory and time)
 REPLY_CACHE_SENDERS = 32  # senders whose last reply is kept for retransmission
-
-
-class Opcode(IntEnum):
-    """PX4 ``MavlinkFTP::Opcode`` (kCmd*, kRsp*)."""
-
-    NONE = 0
-    TERMINATE_SESSION = 1
-    RESET_SESSIONS = 2
-    LIST_DIRECTORY = 3
-    OPEN_FILE_RO = 4
-    READ_FILE = 5
-    CREATE_FILE = 6
-    WRITE_FILE = 7
-    REMOVE_FILE = 8
-    CREATE_DIRECTORY = 9
-    REMOVE_DIRECTORY = 10
-    OPEN_FILE_WO = 11
-    TRUNCATE_FILE = 12
-    RENAME = 13
-    CALC_FILE_CRC32 = 14
-    BURST_READ_FILE = 15
-    ACK = 128
-    NAK = 129
-
-
-class ErrorCode(IntEnum):
-    """NAK codes in ``data[0]`` (PX4 ``MavlinkFTP::ErrorCode``, mavlink.io FTP error codes)."""
-
-    NONE = 0
-    FAIL = 1
-    FAIL_ERRNO = 2
-    INVALID_DATA_SIZE = 3
-    INVALID_SESSION = 4
-    NO_SESSIONS_AVAILABLE = 5
-    EOF = 6
-    UNKNOWN_COMMAND = 7
-    FILE_EXISTS = 8
-    FILE_PROTECTED = 9
-    FILE_NOT_FOUND = 10
-
-
-def crc32(data: bytes, value: int = 0) -> int:
-    """The CRC32 of MAVLink FTP's CalcFileCRC32: PX4/NuttX ``crc32part`` (reflected 0xEDB88320,
-    start 0, no final XOR — mavlink.io "MAVLink CRC"), which MAVSDK's ``Crc32`` matches.
-
-    zlib's crc32 is the same table with the value inverted on the way in and out, so
-    ``zlib.crc32(data, ~v) ^ ~0`` continues a crc32part value ``v``.
-    """
-    return zlib.crc32(data, value ^ 0xFFFFFFFF) ^ 0xFFFFFFFF
-
-
-@dataclass
-class FtpPayload:
-    """One FILE_TRANSFER_PROTOCOL payload, request or reply."""
-
-    seq_number: int = 0
-    session: int = 0
-    opcode: int = 0
-    size: int = 0
-    req_opcode: int = 0
-    burst_complete: int = 0
-    offset: int = 0
-    data: bytes = b""  # all 239 bytes for a request as received; the reply's data otherwise
-
-    @classmethod
-    def unpack(cls, payload: bytes) -> "FtpPayload":
-        """Parse at least a header (MAVLink 2 trims trailing zeros, so shorter is zero-filled)."""
-        payload = bytes(payload).ljust(PAYLOAD_LEN, b"\0")
-        seq, session, opcode, size, req_opcode, burst, _pad, offset = HEADER.unpack_from(payload)
-        return cls(seq, session, opcode, size, req_opcode, burst, offset, payload[HEADER_LEN:PAYLOAD_LEN])
-
-    def pack(self) -> bytes:
-        """251 bytes: header, data, zero padding."""
-        head = HEADER.pack(self.seq_number & 0xFFFF, self.session & 0xFF, self.opcode & 0xFF,
-                           self.size & 0xFF, self.req_opcode & 0xFF, self.burst_complete & 0xFF,
-                           0, self.offset & 0xFFFFFFFF)
-        return (head + self.data[:MAX_DATA]).ljust(PAYLOAD_LEN, b"\0")
-
-    @property
-    def body(self) -> bytes:
-        """The request's meaningful data: ``data[:size]``."""
-        return self.data[:self.size]
 
 
 class _Nak(Exception):

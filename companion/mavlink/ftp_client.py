@@ -7,7 +7,7 @@ has it, applies to everything MAVFTP sends. What MAVFTP does not give back is ch
 
 * the CRC32 the server computes for the stored file: MAVFTP's ``cmd_crc`` only logs it (and
   idles 3.7 s), so that one request is sent here; it must equal the local file's
-  (:func:`companion.mavlink.ftp.crc32`, the PX4/MAVSDK algorithm);
+  (:func:`companion.mavlink.ftp_protocol.crc32`, the PX4/MAVSDK algorithm);
 * a put whose final TerminateSession is refused still reports success in MAVFTP (it ignores
   that reply), so the CRC check is also what proves the server kept the file;
 * no reply at all is reported as a timeout, not as MAVFTP's generic "Fail".
@@ -28,7 +28,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavftp  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
 
-from .ftp import MAX_DATA, FtpPayload, Opcode, crc32  # noqa: E402
+from .ftp_protocol import MAX_DATA, FtpPayload, Opcode, crc32  # noqa: E402
 
 log = logging.getLogger("companion.mavlink.ftp_client")
 
