@@ -38,10 +38,7 @@ import logging
 import math
 import threading
 import time
-from collections import deque
 from contextlib import contextmanager
-from dataclasses import dataclass, field
-from enum import Enum
 from typing import Dict, List, Optional
 
 import numpy as np
@@ -49,17 +46,17 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.mavlink.flavors import ONE_SHOT, STREAMS, Flavor
 from companion.mavlink.setpoint import SetpointLimits
-from companion.mavlink.vehicle import PendingCommand, SetpointRefused, Telemetry, VehicleLink
-from companion.mission.frames import mission_to_vehicle_ned
+from companion.mavlink.vehicle import SetpointRefused, Telemetry, VehicleLink
 from companion.mission.model import GRAVITY, GeoPoint, Mission
 from companion.plan.planner import Plan
-from companion.plan.trajectory import VehicleTrajectory, in_vehicle_frame
-from companion.scvx.geometry import clip_segments_to_band, segment_point_distance
+from companion.plan.trajectory import in_vehicle_frame
 
 from .config import DaemonConfig
 from .events import EventLog
 from .monitors import link_lost, mode_changed, origin_moved, tracking_distance, tracking_error
 from .moves import Hold, StraightMove
+from .readiness import airborne_problem, not_ready, takeoff_problem
+from .states import FINAL_PHASES, GUIDED_PHASES, MissionOutcome, MissionState, Phase, VehicleRun
 
 log = logging.getLogger("companion.daemon")
 
@@ -74,8 +71,6 @@ SETTLED_SPEED_M_S = 0.3
 START_LEAD_S = 0.2
 #: A vehicle must reach its goal within this long after its plan ends.
 ARRIVAL_GRACE_S = 15.0
-#: Minimum climb for a takeoff: a start point less than this above the vehicle is refused.
-MIN_CLIMB_M = 1.0
 #: Telemetry older than this is not judged by the tracking monitor (LOCAL_POSITION_NED
 #: streams at 30 Hz; a few lost messages are normal).
 TRACKING_MAX_AGE_S = 0.25
@@ -88,93 +83,6 @@ LANDING_TIMEOUT_S = 120.0
 BACK_REPORT_WAIT_S = 2.0
 #: Takeoff counts as done within this much of the target height.
 TAKEOFF_TOLERANCE_M = 0.5
-
-
-class Phase(str, Enum):
-    WAITING = "waiting"
-    ENTERING_GUIDED = "entering_guided"
-    ARMING = "arming"
-    TAKING_OFF = "taking_off"
-    PRE_STREAMING = "pre_streaming"
-    ENTERING_OFFBOARD = "entering_offboard"
-    TO_START = "to_start"
-    AT_START = "at_start"
-    FLYING = "flying"
-    AT_GOAL = "at_goal"
-    HOLDING = "holding"
-    LANDING = "landing"
-    LANDED = "landed"
-    GROUNDED = "grounded"  # never took off (mission failed before its arming)
-    LOST = "lost"  # link lost: left to the autopilot's own failsafe
-    PILOT = "pilot"  # a pilot (or the autopilot) took over: hands off
-
-
-#: Phases in which the daemon's setpoints are what the vehicle follows.
-GUIDED_PHASES = {Phase.TO_START, Phase.AT_START, Phase.FLYING, Phase.AT_GOAL}
-#: Phases after which nothing more is done for a vehicle.
-FINAL_PHASES = {Phase.LANDED, Phase.GROUNDED, Phase.LOST, Phase.PILOT}
-
-
-class MissionState(str, Enum):
-    PREPARING = "preparing"
-    FLYING = "flying"
-    COMPLETE = "complete"  # every vehicle at its goal, holding
-    ABORTED = "aborted"  # a fault: every vehicle holding, then landing
-    LANDING = "landing"
-    FINISHED = "finished"  # every vehicle landed (or out of reach)
-    FAILED = "failed"  # ended before any vehicle armed: nothing flew
-
-
-@dataclass
-class VehicleRun:
-    """One vehicle's part in a mission and its state machine's memory."""
-
-    name: str
-    link: VehicleLink
-    flavor: Flavor
-    limits: SetpointLimits
-    plan: VehicleTrajectory  # mission frame
-    drag_per_s: float = 0.0  # fed forward: acceleration setpoint + drag * velocity
-    phase: Phase = Phase.WAITING
-    since: float = 0.0  # monotonic time the phase began
-    plan_local: Optional[VehicleTrajectory] = None  # vehicle frame, once the origin is known
-    origin: Optional[GeoPoint] = None
-    source: object = None  # Hold / StraightMove / None; what is streamed outside FLYING
-    source_t0: float = 0.0
-    streaming: bool = False
-    setpoint: Optional[np.ndarray] = None  # position of the last setpoint computed
-    recent: deque = field(default_factory=deque)  # (time, position) of the setpoints sent lately
-    pending: Optional[PendingCommand] = None
-    takeoff_target_z: float = math.nan
-    requested_at: float = 0.0  # last time streams / one-shot messages were requested
-    fault: Optional[str] = None
-    max_tracking_error: float = 0.0
-    ready: bool = False  # WAITING: every readiness condition holds on this tick
-    mode_seen: bool = False  # HOLDING / LANDING: the commanded mode has been seen
-    lost_boot_ms: Optional[int] = None  # LOST: the autopilot's boot time in its last position
-    back_at: Optional[float] = None  # LOST: when its link came back (it is not taken back)
-    back_reported: bool = False
-
-    @property
-    def start_local(self) -> np.ndarray:
-        return self.plan_local.position[0]
-
-    @property
-    def goal_local(self) -> np.ndarray:
-        return self.plan_local.position[-1]
-
-
-@dataclass
-class MissionOutcome:
-    state: MissionState
-    reason: str = ""
-    t0_mono: Optional[float] = None
-    t0_unix: Optional[float] = None
-    completed_unix: Optional[float] = None
-    phases: Dict[str, str] = field(default_factory=dict)
-    max_tracking_error_m: float = 0.0
-    ticks: int = 0
-    late_ticks: int = 0
 
 
 class MissionExecutor:
@@ -311,87 +219,96 @@ class MissionExecutor:
         run.source, run.source_t0, run.streaming = source, now, True
 
     def _step(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
-        phase, age = run.phase, now - run.since
-        flavor = run.flavor
-        if phase is Phase.WAITING:
-            self._wait_ready(run, tel, now)
-        elif phase is Phase.ENTERING_GUIDED:
-            if self._mode_reached(run, tel, flavor.offboard, now):
-                self._after_guided(run, tel, now)
-        elif phase is Phase.ARMING:
-            if tel.armed:
-                climb = tel.position[2] - run.start_local[2]  # NED: up is -z
-                run.takeoff_target_z = float(run.start_local[2])
-                try:
-                    params = flavor.takeoff_params(tel, climb)
-                except ValueError as err:
-                    self._fault(run, f"cannot take off: {err}", now)
-                    return
-                self._enter(run, Phase.TAKING_OFF, now, climb_m=round(float(climb), 3), param7=params[6])
-                run.pending = run.link.command(mav.MAV_CMD_NAV_TAKEOFF, params)
-            elif run.pending is not None and run.pending.done and not run.pending.accepted:
-                self._fault(run, f"arming refused ({run.pending.describe()}){self._texts(run)}", now)
-            elif run.pending is not None and run.pending.timed_out or age > MODE_TIMEOUT_S:
-                self._fault(run, f"arming not confirmed in {MODE_TIMEOUT_S:g} s{self._texts(run)}", now)
-        elif phase is Phase.TAKING_OFF:
-            if run.pending is not None and run.pending.done and not run.pending.accepted:
-                self._fault(run, f"takeoff refused ({run.pending.describe()}){self._texts(run)}", now)
-            elif tel.position is not None and tel.position[2] <= run.takeoff_target_z + TAKEOFF_TOLERANCE_M \
-                    and tel.landed_state != mav.MAV_LANDED_STATE_ON_GROUND:
-                if flavor.offboard_before_arming:
-                    self._to_start(run, tel, now)
-                else:
-                    self._enter(run, Phase.PRE_STREAMING, now)
-                    self._stream(run, Hold(tel.position.copy()), now)
-            elif age > self.config.takeoff_timeout_s:
-                self._fault(run, f"takeoff not complete after {self.config.takeoff_timeout_s:g} s", now)
-        elif phase is Phase.PRE_STREAMING:
-            if age >= PRE_STREAM_S:
-                self._enter(run, Phase.ENTERING_OFFBOARD, now)
-                run.pending = run.link.set_mode(flavor.offboard.set_mode_params)
-        elif phase is Phase.ENTERING_OFFBOARD:
-            if self._mode_reached(run, tel, flavor.offboard, now):
+        handler = self._PHASE_STEPS.get(run.phase)
+        if handler is not None:  # final phases other than LOST have nothing to do
+            handler(self, run, tel, now)
+
+    def _step_entering_guided(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
+        if self._mode_reached(run, tel, run.flavor.offboard, now):
+            self._after_guided(run, tel, now)
+
+    def _step_arming(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
+        if tel.armed:
+            climb = tel.position[2] - run.start_local[2]  # NED: up is -z
+            run.takeoff_target_z = float(run.start_local[2])
+            try:
+                params = run.flavor.takeoff_params(tel, climb)
+            except ValueError as err:
+                self._fault(run, f"cannot take off: {err}", now)
+                return
+            self._enter(run, Phase.TAKING_OFF, now, climb_m=round(float(climb), 3), param7=params[6])
+            run.pending = run.link.command(mav.MAV_CMD_NAV_TAKEOFF, params)
+        elif run.pending is not None and run.pending.done and not run.pending.accepted:
+            self._fault(run, f"arming refused ({run.pending.describe()}){self._texts(run)}", now)
+        elif run.pending is not None and run.pending.timed_out or now - run.since > MODE_TIMEOUT_S:
+            self._fault(run, f"arming not confirmed in {MODE_TIMEOUT_S:g} s{self._texts(run)}", now)
+
+    def _step_taking_off(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
+        if run.pending is not None and run.pending.done and not run.pending.accepted:
+            self._fault(run, f"takeoff refused ({run.pending.describe()}){self._texts(run)}", now)
+        elif tel.position is not None and tel.position[2] <= run.takeoff_target_z + TAKEOFF_TOLERANCE_M \
+                and tel.landed_state != mav.MAV_LANDED_STATE_ON_GROUND:
+            if run.flavor.offboard_before_arming:
                 self._to_start(run, tel, now)
-        elif phase is Phase.TO_START:
-            if now - run.source_t0 >= run.source.duration and self._settled_at(tel, run.start_local):
-                self._enter(run, Phase.AT_START, now)
-                self._stream(run, Hold(run.start_local.copy()), now)
-            elif age > self.config.takeoff_timeout_s + run.source.duration:
-                self._fault(run, "did not reach its start point", now)
-        elif phase is Phase.FLYING:
-            t = now - self._t0
-            if t >= run.plan_local.final_time and self._settled_at(tel, run.goal_local):
-                self._enter(run, Phase.AT_GOAL, now, flight_time_s=round(t, 3))
-                self._stream(run, Hold(run.goal_local.copy()), now)
-            elif t > run.plan_local.final_time + ARRIVAL_GRACE_S:
-                self._fault(run, f"did not reach its goal {ARRIVAL_GRACE_S:g} s after its plan ended", now)
-        elif phase is Phase.HOLDING:
-            self._keep_mode(run, tel, flavor.hold, now)
-        elif phase is Phase.LANDING:
-            if not tel.armed or tel.landed_state == mav.MAV_LANDED_STATE_ON_GROUND:
-                run.streaming = False
-                self._enter(run, Phase.LANDED, now)
-            elif age > LANDING_TIMEOUT_S:
-                run.streaming = False
-                self._enter(run, Phase.PILOT, now, reason=f"landing not confirmed after {LANDING_TIMEOUT_S:g} s: "
-                                                          "left to the pilot and the autopilot")
             else:
-                self._keep_mode(run, tel, flavor.land, now)
-        elif phase is Phase.LOST:
-            # Left to its failsafe; the mission already reacted. If the link comes back, say
-            # what came back, but never take it back into a mission that went on without it.
-            if run.back_at is None and now - tel.last_message <= self.config.link_timeout_s:
-                run.back_at = now
-            if run.back_at is not None and not run.back_reported and \
-                    (tel.position_time > run.back_at or now - run.back_at > BACK_REPORT_WAIT_S):
-                # A position's boot time tells a reboot from a link that was only cut.
-                run.back_reported = True
-                fresh = tel.position_time > run.back_at
-                rebooted = fresh and run.lost_boot_ms is not None and tel.position_boot_ms < run.lost_boot_ms
-                self.events.emit("vehicle_back", vehicle=run.name, after_s=round(run.back_at - run.since, 2),
-                                 rebooted=rebooted, armed=tel.armed, mode=flavor.mode_name(tel.custom_mode),
-                                 boot_s=tel.position_boot_ms / 1e3 if fresh else None,
-                                 action="not taken back: left to its pilot or failsafe")
+                self._enter(run, Phase.PRE_STREAMING, now)
+                self._stream(run, Hold(tel.position.copy()), now)
+        elif now - run.since > self.config.takeoff_timeout_s:
+            self._fault(run, f"takeoff not complete after {self.config.takeoff_timeout_s:g} s", now)
+
+    def _step_pre_streaming(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
+        if now - run.since >= PRE_STREAM_S:
+            self._enter(run, Phase.ENTERING_OFFBOARD, now)
+            run.pending = run.link.set_mode(run.flavor.offboard.set_mode_params)
+
+    def _step_entering_offboard(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
+        if self._mode_reached(run, tel, run.flavor.offboard, now):
+            self._to_start(run, tel, now)
+
+    def _step_to_start(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
+        if now - run.source_t0 >= run.source.duration and self._settled_at(tel, run.start_local):
+            self._enter(run, Phase.AT_START, now)
+            self._stream(run, Hold(run.start_local.copy()), now)
+        elif now - run.since > self.config.takeoff_timeout_s + run.source.duration:
+            self._fault(run, "did not reach its start point", now)
+
+    def _step_flying(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
+        t = now - self._t0
+        if t >= run.plan_local.final_time and self._settled_at(tel, run.goal_local):
+            self._enter(run, Phase.AT_GOAL, now, flight_time_s=round(t, 3))
+            self._stream(run, Hold(run.goal_local.copy()), now)
+        elif t > run.plan_local.final_time + ARRIVAL_GRACE_S:
+            self._fault(run, f"did not reach its goal {ARRIVAL_GRACE_S:g} s after its plan ended", now)
+
+    def _step_holding(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
+        self._keep_mode(run, tel, run.flavor.hold, now)
+
+    def _step_landing(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
+        if not tel.armed or tel.landed_state == mav.MAV_LANDED_STATE_ON_GROUND:
+            run.streaming = False
+            self._enter(run, Phase.LANDED, now)
+        elif now - run.since > LANDING_TIMEOUT_S:
+            run.streaming = False
+            self._enter(run, Phase.PILOT, now, reason=f"landing not confirmed after {LANDING_TIMEOUT_S:g} s: "
+                                                      "left to the pilot and the autopilot")
+        else:
+            self._keep_mode(run, tel, run.flavor.land, now)
+
+    def _step_lost(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
+        # Left to its failsafe; the mission already reacted. If the link comes back, say what
+        # came back, but never take it back into a mission that went on without it.
+        if run.back_at is None and now - tel.last_message <= self.config.link_timeout_s:
+            run.back_at = now
+        if run.back_at is not None and not run.back_reported and \
+                (tel.position_time > run.back_at or now - run.back_at > BACK_REPORT_WAIT_S):
+            # A position's boot time tells a reboot from a link that was only cut.
+            run.back_reported = True
+            fresh = tel.position_time > run.back_at
+            rebooted = fresh and run.lost_boot_ms is not None and tel.position_boot_ms < run.lost_boot_ms
+            self.events.emit("vehicle_back", vehicle=run.name, after_s=round(run.back_at - run.since, 2),
+                             rebooted=rebooted, armed=tel.armed, mode=run.flavor.mode_name(tel.custom_mode),
+                             boot_s=tel.position_boot_ms / 1e3 if fresh else None,
+                             action="not taken back: left to its pilot or failsafe")
 
     def _wait_ready(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
         if tel.system_id is not None and now - run.requested_at > 2.0:
@@ -403,11 +320,11 @@ class MissionExecutor:
             for message_id in ONE_SHOT:
                 if message_id != mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN or tel.origin is None:
                     run.link.request_message(message_id)
-        airborne = self._airborne_problem(run, tel)
+        airborne = airborne_problem(tel, run.flavor)
         if airborne:
             self._fault(run, airborne, now)
             return
-        missing = self._not_ready(tel, now)
+        missing = not_ready(tel, now)
         if run.plan_local is not None and origin_moved(run.origin, tel.origin):
             self.events.emit("vehicle_origin_changed", vehicle=run.name, origin=tel.origin)
             run.plan_local = None  # not armed yet: re-anchor the plan on the new origin
@@ -419,7 +336,8 @@ class MissionExecutor:
                              position=tel.position, start_local=run.start_local)
             twins = [r.name for r in self.runs.values() if r is not run and r.link.system_id == tel.system_id]
             problem = (f"is the same autopilot (system {tel.system_id}) as {', '.join(twins)}: give each "
-                       "vehicle its own link or system_id") if twins else self._takeoff_problem(run, tel)
+                       "vehicle its own link or system_id") if twins else takeoff_problem(
+                tel, run.start_local, run.plan.position[0], run.origin, self.mission)
             if problem:
                 self._fault(run, problem, now)
                 return
@@ -439,58 +357,8 @@ class MissionExecutor:
             else:
                 self._after_guided(run, tel, now)
 
-    def _not_ready(self, tel: Telemetry, now: float) -> str:
-        missing = []
-        if tel.system_id is None or tel.heartbeats == 0:
-            missing.append("no heartbeat")
-        if tel.origin is None:
-            missing.append("no GPS_GLOBAL_ORIGIN")
-        if tel.position is None or now - tel.position_time > 1.0:
-            missing.append("no LOCAL_POSITION_NED")
-        if tel.altitude_amsl is None:
-            missing.append("no GLOBAL_POSITION_INT")
-        if tel.armed:
-            # on the ground (a landing just ended, PX4 disarms 2 s later) or not known yet
-            missing.append("armed: waiting for it to disarm on the ground")
-        elif not tel.prearm_ok:
-            missing.append("pre-arm checks not passing (SYS_STATUS)")
-        return ", ".join(missing)
-
-    def _airborne_problem(self, run: VehicleRun, tel: Telemetry) -> Optional[str]:
-        """A vehicle flying before the mission is not this mission's: a daemon that died in
-        flight (and was restarted) or a pilot flies it, and its failsafe or pilot holds it.
-        Taking it over would fly a straight transfer from wherever it is, rod or no rod: the
-        mission is refused, the vehicle is left alone (land it first)."""
-        if tel.armed and tel.landed_state in (mav.MAV_LANDED_STATE_IN_AIR, mav.MAV_LANDED_STATE_TAKEOFF,
-                                              mav.MAV_LANDED_STATE_LANDING):
-            return (f"already airborne in {run.flavor.mode_name(tel.custom_mode)} before the mission (not "
-                    "armed by this mission: left to its pilot or failsafe); land it first")
-        return None
-
-    def _takeoff_problem(self, run: VehicleRun, tel: Telemetry) -> Optional[str]:
-        """Refuse, before anything arms, a start point the vehicle cannot reach safely: less
-        than MIN_CLIMB_M above it, or a climb-and-transfer path through an obstacle."""
-        climb = tel.position[2] - run.start_local[2]
-        if climb < MIN_CLIMB_M:
-            return (f"start point is {climb:.2f} m above the vehicle (its own estimate); "
-                    f"at least {MIN_CLIMB_M:g} m needed to take off")
-        # The path in the mission frame: straight up to the start height, then across.
-        here = mission_to_vehicle_ned(tel.position, run.origin, self.mission.origin)
-        start = run.plan.position[0]
-        above = np.array([here[0], here[1], start[2]])
-        for k, cyl in enumerate(self.mission.obstacles):
-            for a, b in ((here, above), (above, start)):
-                pa, pb = clip_segments_to_band(a[None, :], b[None, :], cyl.z_range)
-                if pa is None:
-                    continue
-                gap = float(segment_point_distance(pa[:, :2], pb[:, :2], np.asarray(cyl.center)).min()) - cyl.keep_out
-                if gap < 0:
-                    return (f"the way from the vehicle ({here[0]:.1f}, {here[1]:.1f}) to its start point passes "
-                            f"{-gap:.2f} m inside obstacles[{k}]'s keep-out")
-        return None
-
     def _after_guided(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
-        airborne = self._airborne_problem(run, tel)  # taken off while entering GUIDED
+        airborne = airborne_problem(tel, run.flavor)  # taken off while entering GUIDED
         if airborne:
             self._fault(run, airborne, now)
             return
@@ -696,3 +564,19 @@ class MissionExecutor:
         except SetpointRefused as err:
             run.streaming = False
             self._fault(run, str(err), now)
+
+
+#: What each phase does on a tick (the final phases GROUNDED, LANDED, PILOT: nothing).
+MissionExecutor._PHASE_STEPS = {
+    Phase.WAITING: MissionExecutor._wait_ready,
+    Phase.ENTERING_GUIDED: MissionExecutor._step_entering_guided,
+    Phase.ARMING: MissionExecutor._step_arming,
+    Phase.TAKING_OFF: MissionExecutor._step_taking_off,
+    Phase.PRE_STREAMING: MissionExecutor._step_pre_streaming,
+    Phase.ENTERING_OFFBOARD: MissionExecutor._step_entering_offboard,
+    Phase.TO_START: MissionExecutor._step_to_start,
+    Phase.FLYING: MissionExecutor._step_flying,
+    Phase.HOLDING: MissionExecutor._step_holding,
+    Phase.LANDING: MissionExecutor._step_landing,
+    Phase.LOST: MissionExecutor._step_lost,
+}

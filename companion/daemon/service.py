@@ -19,7 +19,6 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Dict, Optional
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
