@@ -73,7 +73,6 @@ class DaemonSession:
             # key?" rather than "nobody there"); everything else must verify.
             self.conn.setup_signing(key, sign_outgoing=True,
                                     allow_unsigned_callback=lambda _m, msg_id: msg_id == mav.MAVLINK_MSG_ID_HEARTBEAT)
-        self.key_given = key is not None
         self.texts = TextAssembler()
         self.system_id: Optional[int] = None
         # Every STATUSTEXT the daemon sends, also while pymavlink's FTP client owns the

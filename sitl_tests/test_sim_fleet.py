@@ -16,9 +16,10 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.mavlink.impairment import Impairment
+from companion.mission import load_mission
 from companion.sim import VehicleSpec
+from companion.sim.fleet import mission_specs
 from companion.sim.geo import GeoPoint, LocalProjection
-from companion.sim.mission_file import MissionFileError, load_vehicle_specs
 
 from conftest import MavClient, free_port_block
 
@@ -27,13 +28,18 @@ REPO = Path(__file__).resolve().parents[1]
 MISSION = """
 name: three
 origin: {lat: 47.397742, lon: 8.545594, alt: 488.0}
+defaults:
+  limits: {max_speed: 5.0, max_thrust_accel: 15.0}
 vehicles:
   - name: alpha
     start: {position: [0, -1, -3], velocity: [0, 0, 0]}
+    goal: {position: [5, -1, -3]}
   - name: bravo
     start: {position: [0, 1, -3]}
+    goal: {position: [5, 1, -3]}
   - name: charlie
     start: {position: [12.5, -40, -2]}
+    goal: {position: [12.5, -35, -2]}
 """
 
 
@@ -41,7 +47,7 @@ vehicles:
 def test_mission_places_each_vehicle_on_its_own_home_port_and_id(tmp_path, make_fleet, clients):
     path = tmp_path / "m.yaml"
     path.write_text(MISSION)
-    origin, specs = load_vehicle_specs(path, flavor="px4")
+    origin, specs = mission_specs(load_mission(path), flavor="px4")
     assert origin == GeoPoint(47.397742, 8.545594, 488.0)
     specs[2].flavor = "ardupilot"
     fleet, port = make_fleet(specs, mission_origin=origin)
@@ -70,17 +76,6 @@ def test_mission_places_each_vehicle_on_its_own_home_port_and_id(tmp_path, make_
         assert fleet.mission_position(name) == pytest.approx((n, e, 0.0), abs=0.01)
         assert fleet.truth(name).on_ground
     assert len(origins) == 3
-
-
-def test_mission_file_errors_name_the_field(tmp_path):
-    bad = tmp_path / "bad.yaml"
-    bad.write_text("origin: {lat: 47.0, lon: 8.0, alt: 400}\n"
-                   "vehicles:\n  - name: a\n    start: {position: [0, 1]}\n")
-    with pytest.raises(MissionFileError, match=r"vehicles\[0\]\.start\.position"):
-        load_vehicle_specs(bad)
-    bad.write_text("origin: {lat: 47.0, lon: .nan, alt: 400}\nvehicles: []\n")
-    with pytest.raises(MissionFileError, match=r"origin\.lon"):
-        load_vehicle_specs(bad)
 
 
 def _cli(*args: str) -> subprocess.Popen:
@@ -120,11 +115,22 @@ def test_cli_rejects_bad_input(tmp_path):
     proc = _cli("--vehicles", "2", "--mission", "x.yaml")
     _, err = proc.communicate(timeout=20)
     assert proc.returncode == 2 and "not allowed with" in err
+    # --mission is read by the mission loader: every problem as FILE:LINE: FIELD: REASON
     bad = tmp_path / "bad.yaml"
     bad.write_text("origin: {lat: 47.0, lon: 8.0, alt: 400}\nvehicles:\n  - start: {}\n")
     proc = _cli("--mission", str(bad))
     _, err = proc.communicate(timeout=20)
-    assert proc.returncode == 2 and "vehicles[0].name" in err
+    assert proc.returncode == 2 and f"{bad}:3: vehicles[0].name: required field is missing" in err
+    bad.write_text("origin: {lat: 47.0, lon: 8.0, alt: 400}\n"
+                   "vehicles:\n  - name: a\n    start: {position: [0, 1]}\n")
+    proc = _cli("--mission", str(bad))
+    _, err = proc.communicate(timeout=20)
+    assert proc.returncode == 2 and f"{bad}:4: vehicles[0].start.position: expected 3 values" in err
+    bad.write_text("origin: {lat: 47.0, lon: .nan, alt: 400}\nvehicles: []\n")
+    proc = _cli("--mission", str(bad))
+    _, err = proc.communicate(timeout=20)
+    assert proc.returncode == 2 and f"{bad}:1: origin.lon: NaN is not allowed" in err
+    assert "Traceback" not in err
 
 
 @pytest.mark.timeout(30)

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from companion.cli import main
+from companion.constants import GRAVITY
 
 GOOD = """\
 name: hop
@@ -79,7 +80,7 @@ def test_plan_json_follows_the_design_schema(tmp_path, capsys):
         assert len(alpha[key]) == 20 and all(len(row) == 3 for row in alpha[key])
     # accel_setpoint is the kinematic acceleration a + g (NED, g down = +z)
     for a, acc in zip(alpha["thrust_accel"], alpha["accel_setpoint"]):
-        assert acc[2] == pytest.approx(a[2] + 9.80665) and acc[0] == pytest.approx(a[0])
+        assert acc[2] == pytest.approx(a[2] + GRAVITY) and acc[0] == pytest.approx(a[0])
 
 
 def test_zero_time_mission_plans_cleanly(tmp_path):

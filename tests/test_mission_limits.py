@@ -180,17 +180,6 @@ def test_yaml_1_1_booleans_are_text(word: str) -> None:
 def test_booleans_are_true_and_false_only_and_never_numbers() -> None:
     _refused(_edit(BASE, "max_speed: 5.0", "max_speed: true"), 4, "defaults.limits.max_speed",
              "got the boolean true")
-    boolean = L.Record((L.Field("flag", L.Boolean()),))
-
-    def read(value: str):
-        rd = L._Reader("b.yaml")
-        raw = boolean.read(L._compose(f"flag: {value}\n", rd, boolean, "a test", "flag"), rd, "")
-        return raw["flag"], [p.reason for p in rd.problems]
-
-    assert read("true") == (True, []) and read("FALSE") == (False, [])
-    for bad in ("yes", "on", "1", "0", "!!bool yes"):
-        value, reasons = read(bad)
-        assert value is L.INVALID and reasons, bad
 
 
 def test_control_characters_in_a_name_are_refused_and_shown_escaped() -> None:

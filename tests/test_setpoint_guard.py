@@ -3,22 +3,20 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from companion.constants import GRAVITY as G
 from companion.mavlink.modes import (
     PX4_HOLD, PX4_LAND, PX4_OFFBOARD, CopterMode, Px4AutoSubMode, Px4MainMode, Px4Mode,
     copter_mode_name, px4_custom_mode, px4_decode_custom_mode)
 from companion.mavlink.setpoint import (
     LIMIT_SLACK, MASK_POS_VEL_ACC, MASK_TRAJECTORY, MAX_SETPOINT_DISTANCE_M, LocalSetpoint,
-    PositionTargetTypeMask, SetpointLimits, decode_position_target, setpoint_problem,
-    type_mask_for)
+    PositionTargetTypeMask, SetpointLimits, setpoint_problem, type_mask_for)
 
-G = 9.80665
 LIMITS = SetpointLimits(max_speed=8.0, max_thrust_accel=15.0, gravity=G)
 ZERO = (0.0, 0.0, 0.0)
 NAN = float("nan")
@@ -159,26 +157,13 @@ def test_mask_trajectory_uses_pos_vel_acc_and_yaw_rate_not_yaw():
     assert MASK_POS_VEL_ACC == 2048
 
 
-def test_decode_of_mask_trajectory():
-    msg = mav.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, mav.MAV_FRAME_LOCAL_NED, MASK_TRAJECTORY, 1, 2, 3, 4, 5, 6, 7, 8, 9, 0.5, 0.0)
-    sp = decode_position_target(msg)
-    assert sp.position == (1, 2, 3) and sp.velocity == (4, 5, 6) and sp.acceleration == (7, 8, 9)
-    assert math.isnan(sp.yaw) and sp.yaw_rate == 0.0 and not sp.force
+def test_type_mask_for_ignores_exactly_the_nan_fields():
+    sp = LocalSetpoint(position=(1, 2, 3), velocity=(4, 5, 6), acceleration=(7, 8, 9), yaw_rate=0.0)
     assert type_mask_for(sp) == MASK_TRAJECTORY
-
-
-def test_decode_maps_ignored_and_non_finite_fields_to_nan():
     M = PositionTargetTypeMask
-    mask = int(M.X_IGNORE | M.VY_IGNORE | M.AZ_IGNORE | M.YAW_RATE_IGNORE | M.FORCE_SET)
-    msg = mav.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, mav.MAV_FRAME_LOCAL_NED, mask, 1, NAN, 3, 4, 5, 6, 7, 8, 9, 0.5, 0.25)
-    sp = decode_position_target(msg)
-    assert math.isnan(sp.position[0]) and math.isnan(sp.position[1]) and sp.position[2] == 3
-    assert sp.velocity[0] == 4 and math.isnan(sp.velocity[1]) and sp.velocity[2] == 6
-    assert sp.acceleration[:2] == (7, 8) and math.isnan(sp.acceleration[2])
-    assert sp.yaw == 0.5 and math.isnan(sp.yaw_rate) and sp.force
-    assert LocalSetpoint().is_empty and not sp.is_empty
+    sp = LocalSetpoint(position=(NAN, NAN, 3), velocity=(4, INF, 6), acceleration=(7, 8, NAN), yaw=0.5)
+    assert type_mask_for(sp) == M.X_IGNORE | M.Y_IGNORE | M.VY_IGNORE | M.AZ_IGNORE | M.YAW_RATE_IGNORE
+    assert type_mask_for(LocalSetpoint()) == sum(int(m) for m in M) - M.FORCE_SET
 
 
 # ----------------------------------------------------------------------------- modes

@@ -16,13 +16,13 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
 import companion.mavlink.vehicle as vehicle_module  # noqa: E402
+from companion.constants import GRAVITY as G  # noqa: E402
 from companion.mavlink.connection import MavConnection  # noqa: E402
 from companion.mavlink.flavors import PX4  # noqa: E402
 from companion.mavlink.setpoint import MASK_TRAJECTORY, SetpointLimits  # noqa: E402
 from companion.mavlink.vehicle import COMMAND_ATTEMPTS, SetpointRefused, VehicleLink  # noqa: E402
 from tests.helpers import free_udp_port, wait_until  # noqa: E402
 
-G = 9.80665
 LIMITS = SetpointLimits(max_speed=8.0, max_thrust_accel=15.0, gravity=G)
 ARMED = (mav.MAV_MODE_FLAG_SAFETY_ARMED | mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
          | mav.MAV_MODE_FLAG_STABILIZE_ENABLED | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)  # 209
@@ -154,7 +154,7 @@ def test_heartbeat_fills_mode_and_armed_flag(adopted):
     tel = link.snapshot()
     assert tel.base_mode == 209 and tel.custom_mode == 6 << 16
     assert tel.system_status == mav.MAV_STATE_ACTIVE
-    assert tel.heartbeat_time >= t0 and tel.last_message >= t0
+    assert tel.last_message >= t0
     peer.send(peer.heartbeat(base_mode=DISARMED))
     assert wait_until(lambda: not link.telemetry.armed)
     assert link.telemetry.base_mode == 81
@@ -228,8 +228,7 @@ def test_sys_status_prearm_bit(adopted, present, health, ok):
     pres = other | (bit if present else 0)
     heal = other | (bit if health else 0)
     peer.send(peer.mav.sys_status_encode(pres, pres, heal, 250, 12100, -1, 88, 0, 0, 0, 0, 0, 0))
-    assert wait_until(lambda: link.telemetry.sensors_present == pres)
-    assert link.telemetry.sensors_health == heal
+    assert wait_until(lambda: link.telemetry.sensors_health == heal)
     assert link.telemetry.prearm_ok is ok
 
 

@@ -145,19 +145,13 @@ class MavConnection:
         a received message whose signature is missing or wrong is dropped unless
         ``allow_unsigned(message_id)`` says it may pass unsigned; replays (a timestamp not
         newer than the last one of its (link id, system, component) stream) fail the
-        signature check. Counters: :attr:`signing_stats`."""
+        signature check."""
         if len(key) != 32:
             raise ValueError("MAVLink 2 signing keys are 32 bytes")
         self.conn.setup_signing(key, sign_outgoing=True,
                                 allow_unsigned_callback=lambda _mav, msg_id: bool(allow_unsigned(msg_id)))
         # decode() calls self.check_signature: an instance attribute replaces pymavlink's.
         self.conn.mav.check_signature = types.MethodType(_check_signature, self.conn.mav)
-
-    @property
-    def signing_stats(self) -> dict:
-        s = self.conn.mav.signing
-        return {"good": s.goodsig_count, "bad": s.badsig_count, "unsigned_accepted": s.unsigned_count,
-                "rejected": s.reject_count}
 
     # ------------------------------------------------------------------ sending
     def send(self, msg) -> None:

@@ -28,7 +28,7 @@ from typing import Dict, Tuple
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from .modes import Px4Mode, copter_mode_name, px4_custom_mode
+from .modes import CopterMode, Px4Mode, copter_mode_name, px4_custom_mode
 from .vehicle import Telemetry
 
 CUSTOM_MODE_ENABLED = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -49,7 +49,7 @@ def _px4_mode(name: str) -> ModeSpec:
 
 
 def _copter_mode(name: str) -> ModeSpec:
-    number = mavutil.mode_mapping_byname(mav.MAV_TYPE_QUADROTOR)[name]
+    number = int(CopterMode[name])
     return ModeSpec(name, number, (CUSTOM_MODE_ENABLED, number))
 
 

@@ -1,13 +1,16 @@
-"""SET_POSITION_TARGET_LOCAL_NED: type_mask bits and a decoded, per-axis form.
+"""SET_POSITION_TARGET_LOCAL_NED: type_mask bits, and the guard on what the daemon sends.
 
 Conventions (both the daemon that sends and the simulator that receives rely on them):
 
 * Frame MAV_FRAME_LOCAL_NED: metres / m/s / m/s^2 in the vehicle's own local NED frame,
   whose origin is the vehicle's GPS_GLOBAL_ORIGIN (not a shared mission origin).
 * ``afx, afy, afz`` is the KINEMATIC acceleration the vehicle should have (at hover it is
-  0). The autopilot turns it into specific thrust ``a - g`` with g = [0, 0, +9.80665] (NED).
-* A set bit in ``type_mask`` means "ignore this field". Decoding maps ignored fields to NaN,
-  which is also how PX4's trajectory_setpoint marks an uncontrolled axis.
+  0). The autopilot turns it into specific thrust ``a - g`` with g = [0, 0, +GRAVITY] (NED,
+  :data:`companion.constants.GRAVITY`).
+* A set bit in ``type_mask`` means "ignore this field". :class:`LocalSetpoint` marks an
+  ignored field with NaN, which is also how PX4's trajectory_setpoint marks an uncontrolled
+  axis; :func:`type_mask_for` gives its mask. (The simulator decodes what it receives with
+  :func:`companion.sim.targets.raw_position_target`, which keeps what the autopilots see.)
 """
 
 from __future__ import annotations
@@ -47,60 +50,15 @@ MASK_POS_VEL_ACC = int(M.YAW_RATE_IGNORE)
 MASK_TRAJECTORY = int(M.YAW_IGNORE)
 
 
-def _pick(value: float, ignored: bool) -> float:
-    return NAN if ignored or not math.isfinite(value) else float(value)
-
-
 @dataclass(frozen=True)
 class LocalSetpoint:
-    """A decoded local-NED setpoint; NaN marks an axis / field that is not commanded."""
+    """A local-NED setpoint; NaN marks an axis / field that is not commanded."""
 
     position: Vec3 = (NAN, NAN, NAN)
     velocity: Vec3 = (NAN, NAN, NAN)
     acceleration: Vec3 = (NAN, NAN, NAN)  # kinematic, m/s^2 (0 at hover)
     yaw: float = NAN  # rad
     yaw_rate: float = NAN  # rad/s
-    force: bool = False  # FORCE_SET was requested (not supported by PX4/ArduPilot multicopters)
-
-    @property
-    def has_position(self) -> bool:
-        return any(math.isfinite(c) for c in self.position)
-
-    @property
-    def has_velocity(self) -> bool:
-        return any(math.isfinite(c) for c in self.velocity)
-
-    @property
-    def has_acceleration(self) -> bool:
-        return any(math.isfinite(c) for c in self.acceleration)
-
-    @property
-    def is_empty(self) -> bool:
-        return not (self.has_position or self.has_velocity or self.has_acceleration
-                    or math.isfinite(self.yaw) or math.isfinite(self.yaw_rate))
-
-
-def decode_position_target(msg: Any) -> LocalSetpoint:
-    """Decode a SET_POSITION_TARGET_LOCAL_NED (or POSITION_TARGET_LOCAL_NED) message.
-
-    Non-finite values in fields that the mask says are used are treated as not commanded,
-    so NaN can never reach a controller through this function.
-    """
-    mask = int(msg.type_mask)
-    return LocalSetpoint(
-        position=(_pick(msg.x, bool(mask & M.X_IGNORE)),
-                  _pick(msg.y, bool(mask & M.Y_IGNORE)),
-                  _pick(msg.z, bool(mask & M.Z_IGNORE))),
-        velocity=(_pick(msg.vx, bool(mask & M.VX_IGNORE)),
-                  _pick(msg.vy, bool(mask & M.VY_IGNORE)),
-                  _pick(msg.vz, bool(mask & M.VZ_IGNORE))),
-        acceleration=(_pick(msg.afx, bool(mask & M.AX_IGNORE)),
-                      _pick(msg.afy, bool(mask & M.AY_IGNORE)),
-                      _pick(msg.afz, bool(mask & M.AZ_IGNORE))),
-        yaw=_pick(msg.yaw, bool(mask & M.YAW_IGNORE)),
-        yaw_rate=_pick(msg.yaw_rate, bool(mask & M.YAW_RATE_IGNORE)),
-        force=bool(mask & M.FORCE_SET),
-    )
 
 
 def type_mask_for(sp: LocalSetpoint) -> int:

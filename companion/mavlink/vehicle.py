@@ -96,7 +96,6 @@ class Telemetry:
     autopilot: Optional[int] = None  # HEARTBEAT.autopilot and .type of the first heartbeat taken:
     vehicle_type: Optional[int] = None  # an autopilot never changes them; a heartbeat that does is refused
     last_message: float = 0.0  # time.monotonic()
-    heartbeat_time: float = 0.0
     base_mode: int = 0
     custom_mode: int = 0
     system_status: int = 0
@@ -110,7 +109,6 @@ class Telemetry:
     origin: Optional[Tuple[float, float, float]] = None  # GPS_GLOBAL_ORIGIN (lat, lon deg, alt m AMSL)
     home: Optional[Tuple[float, float, float]] = None  # HOME_POSITION (lat, lon deg, alt m AMSL)
     landed_state: int = mav.MAV_LANDED_STATE_UNDEFINED
-    sensors_present: int = 0
     sensors_health: int = 0
     statustexts: Deque[Tuple[float, int, str]] = field(default_factory=lambda: deque(maxlen=50))
 
@@ -165,7 +163,6 @@ class VehicleLink:
     def __init__(self, name: str, url: str, *, source_system: int, source_component: int,
                  system_id: Optional[int] = None, tlog=None) -> None:
         self.name = name
-        self.configured_system_id = system_id
         self.telemetry = Telemetry(system_id=system_id)
         self.lock = threading.Lock()
         self._commands: Dict[int, PendingCommand] = {}
@@ -238,7 +235,6 @@ class VehicleLink:
             return problem
         if tel.autopilot is None:
             tel.autopilot, tel.vehicle_type = int(msg.autopilot), int(msg.type)
-        tel.heartbeat_time = now
         tel.base_mode = int(msg.base_mode)
         tel.custom_mode = int(msg.custom_mode)
         tel.system_status = int(msg.system_status)
@@ -291,9 +287,8 @@ class VehicleLink:
         return None
 
     def _on_sys_status(self, tel: Telemetry, msg, now: float) -> Optional[str]:
-        # Every bit of these uint32 masks is a defined MAV_SYS_STATUS_SENSOR flag: any value is
+        # Every bit of this uint32 mask is a defined MAV_SYS_STATUS_SENSOR flag: any value is
         # expressible, there is nothing to refuse.
-        tel.sensors_present = int(msg.onboard_control_sensors_present)
         tel.sensors_health = int(msg.onboard_control_sensors_health)
         return None
 

@@ -136,12 +136,10 @@ from .schema import (  # noqa: F401 - re-exported: the table and its checks, as 
 )
 from .schema_kit import (  # noqa: F401 - re-exported: the framework, as before the split
     IDENTIFIER,
-    NON_NEGATIVE,
     NOT_BLANK,
     NOT_EMPTY_LIST,
     NUMBER,
     POSITIVE,
-    Boolean,
     Check,
     Choice,
     Field,
@@ -167,7 +165,6 @@ __all__ = [
     "ROD_LENGTH_TOLERANCE_ABS",
 ]
 
-_Reader = Reader  # old private names: tests/test_mission_limits.py uses them (and _compose)
 _FILE = "<file>"  # field name for problems reading the file
 
 

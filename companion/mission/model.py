@@ -9,21 +9,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Optional, Tuple
 
+from companion.constants import GRAVITY, GeoPoint  # noqa: F401 - re-exported: their one home
 from companion.scvx.settings import ScvxSettings  # re-exported: the mission's `planner.scvx` block
 
 Vec3 = Tuple[float, float, float]
-
-#: Standard gravity, m/s^2. In NED gravity points along +z (down).
-GRAVITY = 9.80665
-
-
-@dataclass(frozen=True)
-class GeoPoint:
-    """WGS-84 latitude/longitude in degrees, altitude AMSL in metres."""
-
-    lat: float
-    lon: float
-    alt: float
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ import yaml
 
 from . import yaml12
 from .reader import ABSENT, INVALID, Reader, join, line, num, show, vec
-from .yaml12 import BOOL, FLOAT, INT, STR, clip, quote, scalar_value, what_is
+from .yaml12 import FLOAT, INT, STR, clip, quote, scalar_value, what_is
 
 _KEY_WORD = re.compile(r"[^.\[\]]{1,64}")
 
@@ -62,10 +62,6 @@ def greater(lo: float) -> Check:
     return Check(f"> {lo}", lambda x: x > lo)
 
 
-def at_least(lo: float) -> Check:
-    return Check(f">= {lo}", lambda x: x >= lo)
-
-
 def in_closed(lo: float, hi: float) -> Check:
     return Check(f"in [{lo}, {hi}]", lambda x: lo <= x <= hi)
 
@@ -92,7 +88,6 @@ def all_of(*checks: Check) -> Check:
 
 
 POSITIVE = greater(0)
-NON_NEGATIVE = at_least(0)
 _IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_-]*")
 IDENTIFIER = Check(
     "identifier-like (a letter or _, then letters, digits, _ or -)",
@@ -210,24 +205,6 @@ class Integer(Kind):
                 return INVALID
             return value
         rd.report(line(node), path, f"expected an integer, got {what_is(node)}")
-        return INVALID
-
-
-@dataclass(frozen=True)
-class Boolean(Kind):
-    """``true`` or ``false`` (YAML 1.2: never ``yes``/``no``/``on``/``off``, never a number)."""
-
-    def describe(self) -> str:
-        return "`true` or `false`"
-
-    def read(self, node: yaml.Node, rd: Reader, path: str) -> Any:
-        if isinstance(node, yaml.ScalarNode) and node.tag == BOOL:
-            try:
-                return scalar_value(node)
-            except ValueError as exc:  # "!!bool yes"
-                rd.report(line(node), path, str(exc))
-                return INVALID
-        rd.report(line(node), path, f"expected true or false, got {what_is(node)}")
         return INVALID
 
 

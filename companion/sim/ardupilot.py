@@ -512,8 +512,7 @@ class ArduPilotVehicle(SimVehicle):
         ext.setpoint = Setpoint(position=pos, velocity=vel, acceleration=acc, yaw=yaw,
                                 yaw_rate=yaw_rate)
         ext.received_at = self.t
-        ext.has_position, ext.has_velocity = finite(pos), finite(vel)
-        ext.has_acceleration = finite(acc)
+        ext.has_position = finite(pos)
 
     def _guided_stop(self, why: str) -> None:
         """``copter.mode_guided.init(true)``: velaccel control with zero velocity and

@@ -13,6 +13,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Optional
 
+from companion.constants import GRAVITY
+
 from .controller import Setpoint
 from .vec3 import NAN_VEC, ZERO, Vec, add, norm, scale, sub, vec
 
@@ -190,8 +192,6 @@ class ExternalSetpoint:
     setpoint: Setpoint = field(default_factory=Setpoint)
     received_at: float = -math.inf
     has_position: bool = False
-    has_velocity: bool = False
-    has_acceleration: bool = False
 
 
 # ---------------------------------------------------------------------- kinematic shaping
@@ -298,10 +298,6 @@ class ArduPilotTakeoff(Behaviour):
         self._z = _Shaper((float(position[2]),), (0.0,), (0.0,), z)
         self._ground = Setpoint.hold(position, yaw)
 
-    @property
-    def climbing(self) -> bool:
-        return self._wait <= 0.0 and not self.done
-
     def setpoint(self, est: Estimate, dt: float) -> Setpoint:
         if self._wait > 0.0:
             self._wait -= dt
@@ -331,7 +327,7 @@ class Px4Takeoff(GoTo):
     def __init__(self, position: Vec, target_z: float, climb_speed: float, yaw: float,
                  spoolup_left: float, ramp_time: float, vel_p_z: float) -> None:
         start = vec(position)
-        v0 = GRAVITY_ / max(vel_p_z, 0.01)  # |_takeoff_ramp_vz_init|
+        v0 = GRAVITY / max(vel_p_z, 0.01)  # |_takeoff_ramp_vz_init|
         if ramp_time > 0:
             slope = (climb_speed + v0) / ramp_time
             delay = spoolup_left + v0 / slope  # until the upward limit passes zero
@@ -382,5 +378,3 @@ class Brake(Behaviour):
             return self._hold
         return Setpoint(velocity=(vx, vy, vz), yaw=self._yaw)
 
-
-GRAVITY_ = 9.80665  # m/s^2 (physics.GRAVITY; not imported to keep this module standalone)

@@ -23,13 +23,31 @@ from companion.mavlink.impairment import Impairment
 
 from .environment import NoiseSpec, WindSpec
 from .fleet import (API_LOCAL_PORT_BASE, API_PORT_BASE, DEFAULT_HOME, FLAVORS,
-                    GCS_LOCAL_PORT_BASE, GCS_PORT, SimFleet, VehicleSpec)
+                    GCS_LOCAL_PORT_BASE, GCS_PORT, SimFleet, VehicleSpec, mission_specs)
 from .geo import GeoPoint
-from .mission_file import load_vehicle_specs
 
 
 class UsageError(ValueError):
     pass
+
+
+class BadMission(Exception):
+    """The --mission file was refused by the mission loader; str() is its problem lines."""
+
+
+def _load_mission(path: str):
+    """The mission at ``path``, read by THE mission loader (:func:`companion.mission.load_mission`:
+    the daemon's schema, YAML 1.2 rules, size limit and ``FILE:LINE: FIELD: REASON`` messages).
+
+    Imported here, only for ``--mission``: the simulator itself needs no mission, and the
+    mission package brings numpy and the mission schema's scvx settings with it (no cvxpy, no
+    planner)."""
+    from companion.mission import MissionError, load_mission
+
+    try:
+        return load_mission(path)
+    except MissionError as err:
+        raise BadMission(str(err)) from None  # already one escaped line per problem
 
 
 def _floats(text: str, n: Sequence[int], what: str) -> List[float]:
@@ -113,7 +131,7 @@ def _specs_from_args(args: argparse.Namespace) -> tuple[List[VehicleSpec], Optio
             raise UsageError(f"--param {name}: not a number: {value!r}") from None
     origin = None
     if args.mission:
-        origin, specs = load_vehicle_specs(args.mission)
+        origin, specs = mission_specs(_load_mission(args.mission))
     else:
         n = 1 if args.vehicles is None else args.vehicles
         if n < 1 or n > 250:
@@ -163,7 +181,10 @@ def main(argv: Optional[List[str]] = None) -> int:
             remote_host=args.host, bind_host=args.bind, wind=wind, noise=noise,
             impairment=impairment, spacing=args.spacing, default_home=home,
             mission_origin=origin, tlog_dir=args.tlog, seed=args.seed)
-    except ValueError as exc:  # UsageError, MissionFileError, bad parameter names ...
+    except BadMission as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    except ValueError as exc:  # UsageError, bad parameter names ...
         print(f"companion sim: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:

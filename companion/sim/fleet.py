@@ -34,7 +34,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Dict, List, Optional, Sequence, TypeVar, Union
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, TypeVar, Union
 
 from companion.mavlink.impairment import NO_IMPAIRMENT, Impairment
 from companion.mavlink.link import UdpLink
@@ -79,6 +79,23 @@ class VehicleSpec:
     wind: Optional[WindSpec] = None
     noise: Optional[NoiseSpec] = None
     impairment: Optional[Impairment] = None  # applied to both directions of both links
+
+
+def mission_specs(mission: Any, flavor: str = "px4") -> Tuple[GeoPoint, List[VehicleSpec]]:
+    """(mission origin, one VehicleSpec per mission vehicle) for a loaded mission.
+
+    ``mission`` is a :class:`companion.mission.Mission` (from ``load_mission``), read only
+    through ``origin``, ``vehicles[i].name`` and ``vehicles[i].start.position``: the simulator
+    does not import the mission package. Each vehicle stands ON THE GROUND below its start
+    point: its home is the start's north/east offset from the origin, at the origin's
+    altitude, so every vehicle has its own home and local NED origin, as real vehicles do.
+    """
+    origin = mission.origin
+    specs = [VehicleSpec(name=v.name, flavor=flavor,
+                         home=offset(origin, north=float(v.start.position[0]),
+                                     east=float(v.start.position[1])))
+             for v in mission.vehicles]
+    return origin, specs
 
 
 @dataclass

@@ -12,16 +12,9 @@ import math
 from dataclasses import dataclass
 from typing import Tuple
 
+from companion.constants import GeoPoint  # re-exported: the one WGS-84 point type
+
 EARTH_RADIUS = 6371000.0  # m, CONSTANTS_RADIUS_OF_EARTH in PX4
-
-
-@dataclass(frozen=True)
-class GeoPoint:
-    """WGS-84 latitude/longitude in degrees, altitude AMSL in metres."""
-
-    lat: float
-    lon: float
-    alt: float
 
 
 @dataclass(frozen=True)

@@ -95,9 +95,6 @@ class ParamStore:
     def index(self, name: str) -> int:
         return self._order.index(name)
 
-    def definition(self, name: str) -> ParamDef:
-        return self._defs[name]
-
     def __len__(self) -> int:
         return len(self._order)
 

@@ -16,8 +16,8 @@ Model (NED, SI):
   instant or first-order attitude, which is what makes a real vehicle lag a fast
   trajectory. ``T`` follows its command with a first-order motor lag (``thrust_tau``). Yaw
   follows its command with a rate-limited first-order lag; it does not affect translation.
-* ``g = [0, 0, +9.80665]`` and linear drag ``k_d`` acts on the air-relative velocity
-  (``w`` is the wind velocity).
+* ``g = [0, 0, +GRAVITY]`` (:data:`companion.constants.GRAVITY`) and linear drag ``k_d``
+  acts on the air-relative velocity (``w`` is the wind velocity).
 * Ground contact at ``z = ground_z`` (the vehicle's home altitude): the vehicle cannot sink
   below it; while pressed onto it, it stands still (no sliding, no bounce).
 
@@ -30,10 +30,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from companion.constants import GRAVITY
+
 from .vec3 import Vec, ZERO
 
-GRAVITY = 9.80665  # m/s^2, standard gravity (same value as companion.mission.model.GRAVITY)
-G_NED: Vec = (0.0, 0.0, GRAVITY)
 UP: Vec = (0.0, 0.0, -1.0)
 
 

@@ -51,7 +51,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.mavlink.modes import (PX4_ALTCTL, PX4_HOLD, PX4_LAND, PX4_MISSION, PX4_OFFBOARD,
                                      PX4_POSCTL, PX4_RTL, PX4_TAKEOFF, Px4AutoSubMode,
-                                     Px4MainMode, Px4Mode)
+                                     Px4MainMode, Px4Mode, px4_custom_mode)
 from companion.mavlink.setpoint import MAV_FRAME_BODY_NED, MAV_FRAME_LOCAL_NED
 
 from .behaviours import (Behaviour, Brake, Estimate, ExternalSetpoint, GoTo, Hold, Idle, Land,
@@ -444,8 +444,9 @@ class Px4Vehicle(SimVehicle):
             base = int(param(p[0], 0))
             if not base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 return MAV_RESULT_UNSUPPORTED
+            # main and sub mode are uint8 (PX4 Commander casts param2 / param3 to uint8_t)
             return self.request_mode(Px4Mode.from_custom_mode(
-                (int(param(p[1], 0)) << 16) | (int(param(p[2], 0)) << 24)))
+                px4_custom_mode(int(param(p[1], 0)), int(param(p[2], 0)))))
         if command == M.MAV_CMD_DO_REPOSITION:
             return self._cmd_reposition(p)
         if command == M.MAV_CMD_DO_SET_HOME:
@@ -549,7 +550,7 @@ class Px4Vehicle(SimVehicle):
                                 acceleration=acceleration, yaw=target.yaw,
                                 yaw_rate=target.yaw_rate)
         ext.received_at = self.t
-        ext.has_position, ext.has_velocity, ext.has_acceleration = has_pos, has_vel, has_acc
+        ext.has_position = has_pos
 
     def control_setpoint(self, sp: Setpoint) -> Setpoint:
         """mc_pos_control: ``if (!_control.update(dt))`` fly generateFailsafeSetpoint (stop

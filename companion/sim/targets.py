@@ -1,7 +1,6 @@
 """SET_POSITION_TARGET_LOCAL_NED as the autopilots receive it, before they judge it.
 
-``companion.mavlink.setpoint.decode_position_target`` (shared with the daemon) already
-turns every non-finite field into "ignored", which is the right reading for a sender but
+Reading every non-finite field as "ignored" would be the right reading for a sender but
 hides what the autopilots react to: PX4 copies the fields the type_mask uses verbatim --
 NaN, +-inf and all -- into its trajectory setpoint (mavlink_receiver.cpp
 handle_message_set_position_target_local_ned) and lets PositionControl judge them, and

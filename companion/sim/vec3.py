@@ -68,8 +68,3 @@ def body_to_ned(a: Vec, roll: float, pitch: float, yaw: float) -> Vec:
     return (cy * cp * x + (cy * sp * sr - sy * cr) * y + (cy * sp * cr + sy * sr) * z,
             sy * cp * x + (sy * sp * sr + cy * cr) * y + (sy * sp * cr - cy * sr) * z,
             -sp * x + cp * sr * y + cp * cr * z)
-
-
-def zero_nan(a: Vec) -> Vec:
-    """NaN components -> 0."""
-    return tuple(x if x == x else 0.0 for x in a)  # type: ignore[return-value]

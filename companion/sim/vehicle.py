@@ -503,9 +503,6 @@ class SimVehicle:
                         raise
                     on_error(telemetry.message_name(msg_id), exc)
 
-    def can_build(self, msg_id: int) -> bool:
-        return msg_id in telemetry.BUILDERS
-
     # ================================================================== inbound messages
     def handle(self, msg, vl: VehicleLink) -> None:
         if self.down_until is not None:

@@ -51,8 +51,6 @@ def _pattern(nodes: np.ndarray, blocks: list[np.ndarray]) -> tuple[np.ndarray, n
 class RodLength:
     """|p_i - p_j| - d = 0 (seed eqs (10)-(11))."""
 
-    kind = "eq"
-
     def __init__(self, rod: RodSpec, layout, L: float):
         self.rod, self.L = rod, L
         self.nodes = np.arange(1, layout.nodes - 1)
@@ -69,8 +67,6 @@ class RodLength:
 
 class KeepOut:
     """One vehicle clear of one vertical cylinder: keep_out - |p_ne - c| <= 0."""
-
-    kind = "ineq"
 
     def __init__(self, cyl: CylinderSpec, vehicle: int, layout, L: float):
         self.cyl, self.k, self.L = cyl, vehicle, L
@@ -100,8 +96,6 @@ class SegmentKeepOut:
     appendix-A constraint, in the horizontal plane, divided by 2*R*L so that near the boundary it
     reads like a distance. Row r constrains the segment from vehicle ``ka`` at node
     ``nodes_a[r]`` to vehicle ``kb`` at node ``nodes_b[r]``."""
-
-    kind = "ineq"
 
     def __init__(self, cyl: CylinderSpec, ka: int, nodes_a: np.ndarray, kb: int, nodes_b: np.ndarray, layout, L: float):
         self.cyl, self.ka, self.kb, self.L = cyl, ka, kb, L
@@ -152,8 +146,6 @@ class PathKeepOut(SegmentKeepOut):
 
 class Separation:
     """Two vehicles not joined by a rod at least `distance` apart: d - |p_i - p_j| <= 0."""
-
-    kind = "ineq"
 
     def __init__(self, sep: SeparationSpec, layout, L: float):
         self.sep, self.L = sep, L
