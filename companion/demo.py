@@ -41,18 +41,6 @@ SIM_DRAG_PER_S = _sim_drag()
 LANDING_TIMEOUT_S = 45.0
 
 
-def sim_specs(mission: Mission, flavor: str):
-    """One simulated vehicle per mission vehicle, on the ground below its start point."""
-    from companion.sim import VehicleSpec
-    from companion.sim.geo import GeoPoint as SimGeoPoint, offset
-
-    origin = SimGeoPoint(mission.origin.lat, mission.origin.lon, mission.origin.alt)
-    specs = [VehicleSpec(name=v.name, flavor=flavor,
-                         home=offset(origin, north=v.start.position[0], east=v.start.position[1]))
-             for v in mission.vehicles]
-    return origin, specs
-
-
 def _progress(record) -> None:
     event = record["event"]
     if event == "vehicle_phase":
@@ -69,9 +57,10 @@ def run_demo(mission_path: Path, flavor: str, out: Path) -> int:
         print(err, file=sys.stderr)
         return EXIT_BAD_INPUT
     from companion.sim import SimFleet
+    from companion.sim.fleet import mission_specs
 
     out.mkdir(parents=True, exist_ok=True)
-    origin, specs = sim_specs(mission, flavor)
+    origin, specs = mission_specs(mission, flavor)
     base = free_udp_ports(len(specs))
     gcs_port = free_udp_ports(1)
     config = DaemonConfig(

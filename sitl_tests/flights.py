@@ -18,7 +18,8 @@ import numpy as np
 from companion.daemon.config import DaemonConfig, VehicleConfig
 from companion.daemon.executor import MissionState
 from companion.daemon.service import Daemon
-from companion.demo import SIM_DRAG_PER_S, sim_specs
+from companion.demo import SIM_DRAG_PER_S
+from companion.sim.fleet import mission_specs
 from companion.scvx.geometry import segment_point_distance
 from companion.sim import SimFleet
 
@@ -55,7 +56,7 @@ class TruthRecorder:
 def flying(mission, flavor: str, tmp_path: Path, gcs_port: int = 0, vehicle_spec=None, **config):
     """``vehicle_spec``: VehicleSpec fields to change on every simulated vehicle (a dict), or
     a function (index, spec) -> spec; ``config``: DaemonConfig fields."""
-    origin, specs = sim_specs(mission, flavor)
+    origin, specs = mission_specs(mission, flavor)
     if isinstance(vehicle_spec, dict):
         specs = [replace(s, **vehicle_spec) for s in specs]
     elif vehicle_spec is not None:

@@ -13,7 +13,8 @@ from pymavlink import mavutil
 
 from companion.daemon.config import DaemonConfig, VehicleConfig
 from companion.daemon.service import Daemon, MissionRejected
-from companion.demo import SIM_DRAG_PER_S, sim_specs
+from companion.demo import SIM_DRAG_PER_S
+from companion.sim.fleet import mission_specs
 from companion.mission import load_mission, parse_mission
 from companion.sim import SimFleet
 
@@ -43,7 +44,7 @@ def test_component_heartbeats_and_statustext_on_the_gcs_link(tmp_path):
     impossible = parse_mission(text, "impossible.yaml")
     gcs_port = free_port_block(1)
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255, dialect="ardupilotmega")
-    origin, specs = sim_specs(mission, "px4")
+    origin, specs = mission_specs(mission, "px4")
     base = free_port_block(len(specs))
     cfg = DaemonConfig(vehicles=tuple(VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", "px4")
                                       for i, v in enumerate(mission.vehicles)),
@@ -89,7 +90,7 @@ def _run(args, timeout, cwd):
 def test_companion_daemon_fly_as_a_process(tmp_path):
     """`companion daemon --config companion.yaml --fly MISSION` flies it, lands, exits 0."""
     mission = load_mission(MISSIONS / "rod_around_pillar.yaml")
-    origin, specs = sim_specs(mission, "ardupilot")
+    origin, specs = mission_specs(mission, "ardupilot")
     base = free_port_block(len(specs))
     config = tmp_path / "companion.yaml"
     config.write_text(yaml.safe_dump({

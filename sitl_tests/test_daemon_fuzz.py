@@ -42,7 +42,8 @@ import companion.daemon.ground as ground_module  # noqa: E402
 from companion.daemon.config import DaemonConfig, VehicleConfig  # noqa: E402
 from companion.daemon.executor import MissionState  # noqa: E402
 from companion.daemon.service import Daemon  # noqa: E402
-from companion.demo import SIM_DRAG_PER_S, sim_specs  # noqa: E402
+from companion.demo import SIM_DRAG_PER_S
+from companion.sim.fleet import mission_specs  # noqa: E402
 from companion.mavlink.connection import TRUNCATED, UNKNOWN_MESSAGE  # noqa: E402
 from companion.mavlink.ftp import MAX_DATA, TEMP_PREFIX, FtpPayload, Opcode  # noqa: E402
 from companion.mavlink.ftp_client import upload  # noqa: E402
@@ -428,7 +429,7 @@ def test_fuzzed_ground_and_vehicle_links_then_a_fuzzed_flight(tmp_path, monkeypa
     mission_file = tmp_path / "fuzz_hop.yaml"
     mission_file.write_text(MISSION_ONE)
     mission = parse_mission(MISSION_ONE, str(mission_file))
-    origin, specs = sim_specs(mission, "px4")
+    origin, specs = mission_specs(mission, "px4")
     base = free_port_block(1)
     gcs_port = free_port_block(1)
     cfg = DaemonConfig(vehicles=(VehicleConfig("alpha", f"udpin:127.0.0.1:{base}", "px4", drag_per_s=SIM_DRAG_PER_S),),
@@ -623,7 +624,7 @@ class FakePx4:
 
 def test_fake_px4_with_impossible_telemetry_is_never_armed_and_the_other_link_lives(tmp_path):
     mission = parse_mission(MISSION_TWO, "fuzz_pair.yaml")
-    origin, specs = sim_specs(mission, "px4")
+    origin, specs = mission_specs(mission, "px4")
     alpha_port, bravo_port = free_port_block(1), free_port_block(1)
     cfg = DaemonConfig(vehicles=(VehicleConfig("alpha", f"udpin:127.0.0.1:{alpha_port}", "px4"),
                                  VehicleConfig("bravo", f"udpin:127.0.0.1:{bravo_port}", "px4")),

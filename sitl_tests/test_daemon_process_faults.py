@@ -24,7 +24,8 @@ from pymavlink import mavutil
 from companion.daemon.config import DaemonConfig, VehicleConfig
 from companion.daemon.executor import MissionState
 from companion.daemon.service import Daemon
-from companion.demo import SIM_DRAG_PER_S, sim_specs
+from companion.demo import SIM_DRAG_PER_S
+from companion.sim.fleet import mission_specs
 from companion.mission import load_mission
 from companion.sim import SimFleet
 
@@ -56,7 +57,7 @@ def _setpoints_sent(tlog: Path):
 
 def test_daemon_killed_in_flight_restarted_takes_nothing_over(tmp_path):
     mission = load_mission(ROD)
-    origin, specs = sim_specs(mission, "px4")
+    origin, specs = mission_specs(mission, "px4")
     base = free_port_block(len(specs))
     vehicles = [VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", "px4", drag_per_s=SIM_DRAG_PER_S)
                 for i, v in enumerate(mission.vehicles)]

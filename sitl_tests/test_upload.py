@@ -11,15 +11,15 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.daemon.config import DaemonConfig, SigningConfig, VehicleConfig
 from companion.daemon.executor import MissionState
 from companion.daemon.service import Daemon
-from companion.demo import SIM_DRAG_PER_S, sim_specs
-from companion.mavlink.ftp_client import FtpError, upload
+from companion.demo import SIM_DRAG_PER_S
+from companion.sim.fleet import mission_specs
+from companion.mavlink.ftp_client import upload
 from companion.mission import load_mission
 from companion.sim import SimFleet
 from companion.upload import DaemonSession
@@ -34,7 +34,7 @@ ROD = MISSIONS / "rod_around_pillar.yaml"
 @contextmanager
 def daemon_with_ground(tmp_path: Path, key: bytes = None, vehicles: bool = True):
     mission = load_mission(ROD)
-    origin, specs = sim_specs(mission, "px4")
+    origin, specs = mission_specs(mission, "px4")
     base = free_port_block(len(specs))
     gcs_port = free_port_block(1)
     cfg = DaemonConfig(

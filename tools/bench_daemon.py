@@ -38,7 +38,8 @@ from companion.daemon import wire_stats  # noqa: E402
 from companion.daemon.config import DAEMON_COMPONENT_ID, DaemonConfig, VehicleConfig  # noqa: E402
 from companion.daemon.executor import MissionState  # noqa: E402
 from companion.daemon.service import Daemon  # noqa: E402
-from companion.demo import free_udp_ports, sim_specs  # noqa: E402
+from companion.mavlink.ports import free_udp_ports  # noqa: E402
+from companion.sim.fleet import mission_specs  # noqa: E402
 from companion.mavlink.setpoint import MASK_TRAJECTORY, MAV_FRAME_LOCAL_NED  # noqa: E402
 from companion.mission import load_mission  # noqa: E402
 
@@ -134,7 +135,7 @@ def fly_and_measure(mission_path: Path, workdir: Path, rate_hz: float = 50.0,
     mission = load_mission(mission_path)
     workdir = Path(workdir)
     tlog_dir = workdir / "sim_tlogs"
-    origin, specs = sim_specs(mission, flavor)
+    origin, specs = mission_specs(mission, flavor)
     base = free_udp_ports(len(specs))
     extra = {} if tracking_limit_m is None else {"tracking_limit_m": tracking_limit_m}
     config = DaemonConfig(
