@@ -131,7 +131,9 @@ def test_moving_rod_pair_already_at_its_goal_near_a_pillar_does_not_crash():
     m = mission([vehicle("a", (0, -1, -3), (0, -1, -3), v0=v, vf=v), vehicle("b", (0, 1, -3), (0, 1, -3), v0=v, vf=v)],
                 links=[Link(("a", "b"), 2.0, None)], obstacles=[Cylinder((10.0, 0.0), 1.0, 0.2)])
     plan = plan_mission(m)
-    assert plan.final_time >= 0.0
+    # the start state is the goal state: the minimum time is zero, and that plan is feasible
+    assert plan.feasible, plan.reasons
+    assert 0.0 <= plan.final_time <= 1e-6
     assert all(np.all(np.diff(tr.t) >= 0) and tr.t[0] == 0.0 for tr in plan.trajectories.values())
 
 
