@@ -33,10 +33,13 @@ def test_subproblem_is_canonicalised_once_per_plan(chain_count, name):
     plan = plan_mission(load_mission(MISSION_CONFIGS / f"{name}.yaml"))
     assert plan.iterations >= 3  # several solves ...
     assert subproblem.BUILD_COUNT - builds_before == len(plan.groups) == 1  # ... of one problem
-    assert chain_count["chain"] == 1  # canonicalised once, re-solved with new parameters
+    # canonicalised once and re-solved with new parameters (cvxpy); the direct backend never
+    # canonicalises (tests/test_direct_solver.py)
+    chains = 1 if subproblem.current_backend() == "cvxpy" else 0
+    assert chain_count["chain"] == chains
     # a re-plan of the same shape reuses the canonicalised subproblem
     again = plan_mission(load_mission(MISSION_CONFIGS / f"{name}.yaml"))
-    assert subproblem.BUILD_COUNT - builds_before == 1 and chain_count["chain"] == 1
+    assert subproblem.BUILD_COUNT - builds_before == 1 and chain_count["chain"] == chains
     assert again.final_time == pytest.approx(plan.final_time, rel=1e-9)
 
 

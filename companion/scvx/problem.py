@@ -12,6 +12,11 @@ map to physical units). A problem supplies
 * the trust-region blocks: groups of equally sized index blocks of ``z`` whose step norm is
   bounded by the radius, each with a relative radius factor.
 
+Optionally the same convex part once more without cvxpy (:meth:`ScvxProblem.convex_description`):
+sparse affine rows in the zero cone, the non-negative orthant and second-order cones. The direct
+solver path (``companion.scvx.convex.direct``) assembles the subproblem's matrices from it and
+never builds a cvxpy problem; a problem without it is solved through cvxpy.
+
 This mirrors SCPToolbox.jl's split of problem definition and SCP loop: nothing here knows about
 the trust-region update or the solver.
 """
@@ -78,6 +83,78 @@ class TrustGroup:
     factor: float = 1.0
 
 
+@dataclass(frozen=True)
+class AffineRows:
+    """``n_rows`` affine functions of z: row r is ``sum(vals[e] * z[cols[e]] for rows[e] == r) + const[r]``.
+
+    The positions (rows, cols) belong to the structure: equal for every problem of one
+    ``structure_key`` (a backend fixes its sparsity pattern on them). ``vals`` and ``const`` are
+    this instance's numbers. An entry whose value happens to be 0 stays an entry.
+    """
+
+    rows: np.ndarray  # int, shape (nnz,)
+    cols: np.ndarray  # int, shape (nnz,)
+    vals: np.ndarray  # float, shape (nnz,)
+    const: np.ndarray  # float, shape (n_rows,)
+
+    @property
+    def n_rows(self) -> int:
+        return int(self.const.size)
+
+    @staticmethod
+    def of(index, coef=1.0, const=0.0) -> "AffineRows":
+        """Row r = coef[r] * z[index[r]] + const[r] (index flattened; coef, const broadcast)."""
+        index = np.asarray(index, dtype=int).ravel()
+        m = index.size
+        return AffineRows(np.arange(m), index, np.broadcast_to(np.asarray(coef, float), (m,)).copy(),
+                          np.broadcast_to(np.asarray(const, float), (m,)).copy())
+
+    @staticmethod
+    def constant(const) -> "AffineRows":
+        const = np.asarray(const, float).ravel()
+        return AffineRows(np.zeros(0, int), np.zeros(0, int), np.zeros(0), const.copy())
+
+    def __add__(self, other: "AffineRows") -> "AffineRows":
+        if other.n_rows != self.n_rows:
+            raise ValueError("adding affine rows of different lengths")
+        return AffineRows(np.r_[self.rows, other.rows], np.r_[self.cols, other.cols],
+                          np.r_[self.vals, other.vals], self.const + other.const)
+
+    def __neg__(self) -> "AffineRows":
+        return AffineRows(self.rows, self.cols, -self.vals, -self.const)
+
+    def __sub__(self, other: "AffineRows") -> "AffineRows":
+        return self + (-other)
+
+
+@dataclass(frozen=True)
+class NormRows:
+    """``m`` Euclidean norms of consecutive ``dim``-row blocks of ``vector`` (m * dim rows):
+    block r is rows r*dim .. r*dim + dim - 1."""
+
+    vector: AffineRows
+    dim: int
+
+    @property
+    def count(self) -> int:
+        return self.vector.n_rows // self.dim
+
+
+@dataclass(frozen=True)
+class ConvexDescription:
+    """The convex cost and constraints of :meth:`ScvxProblem.convex_constraints` without cvxpy.
+
+    cost = cost_linear (one affine row) + sum over cost_norms of weight * ||block||;
+    zero rows == 0, nonneg rows >= 0, and for each (norms, bound): ||block_r|| <= bound_r.
+    """
+
+    cost_linear: AffineRows
+    zero: List[AffineRows] = field(default_factory=list)
+    nonneg: List[AffineRows] = field(default_factory=list)
+    norm_bounds: List[tuple] = field(default_factory=list)  # (NormRows, AffineRows with .count rows)
+    cost_norms: List[tuple] = field(default_factory=list)  # (NormRows, weight: float)
+
+
 @dataclass
 class ScvxProblem(ABC):
     """Base class; subclasses fill the abstract methods and set the patterns in __post_init__."""
@@ -107,6 +184,12 @@ class ScvxProblem(ABC):
     def data(self) -> Dict[str, np.ndarray]:
         """This instance's numbers that enter the convex constraints (name -> array)."""
         return {}
+
+    def convex_description(self) -> Optional[ConvexDescription]:
+        """The same convex cost and constraints as sparse affine rows and cones, for solver paths
+        that skip cvxpy; positions fixed by the structure_key, values from this instance.
+        None (the default): the problem is only described in cvxpy."""
+        return None
 
     def structure_key(self) -> Optional[Hashable]:
         """Problems with equal keys have identical subproblem structure (variables, patterns,

@@ -1,225 +1,163 @@
-"""The SCvx convex subproblem, built once as a DPP cvxpy problem and re-solved.
+"""The SCvx convex subproblem: built once per problem structure, re-solved every iteration.
 
-It is canonicalised at most once per plan, and not at all for a re-plan of the same shape:
-``subproblem_for`` keeps the built problems by the problem's structure key, and every number
-that belongs to an instance rather than to the structure (boundary states, limits, scales, the
-linearisation, the reference point, radii, lambda) is a cvxpy Parameter.
+Two backends solve it (``companion.scvx.convex``), behind one interface (``ConvexBackend``:
+``bind(problem)``, ``solve(z_ref, eq, ineq, radius, weight)`` -> ``SubproblemSolution``):
 
-At reference point ``zr`` the non-convex functions are replaced by their linearisations::
+* ``"direct"`` (the default): the conic program assembled here as Clarabel's sparse data and
+  updated in place (only Jacobian values, offsets, trust-region bounds and lambda change per
+  iteration); it never builds a cvxpy problem. Problems without a
+  :meth:`~companion.scvx.problem.ScvxProblem.convex_description` (and solvers other than
+  Clarabel) fall back to the reference.
+* ``"cvxpy"``: the reference, one DPP cvxpy problem canonicalised once and re-solved through
+  cvxpy's parameter mapping (:class:`ConvexSubproblem`).
 
-    h(zr) + Jh (z - zr) = nu_h          (equalities,   nu_h free)
-    s(zr) + Js (z - zr) <= nu_s          (inequalities, nu_s >= 0)
-
-with the virtual control ``nu`` penalised by ``lambda * (||nu_h||_1 + sum(nu_s))``. A sparse
-Jacobian with a fixed pattern enters as ``S @ (theta * (G @ z))``: ``G`` gathers the z entries of
-each non-zero, ``theta`` (a Parameter) holds the Jacobian values and ``S`` sums them per row.
-That is parameter-affine times parameter-free, so the problem is DPP: cvxpy canonicalises it
-once and each re-solve only maps new parameter values into the solver's data.
+Built subproblems are kept by structure key in a :class:`SubproblemCache`, an object its caller
+holds (one per planning thread, say). ``subproblem_for`` / ``clear_cache`` work on a default cache
+per thread, so two threads never share a built subproblem (it is state: its data is overwritten
+by every solve). Which backend ``subproblem_for`` builds: its ``backend`` argument, else the one
+set by :func:`use_backend` in the calling context, else ``DEFAULT_BACKEND`` (the environment
+variable ``COMPANION_SCVX_BACKEND`` overrides it at import).
 """
 
 from __future__ import annotations
 
-import time
-import warnings
+import contextlib
+import contextvars
+import os
+import threading
+import weakref
 from collections import OrderedDict
-from dataclasses import dataclass
-from typing import Optional
+from typing import Iterator, Optional
 
-import cvxpy as cp
-import numpy as np
-import scipy.sparse as sp
+from companion.scvx.convex.base import BACKENDS, BUILDS, ConvexBackend, SubproblemSolution
+from companion.scvx.convex.direct import DirectSubproblem
+from companion.scvx.convex.reference import SOLVER_OPTIONS, ConvexSubproblem
+from companion.scvx.problem import ScvxProblem
 
-from companion.scvx.problem import Evaluation, ScvxProblem, SparsityPattern
+__all__ = ["BACKENDS", "BUILDS", "CACHE_SIZE", "ConvexBackend", "ConvexSubproblem", "DEFAULT_BACKEND",
+           "DirectSubproblem", "SOLVER_OPTIONS", "SubproblemCache", "SubproblemSolution", "build",
+           "clear_cache", "current_backend", "default_cache", "subproblem_for", "use_backend"]
 
-#: Per-solver options. Clarabel: ``accept_unknown`` returns the iterate of an "insufficient
-#: progress" end as OPTIMAL_INACCURATE (the SCvx merit test then judges it like any step);
-#: iterative refinement off saves ~40 % of the solve and still meets the plan's 1e-6 m defect
-#: tolerance by orders of magnitude (tests check the defects of every returned plan).
-SOLVER_OPTIONS = {"CLARABEL": {"accept_unknown": True, "iterative_refinement_enable": False}}
+DEFAULT_BACKEND = os.environ.get("COMPANION_SCVX_BACKEND", "direct")
+if DEFAULT_BACKEND not in BACKENDS:
+    raise ValueError(f"COMPANION_SCVX_BACKEND={DEFAULT_BACKEND!r}: expected one of {BACKENDS}")
 
-#: How many times a subproblem has been canonicalised (built); tests use it to prove
-#: that a plan builds its subproblem exactly once.
-BUILD_COUNT = 0
+_BACKEND: contextvars.ContextVar[Optional[str]] = contextvars.ContextVar("scvx_backend", default=None)
 
-
-def _gather_and_sum(pattern: SparsityPattern, n: int) -> tuple[sp.csr_matrix, sp.csr_matrix]:
-    nnz = pattern.nnz
-    gather = sp.csr_matrix((np.ones(nnz), (np.arange(nnz), pattern.cols)), shape=(nnz, n))
-    summ = sp.csr_matrix((np.ones(nnz), (pattern.rows, np.arange(nnz))), shape=(pattern.n_rows, nnz))
-    return gather, summ
-
-
-@dataclass
-class SubproblemSolution:
-    z: np.ndarray
-    nu_eq: np.ndarray
-    nu_ineq: np.ndarray
-    linear_cost: float  # cost(z) + lambda * (|nu_eq|_1 + sum nu_ineq): the model's prediction
-    status: str
-    solver_time_s: float  # time reported by the solver itself
-    wall_time_s: float  # parameter update + cvxpy data mapping + solver + unpacking
-
-
-class ConvexSubproblem:
-    """One parameterised convex problem for one ScvxProblem; ``solve`` re-solves it."""
-
-    def __init__(self, problem: ScvxProblem, norm: str = "inf", solver: str = "CLARABEL"):
-        global BUILD_COUNT
-        BUILD_COUNT += 1
-        self.problem = problem
-        self.solver = solver
-        n = problem.n
-        self.z = cp.Variable(n, name="z")
-        # the reference point enters only through the trust region: parameterise just those
-        # entries (parameters are what canonicalisation pays for)
-        self._groups = problem.trust_groups()
-        self._trust_index = np.unique(np.concatenate([g.blocks.ravel() for g in self._groups]))
-        slot = {int(i): k for k, i in enumerate(self._trust_index)}
-        self._ref_slots = {g.name: np.array([slot[int(i)] for i in g.blocks.ravel()]) for g in self._groups}
-        self.z_ref = cp.Parameter(self._trust_index.size, name="z_ref")
-        self.weight = cp.Parameter(nonneg=True, name="lambda")
-
-        self.data = {name: cp.Parameter(np.shape(value), name=f"data_{name}") for name, value in problem.data().items()}
-        self._set_data(problem)
-        constraints = list(problem.convex_constraints(self.z, self.data))
-        penalty = 0
-        self._eq = self._linearised(problem.equality_pattern, "eq")
-        if self._eq is not None:
-            self.nu_eq = cp.Variable(problem.equality_pattern.n_rows, name="nu_eq")
-            constraints.append(self._eq["expr"] == self.nu_eq)
-            penalty = penalty + cp.norm1(self.nu_eq)
-        self._in = self._linearised(problem.inequality_pattern, "in")
-        if self._in is not None:
-            self.nu_in = cp.Variable(problem.inequality_pattern.n_rows, nonneg=True, name="nu_in")
-            constraints.append(self._in["expr"] <= self.nu_in)
-            penalty = penalty + cp.sum(self.nu_in)
-
-        self.radii: list[cp.Parameter] = []
-        for group in self._groups:
-            radius = cp.Parameter(nonneg=True, name=f"radius_{group.name}")
-            self.radii.append(radius)
-            step = self.z[group.blocks.ravel()] - self.z_ref[self._ref_slots[group.name]]
-            if norm == "inf" or group.blocks.shape[1] == 1:
-                # |step| <= r as two linear rows: no auxiliary variables for the solver
-                constraints += [step <= radius, -step <= radius]
-            else:
-                blocks = cp.reshape(step, group.blocks.shape, order="C")
-                constraints.append(cp.norm(blocks, 1 if norm == "1" else 2, axis=1) <= radius)
-
-        objective = problem.cost_expression(self.z) + self.weight * penalty
-        self.cvx = cp.Problem(cp.Minimize(objective), constraints)
-        if not self.cvx.is_dcp(dpp=True):
-            raise AssertionError("SCvx subproblem is not DPP; it would be re-canonicalised each solve")
-
-    def _set_data(self, problem: ScvxProblem) -> None:
-        for name, value in problem.data().items():
-            self.data[name].value = np.asarray(value, dtype=float)
-
-    def bind(self, problem: ScvxProblem) -> "ConvexSubproblem":
-        """Serve another problem of the same structure: only parameter values change."""
-        if problem.structure_key() is None or problem.structure_key() != self.problem.structure_key():
-            raise ValueError("a subproblem can only be rebound to a problem of the same structure")
-        self.problem = problem
-        self._set_data(problem)
-        return self
-
-    def _linearised(self, pattern: SparsityPattern, tag: str) -> Optional[dict]:
-        if pattern.n_rows == 0:
-            return None
-        n = self.problem.n
-        shared = pattern.shared if pattern.shared is not None else np.full(pattern.nnz, -1)
-        free = np.flatnonzero(shared < 0)
-        free_pattern = SparsityPattern(pattern.rows[free], pattern.cols[free], pattern.n_rows)
-        gather, summ = _gather_and_sum(free_pattern, n)
-        theta = cp.Parameter(free.size, name=f"jac_{tag}")
-        offset = cp.Parameter(pattern.n_rows, name=f"offset_{tag}")
-        expr = summ @ cp.multiply(theta, gather @ self.z) + offset
-        scalars = []
-        for g in range(pattern.n_shared):
-            e = np.flatnonzero(shared == g)
-            matrix = sp.csr_matrix((pattern.coef[e], (pattern.rows[e], pattern.cols[e])), shape=(pattern.n_rows, n))
-            scalar = cp.Parameter(name=f"shared_{tag}_{g}")
-            scalars.append(scalar)
-            expr = expr + scalar * (matrix @ self.z)
-        return {"theta": theta, "offset": offset, "free": free, "scalars": scalars,
-                "pattern": pattern, "expr": expr}
-
-    @staticmethod
-    def _set_linearisation(lin: Optional[dict], ev: Evaluation, z_ref: np.ndarray) -> None:
-        if lin is None:
-            return
-        pattern: SparsityPattern = lin["pattern"]
-        # h(zr) + J (z - zr) = J z + (h(zr) - J zr)
-        j_zr = np.bincount(pattern.rows, weights=ev.jacobian * z_ref[pattern.cols], minlength=pattern.n_rows)
-        lin["theta"].value = ev.jacobian[lin["free"]]
-        lin["offset"].value = ev.values - j_zr
-        for scalar, value in zip(lin["scalars"], ev.shared if ev.shared is not None else ()):
-            scalar.value = float(value)
-
-    def solve(
-        self,
-        z_ref: np.ndarray,
-        eq: Evaluation,
-        ineq: Evaluation,
-        radius: float,
-        weight: float,
-        radius_factors: Optional[dict[str, float]] = None,
-    ) -> SubproblemSolution:
-        """Solve the subproblem linearised at ``z_ref`` (with ``eq``/``ineq`` evaluated there)."""
-        start = time.perf_counter()
-        self.z_ref.value = z_ref[self._trust_index]
-        self.weight.value = weight
-        self._set_linearisation(self._eq, eq, z_ref)
-        self._set_linearisation(self._in, ineq, z_ref)
-        for group, param in zip(self._groups, self.radii):
-            factor = group.factor if radius_factors is None else radius_factors.get(group.name, group.factor)
-            param.value = max(factor * radius, 0.0)
-        try:
-            with warnings.catch_warnings():  # "inaccurate" is reported through the status
-                warnings.simplefilter("ignore", UserWarning)
-                # The COO canonicalisation backend is the fastest for many-parameter problems.
-                self.cvx.solve(solver=self.solver, canon_backend=cp.COO_CANON_BACKEND,
-                               **SOLVER_OPTIONS.get(self.solver, {}))
-            status = self.cvx.status
-        except cp.SolverError as exc:  # numerical failure inside the solver
-            status = f"solver_error: {exc}"
-        wall = time.perf_counter() - start
-        stats = self.cvx.solver_stats
-        solver_time = float(stats.solve_time) if stats is not None and stats.solve_time else float("nan")
-        if self.z.value is None or status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-            nan = np.full(self.problem.n, np.nan)
-            return SubproblemSolution(nan, np.zeros(0), np.zeros(0), float("inf"), str(status), solver_time, wall)
-        z = np.asarray(self.z.value, dtype=float)
-        nu_eq = np.asarray(self.nu_eq.value) if self._eq is not None else np.zeros(0)
-        nu_in = np.maximum(np.asarray(self.nu_in.value), 0.0) if self._in is not None else np.zeros(0)
-        linear_cost = self.problem.cost(z) + weight * (np.abs(nu_eq).sum() + nu_in.sum())
-        return SubproblemSolution(z, nu_eq, nu_in, float(linear_cost), str(status), solver_time, wall)
-
-
-#: Canonicalised subproblems by (structure key, norm, solver), most recently used last. A
-#: re-plan of a mission of the same shape (the daemon's case) skips canonicalisation.
-_CACHE: "OrderedDict[tuple, ConvexSubproblem]" = OrderedDict()
 CACHE_SIZE = 8
 
 
-def subproblem_for(problem: ScvxProblem, norm: str = "inf", solver: str = "CLARABEL") -> ConvexSubproblem:
-    """The subproblem for ``problem``: a cached one rebound to it, or a new one (then cached).
+def current_backend() -> str:
+    """The backend ``subproblem_for`` builds when not told: use_backend's, else the default."""
+    return _BACKEND.get() or DEFAULT_BACKEND
 
-    Not thread-safe: plan from one thread at a time (the subproblem's parameters are shared).
+
+@contextlib.contextmanager
+def use_backend(name: str) -> Iterator[None]:
+    """Within the block (this thread / context), subproblems are built with backend ``name``."""
+    if name not in BACKENDS:
+        raise ValueError(f"unknown convex backend {name!r}: expected one of {BACKENDS}")
+    token = _BACKEND.set(name)
+    try:
+        yield
+    finally:
+        _BACKEND.reset(token)
+
+
+def build(problem: ScvxProblem, norm: str = "inf", solver: str = "CLARABEL",
+          backend: Optional[str] = None) -> ConvexBackend:
+    """A new subproblem for ``problem`` (no cache). ``direct`` falls back to the cvxpy reference
+    for a problem without a convex description or a solver other than Clarabel."""
+    backend = backend or current_backend()
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown convex backend {backend!r}: expected one of {BACKENDS}")
+    if backend == "direct" and solver == "CLARABEL":
+        description = problem.convex_description()
+        if description is not None:
+            return DirectSubproblem(problem, norm=norm, solver=solver, description=description)
+    return ConvexSubproblem(problem, norm=norm, solver=solver)
+
+
+class SubproblemCache:
+    """Built subproblems by (structure key, norm, solver, backend), most recently used last.
+
+    A re-plan of a mission of the same shape (the daemon's case) skips the build. The cache's
+    own bookkeeping is locked; the subproblems it hands out are not shareable between threads
+    while they solve: hold one cache per planning thread.
     """
-    key = problem.structure_key()
-    if key is None:
-        return ConvexSubproblem(problem, norm=norm, solver=solver)
-    full = (key, norm, solver)
-    if full in _CACHE:
-        _CACHE.move_to_end(full)
-        return _CACHE[full].bind(problem)
-    sub = ConvexSubproblem(problem, norm=norm, solver=solver)
-    _CACHE[full] = sub
-    while len(_CACHE) > CACHE_SIZE:
-        _CACHE.popitem(last=False)
-    return sub
+
+    def __init__(self, size: int = CACHE_SIZE, backend: Optional[str] = None):
+        self.size = size
+        self.backend = backend  # None: current_backend() at each call
+        self._items: "OrderedDict[tuple, ConvexBackend]" = OrderedDict()
+        self._lock = threading.Lock()
+        self.builds = 0
+
+    def subproblem_for(self, problem: ScvxProblem, norm: str = "inf", solver: str = "CLARABEL",
+                       backend: Optional[str] = None) -> ConvexBackend:
+        """The subproblem for ``problem``: a cached one rebound to it, or a new one (then cached)."""
+        backend = backend or self.backend or current_backend()
+        key = problem.structure_key()
+        if key is None:
+            sub = build(problem, norm, solver, backend)
+            with self._lock:
+                self.builds += 1
+            return sub
+        full = (key, norm, solver, backend)
+        with self._lock:
+            sub = self._items.get(full)
+            if sub is not None:
+                self._items.move_to_end(full)
+        if sub is not None:
+            return sub.bind(problem)
+        sub = build(problem, norm, solver, backend)
+        with self._lock:
+            self.builds += 1
+            self._items[full] = sub
+            while len(self._items) > self.size:
+                self._items.popitem(last=False)
+        return sub
+
+    def clear(self) -> None:
+        with self._lock:
+            self._items.clear()
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+
+_local = threading.local()
+_all_defaults: "weakref.WeakSet[SubproblemCache]" = weakref.WeakSet()
+_defaults_lock = threading.Lock()
+
+
+def default_cache() -> SubproblemCache:
+    """This thread's default cache (the one ``subproblem_for`` uses)."""
+    cache = getattr(_local, "cache", None)
+    if cache is None:
+        cache = _local.cache = SubproblemCache()
+        with _defaults_lock:
+            _all_defaults.add(cache)
+    return cache
+
+
+def subproblem_for(problem: ScvxProblem, norm: str = "inf", solver: str = "CLARABEL",
+                   backend: Optional[str] = None) -> ConvexBackend:
+    """The subproblem for ``problem`` from this thread's default cache."""
+    return default_cache().subproblem_for(problem, norm=norm, solver=solver, backend=backend)
 
 
 def clear_cache() -> None:
-    _CACHE.clear()
+    """Empty every thread's default cache (a subproblem in use stays valid for its holder)."""
+    with _defaults_lock:
+        caches = list(_all_defaults)
+    for cache in caches:
+        cache.clear()
+
+
+def __getattr__(name: str):
+    # BUILD_COUNT: how many subproblems have been built (every backend, every thread); tests
+    # use it to prove that a plan builds its subproblem exactly once.
+    if name == "BUILD_COUNT":
+        return BUILDS.subproblems
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -35,8 +35,10 @@ import cvxpy as cp
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+from companion.constants import GRAVITY
 from companion.scvx.graph import connected_components
-from companion.scvx.problem import Evaluation, ScvxProblem, SparsityPattern, TrustGroup
+from companion.scvx.problem import (AffineRows, ConvexDescription, Evaluation, NormRows, ScvxProblem,
+                                    SparsityPattern, TrustGroup)
 from companion.scvx.problems.couplings import (
     CylinderSpec,
     KeepOut,
@@ -48,7 +50,6 @@ from companion.scvx.problems.couplings import (
     SeparationSpec,
 )
 
-GRAVITY = 9.80665
 G_NED = np.array([0.0, 0.0, GRAVITY])
 #: Chords between nodes get their own keep-out rows when the estimated node spacing
 #: (max_speed * T / (N-1)) exceeds this fraction of a cylinder's keep-out radius.
@@ -404,6 +405,44 @@ class TrajectoryProblem(ScvxProblem):
         if self.layout.free_time:
             cons.append(z[self.layout.dt] >= data["min_dt"])
         return cons
+
+    def convex_description(self) -> ConvexDescription:
+        """cost_expression and convex_constraints once more as sparse rows (the same constraints,
+        one for one, so that every solver path solves the same conic program)."""
+        d, lay, N = self.data(), self.layout, self.N
+        of = AffineRows.of
+        zero: List[AffineRows] = []
+        for k in range(self.K):
+            P, V, A = lay.block(k, "p"), lay.block(k, "v"), lay.block(k, "a")
+            zero += [of(P[0], 1.0, -d["start_p"][k]), of(V[0], 1.0, -d["start_v"][k]),
+                     of(P[N - 1], 1.0, -d["goal_p"][k]), of(V[N - 1], 1.0, -d["goal_v"][k]),
+                     of(A[0]) - of(A[1])]
+            if not lay.free_time:  # the exact fixed-dt dynamics
+                g_p = np.tile(d["pos_g"], N - 1)
+                g_v = np.tile(d["vel_g"], N - 1)
+                zero += [of(P[1:]) - of(P[:-1]) - of(V[:-1], d["pos_v"]) - of(A[1:], d["pos_a"], g_p),
+                         of(V[1:], d["vel_v"]) - of(V[:-1], d["vel_v"]) - of(A[1:], d["vel_a"], g_v)]
+        v_all = np.concatenate([lay.block(k, "v") for k in range(self.K)])
+        a_all = np.concatenate([lay.block(k, "a") for k in range(self.K)])
+        bounds = [(NormRows(of(v_all), 3), AffineRows.constant(d["max_speed"])),
+                  (NormRows(of(a_all), 3), AffineRows.constant(d["max_thrust"]))]
+        tilted = [k for k, v in enumerate(self.spec.vehicles) if v.max_tilt is not None]
+        if tilted:
+            a_tilt = np.concatenate([lay.block(k, "a") for k in tilted])
+            bounds.append((NormRows(of(a_tilt[:, :2]), 2), of(a_tilt[:, 2], -d["tan_tilt"])))
+        nonneg: List[AffineRows] = []
+        sloped = [r for r in self.spec.rods if r.max_height_difference is not None]
+        for n, rod in enumerate(sloped):
+            zi = lay.block(rod.i, "p")[1:N - 1, 2]
+            zj = lay.block(rod.j, "p")[1:N - 1, 2]
+            h = d["max_height_difference"][n]
+            nonneg += [of(zj, 1.0, h) - of(zi), of(zi, 1.0, h) - of(zj)]
+        if lay.free_time:
+            nonneg.append(of([lay.dt], 1.0, -float(d["min_dt"])))
+            return ConvexDescription(of([lay.dt]), zero, nonneg, bounds)
+        a_cost = np.concatenate([lay.block(k, "a")[1:] for k in range(self.K)])
+        return ConvexDescription(AffineRows.constant([0.0]), zero, nonneg, bounds,
+                                 cost_norms=[(NormRows(of(a_cost), 3), 1.0 / (N - 1))])
 
     # --- non-convex part: free-time dynamics -----------------------------------------------
     def _dynamics_pattern(self) -> SparsityPattern:

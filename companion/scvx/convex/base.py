@@ -1,0 +1,82 @@
+"""What every convex backend shares: the solution record, the interface and the build counts."""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import Counter
+from dataclasses import dataclass
+from typing import Dict, Optional, Protocol, runtime_checkable
+
+import numpy as np
+
+from companion.scvx.problem import Evaluation, ScvxProblem
+
+#: The backends by name; "direct" is the default (see companion.scvx.subproblem).
+BACKENDS = ("direct", "cvxpy")
+
+
+@dataclass
+class SubproblemSolution:
+    z: np.ndarray
+    nu_eq: np.ndarray
+    nu_ineq: np.ndarray
+    linear_cost: float  # cost(z) + lambda * (|nu_eq|_1 + sum nu_ineq): the model's prediction
+    status: str
+    solver_time_s: float  # time reported by the solver itself
+    wall_time_s: float  # everything in solve(): data update + mapping + solver + unpacking
+    #: our share of wall_time_s before the solver runs: new values into the solver's data
+    #: (direct: Jacobian scatter, offsets, bounds; cvxpy: parameter values and cvxpy's
+    #: parameter-to-data mapping, its "compilation")
+    assembly_time_s: float = math.nan
+
+
+@runtime_checkable
+class ConvexBackend(Protocol):
+    """One built convex subproblem for one problem structure.
+
+    Construction builds it (``Backend(problem, norm=..., solver=...)``): everything that depends
+    on the structure only. ``bind`` points it at another problem of the same structure_key
+    (instance numbers only), ``solve`` solves it linearised at ``z_ref``. A built backend is
+    state: use it from one thread at a time.
+    """
+
+    name: str
+    problem: ScvxProblem
+
+    def bind(self, problem: ScvxProblem) -> "ConvexBackend": ...
+
+    def solve(self, z_ref: np.ndarray, eq: Evaluation, ineq: Evaluation, radius: float, weight: float,
+              radius_factors: Optional[Dict[str, float]] = None) -> SubproblemSolution: ...
+
+
+class BuildCounter:
+    """Thread-safe counts of built subproblems per backend, and of cvxpy problems built."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._counts: Counter = Counter()
+
+    def add(self, what: str) -> None:
+        with self._lock:
+            self._counts[what] += 1
+
+    def __getitem__(self, what: str) -> int:
+        with self._lock:
+            return self._counts[what]
+
+    @property
+    def subproblems(self) -> int:
+        """Subproblems built, every backend together."""
+        with self._lock:
+            return sum(self._counts[b] for b in BACKENDS)
+
+
+#: Process-wide counts: BUILDS["direct"], BUILDS["cvxpy"], BUILDS["cvxpy_problem"] (cvxpy Problem
+#: objects the subproblem code constructed), BUILDS.subproblems.
+BUILDS = BuildCounter()
+
+
+def trust_radius(group, radius: float, radius_factors: Optional[Dict[str, float]]) -> float:
+    factor = group.factor if radius_factors is None else radius_factors.get(group.name, group.factor)
+    return max(factor * radius, 0.0)
