@@ -191,7 +191,7 @@ class Daemon:
             raise MissionRejected(f"mission {mission.name!r}: the daemon flies missions that start and end at "
                                   f"rest; non-zero velocity at {', '.join(moving)}")
         self.events.emit("mission_received", mission=mission.name, source=mission.source)
-        with self._plan_lock:  # one plan at a time: the planner's subproblem cache is shared
+        with self._plan_lock:  # one plan at a time: planning takes a core, and flights need the other
             plan = plan_mission(mission)
         if not plan.feasible:
             reason = "; ".join(plan.reasons) or "not feasible"
