@@ -147,7 +147,11 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument("--duration", type=float, default=5.0, help="each flight's streaming part, s")
     parser.add_argument("--leg", type=float, default=8.0, help="m flown north (and back)")
     parser.add_argument("--keep", type=Path, help="keep the logs in this folder")
+    parser.add_argument("--switch-interval", type=float, default=None,
+                        help="sys.setswitchinterval for the daemon's process, s (default: the daemon's own)")
     args = parser.parse_args(argv)
+    if args.switch_interval is not None:
+        sys.setswitchinterval(args.switch_interval)
 
     with tempfile.TemporaryDirectory(prefix="soak_") as tmp:
         work = args.keep or Path(tmp)
