@@ -7,7 +7,7 @@ These dataclasses carry already-validated values: the loader is the only place t
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional, Tuple
+from typing import List, Optional, Tuple
 
 from companion.constants import GRAVITY, GeoPoint  # noqa: F401 - re-exported: their one home
 from companion.scvx.settings import ScvxSettings  # re-exported: the mission's `planner.scvx` block
@@ -84,6 +84,15 @@ class Mission:
     obstacles: Tuple[Cylinder, ...] = ()
     separation: Optional[float] = None  # m; None = no separation constraint
     source: Optional[str] = None  # the file it was read from, for messages
+
+    def separated_pairs(self) -> List[Tuple[str, str]]:
+        """The pairs the separation applies to: every two vehicles not joined by a rod (none
+        without a separation)."""
+        if self.separation is None:
+            return []
+        linked = {frozenset(link.between) for link in self.links}
+        names = [v.name for v in self.vehicles]
+        return [(a, b) for i, a in enumerate(names) for b in names[i + 1:] if frozenset((a, b)) not in linked]
 
     def vehicle(self, name: str) -> Vehicle:
         for v in self.vehicles:

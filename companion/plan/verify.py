@@ -192,19 +192,12 @@ def _check_obstacles_continuous(c: _Checker, mission: Mission, tracks: Dict[str,
 
 def _check_separation_continuous(c: _Checker, mission: Mission, tracks: Dict[str, VehicleTrajectory],
                                  times: np.ndarray, tol: Tolerances) -> None:
-    if mission.separation is None:
-        return
-    linked = {frozenset(link.between) for link in mission.links}
-    names = [v.name for v in mission.vehicles]
-    for i, a in enumerate(names):
-        for b in names[i + 1:]:
-            if frozenset((a, b)) in linked:
-                continue
-            margin, _ = continuous_minimum(separation_margin(tracks[a], tracks[b], mission.separation), times,
-                                           REFINE_BELOW_M)
-            c.worst("separation_margin_dense_m", margin)
-            if margin < -tol.clearance_m:
-                c.fail(f"{a} and {b} closer than separation {mission.separation:g} m by {_m(-margin)} m (dense)")
+    for a, b in mission.separated_pairs():
+        margin, _ = continuous_minimum(separation_margin(tracks[a], tracks[b], mission.separation), times,
+                                       REFINE_BELOW_M)
+        c.worst("separation_margin_dense_m", margin)
+        if margin < -tol.clearance_m:
+            c.fail(f"{a} and {b} closer than separation {mission.separation:g} m by {_m(-margin)} m (dense)")
 
 
 def _check_vehicle(c: _Checker, v, tr: VehicleTrajectory, tol: Tolerances) -> None:
@@ -280,15 +273,8 @@ def _check_links(c: _Checker, mission: Mission, pos: Dict[str, np.ndarray], wher
 
 
 def _check_separation(c: _Checker, mission: Mission, pos: Dict[str, np.ndarray], where: str, tol: Tolerances) -> None:
-    if mission.separation is None:
-        return
-    linked = {frozenset(link.between) for link in mission.links}
-    names = [v.name for v in mission.vehicles]
-    for i, a in enumerate(names):
-        for b in names[i + 1:]:
-            if frozenset((a, b)) in linked:
-                continue
-            margin = (np.linalg.norm(pos[a] - pos[b], axis=1) - mission.separation).min()
-            c.worst(f"separation_margin_{where}_m", margin)
-            if margin < -tol.clearance_m:
-                c.fail(f"{a} and {b} closer than separation {mission.separation:g} m by {_m(-margin)} m ({where})")
+    for a, b in mission.separated_pairs():
+        margin = (np.linalg.norm(pos[a] - pos[b], axis=1) - mission.separation).min()
+        c.worst(f"separation_margin_{where}_m", margin)
+        if margin < -tol.clearance_m:
+            c.fail(f"{a} and {b} closer than separation {mission.separation:g} m by {_m(-margin)} m ({where})")

@@ -38,23 +38,30 @@ def in_height_band(z_down: np.ndarray, z_range) -> np.ndarray:
     return (z_down >= z_range[0]) & (z_down <= z_range[1])
 
 
-def clip_segments_to_band(pa: np.ndarray, pb: np.ndarray, z_range):
-    """The parts of segments [pa[i], pb[i]] (3-D) inside the height band z_range, exactly.
-
-    Returns (starts, ends) of the clipped segments that have a part in the band, or
-    (None, None) if none does. No band: the segments unchanged."""
-    if z_range is None:
-        return pa, pb
-    z0, z1 = z_range
+def _band_interval(pa: np.ndarray, pb: np.ndarray, z0: float, z1: float):
+    """Where each segment pa[i] + s (pb[i] - pa[i]), s in [0, 1], is inside the height band
+    [z0, z1]: its entry/exit parameters unclipped (first, last) and clipped to [0, 1] (lo, hi);
+    ``flat`` segments (no height change) are in the band whole or not at all (``flat_in``)."""
     dz = pb[:, 2] - pa[:, 2]
     flat = dz == 0
     with np.errstate(divide="ignore", invalid="ignore"):
         s_lo = np.where(flat, -np.inf, (z0 - pa[:, 2]) / np.where(flat, 1.0, dz))
         s_hi = np.where(flat, np.inf, (z1 - pa[:, 2]) / np.where(flat, 1.0, dz))
-    lo = np.clip(np.minimum(s_lo, s_hi), 0, 1)
-    hi = np.clip(np.maximum(s_lo, s_hi), 0, 1)
-    lo, hi = np.where(flat, 0.0, lo), np.where(flat, 1.0, hi)
-    keep = np.where(flat, (pa[:, 2] >= z0) & (pa[:, 2] <= z1), hi > lo)
+    first, last = np.minimum(s_lo, s_hi), np.maximum(s_lo, s_hi)
+    lo, hi = np.where(flat, 0.0, np.clip(first, 0, 1)), np.where(flat, 1.0, np.clip(last, 0, 1))
+    flat_in = (pa[:, 2] >= z0) & (pa[:, 2] <= z1)
+    return first, last, lo, hi, flat, flat_in
+
+
+def clip_segments_to_band(pa: np.ndarray, pb: np.ndarray, z_range):
+    """The parts of segments [pa[i], pb[i]] (3-D) inside the height band z_range, exactly.
+
+    Returns (starts, ends) of the clipped segments that have a part of positive length in the
+    band, or (None, None) if none does. No band: the segments unchanged."""
+    if z_range is None:
+        return pa, pb
+    _, _, lo, hi, flat, flat_in = _band_interval(pa, pb, *z_range)
+    keep = np.where(flat, flat_in, hi > lo)
     if not keep.any():
         return None, None
     d = pb - pa
@@ -63,18 +70,12 @@ def clip_segments_to_band(pa: np.ndarray, pb: np.ndarray, z_range):
 
 def band_segment_distance(pa: np.ndarray, pb: np.ndarray, c: np.ndarray, z_range) -> np.ndarray:
     """Horizontal distance from the axis c to the part of each segment [pa[i], pb[i]] (3-D)
-    inside the height band z_range (row-aligned; +inf where no part of it is in the band)."""
+    inside the height band z_range (row-aligned; +inf where no part of it is in the band; a
+    segment that touches the band at one point counts)."""
     if z_range is None:
         return segment_point_distance(pa[:, :2], pb[:, :2], c)
-    z0, z1 = z_range
-    dz = pb[:, 2] - pa[:, 2]
-    flat = dz == 0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s_lo = np.where(flat, -np.inf, (z0 - pa[:, 2]) / np.where(flat, 1.0, dz))
-        s_hi = np.where(flat, np.inf, (z1 - pa[:, 2]) / np.where(flat, 1.0, dz))
-    first, last = np.minimum(s_lo, s_hi), np.maximum(s_lo, s_hi)
-    lo, hi = np.where(flat, 0.0, np.clip(first, 0, 1)), np.where(flat, 1.0, np.clip(last, 0, 1))
-    keep = np.where(flat, (pa[:, 2] >= z0) & (pa[:, 2] <= z1), (last >= 0) & (first <= 1))
+    first, last, lo, hi, flat, flat_in = _band_interval(pa, pb, *z_range)
+    keep = np.where(flat, flat_in, (last >= 0) & (first <= 1))
     d = pb - pa
     a, b = pa + lo[:, None] * d, pa + hi[:, None] * d
     return np.where(keep, segment_point_distance(a[:, :2], b[:, :2], c), np.inf)
