@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from companion.constants import GRAVITY
 from companion.plan.planner import plan_mission
 from tests.helpers import bisect_min_time, mission, vehicle
 
@@ -58,7 +59,7 @@ def test_returned_plan_satisfies_the_true_constraints(plans, name):
     assert np.array_equal(tr.velocity[0], v.start.velocity) and np.array_equal(tr.velocity[-1], v.goal.velocity)
     # the dynamics re-integrated independently from the controls land on the goal
     p, vel = np.array(v.start.position), np.array(v.start.velocity)
-    g = np.array([0, 0, 9.80665])
+    g = np.array([0, 0, GRAVITY])
     for i in range(1, tr.t.size):
         dt = tr.t[i] - tr.t[i - 1]
         p, vel = p + vel * dt + (tr.thrust_accel[i] + g) * dt * dt / 2, vel + (tr.thrust_accel[i] + g) * dt

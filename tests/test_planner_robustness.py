@@ -201,3 +201,24 @@ def test_seeded_sweep_has_no_silently_wrong_plan_and_no_crash():
     assert not bad
     assert {o.result for o in outcomes} <= {"feasible", "infeasible", "not_converged"}
     assert sum(o.result == "feasible" for o in outcomes) >= 9, [(o.name, o.result, o.detail) for o in outcomes]
+
+
+def test_a_fleet_swap_that_crawled_converges_in_few_iterations():
+    """Six vehicles trading places through the centre with separation (the robustness sweep's
+    seed 0, fleet_059) used to end unconverged after 50 iterations: rejected steps halved a
+    radius the step never reached, then accepted steps at rho ~ 0.4 held it at 0.004 while the
+    flight time crawled. Restoration steps (the time step held: exact dynamics) keep each
+    step's gain, and the radius is cut from the step's own length."""
+    draft = next(d for d in robustness.generate(60, seed=0) if d.name == "fleet_059")
+    plan = plan_mission(draft.mission)
+    _sound(draft.mission, plan)
+    assert plan.iterations <= 20
+
+
+def test_a_slow_time_hint_costs_no_iteration(unhinted):
+    """A hint slower than the physical estimate (10 s for a 3.3 s flight) only made the first
+    guess hover; it is taken no slower than the estimate, so the plan is the unhinted one."""
+    m, plan = _plan(MIN_TIME.format(name="hint", extra=", time_guess: 10", goal="[20, 8, -6]"))
+    _sound(m, plan)
+    assert plan.iterations <= unhinted["single"].iterations
+    assert plan.final_time == pytest.approx(unhinted["single"].final_time, rel=1e-9)

@@ -56,9 +56,14 @@ def test_converges_to_the_known_optimum_with_each_trust_region_norm(norm):
     assert result.max_violation < 1e-5
 
 
+#: Mao et al.'s rule alone: no restoration, no filter, no cut from the step, no relative stop
+PLAIN = dict(restoration=False, filter_steps=0, shrink_from_step=False, relative_tolerance=0.0)
+
+
 def test_acceptance_and_radius_follow_the_rho_thresholds():
     settings = ScvxSettings(trust_region=2.0, tolerance=1e-7, max_iterations=60, initial_guess_feasible=True,
-                            virtual_control_weight=10.0, rho0=0.0, rho1=0.25, rho2=0.7, shrink=2.0, grow=3.0)
+                            virtual_control_weight=10.0, rho0=0.0, rho1=0.25, rho2=0.7, shrink=2.0, grow=3.0,
+                            **PLAIN)
     result = solver.solve(OnUnitCircle(start=(0.9, 1.2)), settings)
     history = result.history
     assert any(not h.accepted for h in history)  # a big first step is rejected
@@ -72,6 +77,38 @@ def test_acceptance_and_radius_follow_the_rho_thresholds():
             assert nxt.trust_region == pytest.approx(min(now.trust_region * settings.grow, settings.max_trust_region))
         else:
             assert nxt.trust_region == pytest.approx(now.trust_region)
+
+
+def test_a_rejected_step_inside_the_trust_region_cuts_below_its_own_length():
+    """Halving a radius the step never reached repeats the same step: the cut starts from the
+    step's length (IterationRecord.step, the fraction of the radius it used)."""
+    settings = ScvxSettings(trust_region=8.0, tolerance=1e-7, max_iterations=60, initial_guess_feasible=True,
+                            virtual_control_weight=10.0, **dict(PLAIN, shrink_from_step=True))
+    result = solver.solve(OnUnitCircle(start=(0.9, 1.2)), settings)
+    cuts = [(now, nxt) for now, nxt in zip(result.history, result.history[1:])
+            if not now.accepted and now.step < 1.0 and now.kind == "step"]
+    assert cuts  # the first step from the far start stays well inside a radius of 8
+    for now, nxt in cuts:
+        expected = max(now.step * now.trust_region / settings.shrink, settings.min_trust_region)
+        assert nxt.trust_region == pytest.approx(expected)
+    assert result.converged and result.max_violation < 1e-5
+
+
+def test_a_rejected_step_is_restored_and_judged_against_its_prediction():
+    """With restoration on, a rejected step is followed by a restoration solve from its point
+    (inside the step's length); the restored point is judged with the step's prediction."""
+    settings = ScvxSettings(trust_region=2.0, tolerance=1e-7, max_iterations=60, initial_guess_feasible=True,
+                            virtual_control_weight=10.0, filter_steps=0)
+    result = solver.solve(OnUnitCircle(start=(0.9, 1.2)), settings)
+    pairs = [(a, b) for a, b in zip(result.history, result.history[1:]) if a.kind == "step" and not a.accepted]
+    assert pairs
+    for step, restoration in pairs:
+        assert restoration.kind == "restoration"
+        assert restoration.predicted_decrease == step.predicted_decrease
+        assert restoration.trust_region == pytest.approx(step.trust_region * min(step.step, 1.0))
+        assert restoration.accepted == (restoration.rho >= settings.rho0)
+    expected = -np.array([1.0, 0.5]) / np.hypot(1.0, 0.5)
+    assert result.converged and np.allclose(result.z, expected, atol=2e-3)
 
 
 def test_no_convergence_is_reported_not_hidden():
@@ -93,7 +130,7 @@ def test_converged_means_within_the_feasibility_tolerance():
     linearisation error (the circle's cost pulls every step to the trust-region edge): the
     point is then polished with shrinking steps until it meets the feasibility tolerance."""
     loose = dict(trust_region=0.5, tolerance=1e-3, max_iterations=60, initial_guess_feasible=True,
-                 virtual_control_weight=10.0, feasibility_tolerance=1e-9)
+                 virtual_control_weight=10.0, feasibility_tolerance=1e-9, **PLAIN)
     unpolished = solver.solve(OnUnitCircle(), ScvxSettings(**loose, max_polish_steps=0))
     assert unpolished.converged and not unpolished.feasible and unpolished.max_violation > 1e-6
     assert "infeasible point" in unpolished.reason

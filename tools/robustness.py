@@ -13,6 +13,7 @@ missions the validator accepts are planned (a draft it rejects is redrawn and co
 * ``pillars`` one vehicle and one to three cylinders between its start and goal;
 * ``rod``     two vehicles carrying a rod around one pillar;
 * ``fleet``   two to eight vehicles trading places on a circle, with a separation.
+* ``swap``    the same with four to eight vehicles (not in the default mix; tools/bench.py's sweep).
 
 Each result is one of
 
@@ -45,11 +46,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from companion.constants import GRAVITY  # noqa: E402
 from companion.mission import MissionError, parse_mission  # noqa: E402
 from companion.plan.planner import plan_mission  # noqa: E402
 
 KINDS = ("single", "pillars", "rod", "fleet")
-GRAVITY = 9.80665
 G = np.array([0.0, 0.0, GRAVITY])
 ORIGIN = "{lat: 47.397742, lon: 8.545594, alt: 488.0}"
 #: node counts: few, so that the cache of canonicalised subproblems is reused
@@ -170,9 +171,10 @@ def gen_rod(rng: np.random.Generator, name: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def gen_fleet(rng: np.random.Generator, name: str) -> str:
+def gen_fleet(rng: np.random.Generator, name: str, sizes: tuple = (2, 8)) -> str:
+    """``sizes``: the fewest and the most vehicles (inclusive)."""
     lim = _limits(rng, speed=(2.0, 5.0), thrust=(12.0, 18.0))
-    n = int(rng.integers(2, 9))
+    n = int(rng.integers(sizes[0], sizes[1] + 1))
     sep = float(rng.uniform(0.8, 1.5))
     radius = max(3.0, (sep + 1.5) / (2 * np.sin(np.pi / n)))
     angles = 2 * np.pi * np.arange(n) / n + rng.uniform(0, 2 * np.pi) + rng.uniform(-0.1, 0.1, n) * (2 * np.pi / n)
@@ -193,7 +195,13 @@ def gen_fleet(rng: np.random.Generator, name: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-GENERATORS = {"single": gen_single, "pillars": gen_pillars, "rod": gen_rod, "fleet": gen_fleet}
+def gen_swap(rng: np.random.Generator, name: str) -> str:
+    """Four to eight vehicles trading places on a circle, with a separation (tools/bench.py's
+    sweep; not one of the default kinds)."""
+    return gen_fleet(rng, name, sizes=(4, 8))
+
+
+GENERATORS = {"single": gen_single, "pillars": gen_pillars, "rod": gen_rod, "fleet": gen_fleet, "swap": gen_swap}
 
 
 @dataclass

@@ -22,7 +22,7 @@ from companion.plan.verify import (REFINE_BELOW_M, Tolerances, Verification, che
 from companion.scvx import solver as scvx
 from companion.scvx.graph import connected_components
 from companion.scvx.problems.couplings import CylinderSpec, RodSpec, SeparationSpec
-from companion.scvx.problems.trajectory import G_NED, TrajectoryProblem, TrajectorySpec, VehicleSpec
+from companion.scvx.problems.trajectory import G_NED, TrajectoryProblem, TrajectorySpec, VehicleSpec, time_estimate
 
 ProgressCallback = Callable[[str, scvx.IterationRecord, float], None]  # group, record, cost in SI
 
@@ -122,6 +122,26 @@ def _hover_plan(vehicles: Sequence[Vehicle], nodes: int, final_time: Optional[fl
     return out
 
 
+#: Positions and velocities share the trust region (x the thrust radius) when the group has
+#: rods, keep-outs or separations: those are functions of positions, and a thrust step of
+#: radius r moves a position by up to r x As T^2 / (2 L), tens of times r, so without it a rod's
+#: linearisation error is out of the radius's reach (a rod pair turning round a pillar took 30
+#: iterations). Without them it would only add rows to every solve.
+STATE_TRUST_FACTOR = 1.0
+
+
+def _hint(time_guess: Optional[float], vehicles: Sequence[Vehicle]) -> Optional[float]:
+    """The final-time hint as the first guess's flight time: never slower than the physical
+    estimate (time_estimate, the time-optimal straight flight of the slowest vehicle). A slower
+    guess hovers, and its first steps go into shrinking the time: measured, a hint of 10 s for
+    a 3.3 s flight cost an iteration, and a hint 30 % above the optimum cost iterations in 42 of
+    60 random missions. Below the estimate it is taken (the problem bounds it by the physical
+    lower bound)."""
+    if not time_guess:
+        return time_guess
+    return min(float(time_guess), max(time_estimate(vehicle_spec(v)) for v in vehicles))
+
+
 def build_problem(mission: Mission, vehicles: Sequence[Vehicle]) -> TrajectoryProblem:
     """The SCvx problem of one coupled group: its vehicles, their rods, the obstacles and the
     separation between the group's vehicles that no rod joins."""
@@ -144,10 +164,12 @@ def build_problem(mission: Mission, vehicles: Sequence[Vehicle]) -> TrajectoryPr
         vehicles=[vehicle_spec(v) for v in vehicles],
         nodes=planner.nodes,
         final_time=planner.final_time,
-        time_guess=planner.time_guess,
+        time_guess=_hint(planner.time_guess, vehicles),
         rods=rods,
         cylinders=cylinders,
         separations=separations,
+        # positions matter to the non-convex constraints only with rods, keep-outs or separation
+        state_trust_factor=STATE_TRUST_FACTOR if (rods or cylinders or separations) else 0.0,
         defect_tolerance_m=tol.defect_m,
         defect_tolerance_mps=tol.defect_mps,
         rod_tolerance_rel=tol.rod_node_rel,
@@ -166,8 +188,78 @@ def trajectories_from(problem: TrajectoryProblem, z: np.ndarray, vehicles: Seque
         p[0], vel[0] = v.start.position, v.start.velocity
         p[-1], vel[-1] = v.goal.position, v.goal.velocity
         a[0] = a[1]
+        if problem.layout.free_time:
+            flown = _flown(p, vel, a, x["dt"])
+            # kept unless it takes speed, thrust or tilt past a tenth of the verifier's slack
+            if _limit_excess(v, *flown[1:]) <= max(_limit_excess(v, vel, a), 0.0) + 0.1 * Tolerances().limit_rel:
+                p, vel, a = flown
         out[v.name] = VehicleTrajectory(v.name, x["t"].copy(), p, vel, a)
     return out
+
+
+#: Largest difference (m, m/s) between the planned nodes and the thrusts integrated from the
+#: start that is left alone by _flown (a tenth of the re-check's 1e-5).
+FLOWN_DRIFT = 1e-6
+
+
+def _limit_excess(v: Vehicle, vel: np.ndarray, a: np.ndarray) -> float:
+    """How far the worst of speed, thrust and tilt is beyond its limit (relative; < 0: inside)."""
+    lim = v.limits
+    out = max(float(np.linalg.norm(vel, axis=1).max()) / lim.max_speed,
+              float(np.linalg.norm(a, axis=1).max()) / lim.max_thrust_accel) - 1.0
+    if lim.max_tilt_deg is not None:
+        tilt = np.degrees(np.arctan2(np.linalg.norm(a[:, :2], axis=1), -a[:, 2]))
+        out = max(out, float(tilt.max()) / lim.max_tilt_deg - 1.0)
+    return out
+
+
+def _flown(p: np.ndarray, v: np.ndarray, a: np.ndarray, dt: float):
+    """The nodes as the thrusts fly them. SCvx meets each interval's dynamics to about 1e-9 in
+    scaled units, and that residue can have one sign all along: summed over the flight it moved
+    the re-integrated end 1e-5 m off the planned one. So the thrusts get the least-squares
+    correction that makes the discrete dynamics, integrated exactly from the start, end on the
+    goal state (per axis a constant plus a ramp, 1e-7 m/s^2 here, on the intervals whose thrust
+    is clear of zero), and the nodes are that integration: consistent with the thrusts to
+    rounding, which is what the autopilot's feed-forward and the independent re-check assume.
+    A plan that drifts by at most FLOWN_DRIFT is returned as it is, and trajectories_from keeps
+    the correction only if it takes speed, thrust and tilt no more than a tenth of the
+    verifier's slack past their limits. Returns (p, v, a)."""
+    n = p.shape[0]
+    if n < 3 or not dt > 0.0:
+        return p, v, a
+    acc = a[1:] + G_NED  # kinematic acceleration per interval 1..N-1
+
+    def integrate(acc):
+        pos, vel = np.empty_like(p), np.empty_like(v)
+        pos[0], vel[0] = p[0], v[0]
+        for i in range(1, n):
+            pos[i] = pos[i - 1] + vel[i - 1] * dt + acc[i - 1] * dt * dt / 2
+            vel[i] = vel[i - 1] + acc[i - 1] * dt
+        return pos, vel
+
+    pos, vel = integrate(acc)
+    drift = max(float(np.abs(pos - p).max()), float(np.abs(vel - v).max()))
+    if drift <= FLOWN_DRIFT:
+        return p, v, a  # consistent already
+    # Only thrusts clear of zero take the correction: at the tilt cone's apex (free fall) a
+    # nanometre per second squared is any tilt at all.
+    clear = np.linalg.norm(a[1:], axis=1) >= 0.05 * np.linalg.norm(a[1:], axis=1).max(initial=0.0)
+    # weight of interval i's acceleration in the end position, in units of dt^2
+    w = ((n - 1 - np.arange(1, n)) + 0.5) * clear
+    one = clear.astype(float)
+    e_p, e_v = pos[-1] - p[-1], vel[-1] - v[-1]
+    # d(v_end) = dt (alpha sum 1 + beta sum w), d(p_end) = dt^2 (alpha sum w + beta sum w^2)
+    system = np.array([[dt * one.sum(), dt * w.sum()], [dt * dt * w.sum(), dt * dt * (w @ w)]])
+    if not np.linalg.cond(system) < 1e12:
+        return p, v, a
+    coef = np.linalg.solve(system, -np.vstack([e_v, e_p]))  # (2, 3): alpha, beta per axis
+    acc = acc + one[:, None] * coef[0][None, :] + w[:, None] * coef[1][None, :]
+    pos, vel = integrate(acc)
+    pos[-1], vel[-1] = p[-1], v[-1]  # equal to rounding: the goal state, to the bit
+    thrust = np.empty_like(a)
+    thrust[1:] = acc - G_NED
+    thrust[0] = thrust[1]
+    return pos, vel, thrust
 
 
 def plan_mission(mission: Mission, on_iteration: Optional[ProgressCallback] = None) -> Plan:
@@ -240,7 +332,7 @@ def _solve_with_dense_refinement(problem, settings, vehicles, report, scale):
             weight *= 10.0
         else:
             deficits = _dense_deficits(problem, trajectories_from(problem, result.z, vehicles))
-            if not deficits or rounds >= DENSE_REFINEMENT_ROUNDS:
+            if not any(deficit > 0 for _, deficit, _ in deficits) or rounds >= DENSE_REFINEMENT_ROUNDS:
                 break
             rounds += 1
             inflations = [max(term.inflation + 1.5 * deficit, 1.25 * dip) + 1e-4 for term, deficit, dip in deficits]
@@ -269,22 +361,28 @@ def _size(term) -> float:
 
 def _dense_deficits(problem: TrajectoryProblem, trajectories: Dict[str, VehicleTrajectory]) -> list:
     """(term, metres short, dip) for each inequality term violated between the nodes, measured
-    exactly as verify() measures it (continuous in time). ``dip`` is how far the margin falls
-    between the two nodes around the worst point below the smaller of their margins: a
-    node-level bound must be inflated by at least that much to lift the worst point clear."""
+    exactly as verify() measures it (continuous in time), and (term, 0, dip) for each term clear
+    by less than its dip (the re-plan that repairs the others may well cut it: it is inflated
+    with them, which saves a round). ``dip`` is how far the margin falls between the two nodes
+    around the worst point below the smaller of their margins: a node-level bound must be
+    inflated by at least that much to lift the worst point clear."""
     tracks = list(trajectories.values())
     t = check_times(tracks, DENSE_RATE_HZ)
     out = []
 
     def judge(term, margin, nodes):
         gap, at = continuous_minimum(margin, t, REFINE_BELOW_M)
-        if not gap < 0:
+        if not np.isfinite(gap):
             return None
         i = int(np.clip(np.searchsorted(nodes, at), 1, nodes.size - 1))
         ends = margin(nodes[i - 1:i + 1])
-        dip = float(ends.min()) - gap if np.isfinite(ends).all() else 0.0
-        out.append((term, -gap, max(dip, 0.0)))
-        return -gap
+        dip = max(float(ends.min()) - gap if np.isfinite(ends).all() else 0.0, 0.0)
+        if gap < 0:
+            out.append((term, -gap, dip))
+            return -gap
+        if gap < dip:  # clear, but by less than the chord dips: the next plan may cut it
+            out.append((term, 0.0, dip))
+        return None
 
     for term in problem.keep_out_terms:
         tr = tracks[term.k]

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional
+from typing import Optional, Tuple
 
 TRUST_REGION_NORMS = ("1", "2", "inf")
 
@@ -13,9 +13,11 @@ class ScvxSettings:
     """Parameters of the SCvx loop. Radii are in the problem's *scaled* units (order 1).
 
     Step acceptance follows Mao et al.: with rho = actual / predicted decrease of the penalised
-    non-linear cost, a step is rejected when rho < rho0 (radius /= shrink), accepted and the
-    radius shrunk when rho0 <= rho < rho1, accepted as is when rho1 <= rho < rho2, accepted and
-    the radius grown (radius *= grow) when rho >= rho2. Radii stay in [min, max].
+    non-linear cost, a step is rejected when rho < rho0 (radius /= shrink, or below the step's
+    own length if it stayed inside the trust region), accepted and the radius shrunk when
+    rho0 <= rho < rho1, accepted as is when rho1 <= rho < rho2, accepted and the radius grown
+    (radius *= grow) when rho >= rho2. Radii stay in [min, max]. A rejected step is restored or
+    taken by the filter first (companion/scvx/solver.py).
     """
 
     trust_region: float = 1.0  # initial radius
@@ -39,3 +41,20 @@ class ScvxSettings:
     # True when the initial guess already satisfies the convex constraints (then iteration 1
     # is judged like any other); False: the first subproblem solution is always accepted.
     initial_guess_feasible: bool = False
+    # Converged also when an acceptable step that the trust region did not hold back changes
+    # the cost by less than tolerance + relative_tolerance x |cost| and its point meets the
+    # non-linear constraints (after one restoration step if it does not).
+    relative_tolerance: float = 1e-2
+    # A rejected step is followed by a restoration step from it (the frozen groups held, inside
+    # the step's own length), and the restored point is judged against the step's prediction.
+    restoration: bool = True
+    # Trust groups held fixed in a restoration step (the trajectory problem's time step: with it
+    # fixed the dynamics are linear, so the step meets them exactly).
+    frozen_groups: Tuple[str, ...] = ("time",)
+    # A rejected step that lowers the cost, whose violation x lambda is within filter_ratio x
+    # that gain and that no earlier (violation, cost) pair dominates, is taken without its
+    # restoration, at most filter_steps times per solve (0: never).
+    filter_steps: int = 20
+    filter_ratio: float = 20.0
+    # A rejected step that stayed inside the trust region cuts the radius below its own length.
+    shrink_from_step: bool = True
