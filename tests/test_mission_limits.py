@@ -246,10 +246,10 @@ def test_dense_verification_samples() -> None:
 def test_subproblem_estimate_bounds_the_combination() -> None:
     sep = "separation: 1.0\n"
     message = _refused(_fleet(8, nodes=40, extra=sep), 5, "planner.nodes",
-                       "8 coupled vehicle(s)", "28 separation pair(s)", "2685 MiB",
+                       "8 coupled vehicle(s)", "28 separation pair(s)", "3073 MiB",
                        "limit of 1536 MiB")
     assert len(message.splitlines()) == 1
-    parse_mission(_fleet(8, nodes=30, extra=sep))
+    parse_mission(_fleet(8, nodes=28, extra=sep))
     pillars = "obstacles:\n" + "".join(
         f"  - {{type: cylinder, center: [{2 * i}, 50], radius: 0.5}}\n" for i in range(16))
     _refused(_edit(BASE, "nodes: 20", "nodes: 100") + pillars, 5, "planner.nodes", "16 obstacle(s)")

@@ -98,7 +98,9 @@ def subproblem_estimate(vehicles: int, rods: int, pairs: int, obstacles: int, no
     virtual control, slacks) and ~17 parameters; per rod or separation pair and node 1
     variable (its virtual control) and 7 parameters (6 Jacobian entries and a value); per
     obstacle, vehicle and node 2 rows (node keep-out and chord keep-out) with 2 variables and 8
-    parameters; per obstacle, rod and node 1 and 5. Peak memory of the canonicalisation was
+    parameters; per obstacle, rod and node 1 and 5; and when anything couples or bends the
+    paths (rods, separation, obstacles) the state trust region adds ~6 parameters per vehicle
+    and node (the reference position and velocity). Peak memory of the canonicalisation was
     measured at 24-25 bytes x variables x parameters for a free final time; fixed-time missions
     have fewer of both but cost up to ~K/5 times more per pair (one cvxpy constraint per
     vehicle for the fixed-time dynamics). tests/test_mission_limits.py checks the counts against
@@ -107,7 +109,8 @@ def subproblem_estimate(vehicles: int, rods: int, pairs: int, obstacles: int, no
     coupling = (rods + pairs) * nodes
     around, rod_around = obstacles * kn, obstacles * rods * nodes
     variables = 23 * kn + coupling + 2 * around + rod_around
-    parameters = 17 * kn + 7 * coupling + 8 * around + 5 * rod_around
+    state_trust = 6 * kn if (rods or pairs or obstacles) else 0
+    parameters = 17 * kn + 7 * coupling + 8 * around + 5 * rod_around + state_trust
     factor = 1.0 if free_time else max(1.0, vehicles / 5)
     return variables, parameters, 25.0 * variables * parameters * factor
 
