@@ -13,7 +13,6 @@ import argparse
 import os
 import sys
 from pathlib import Path
-from typing import List, Optional
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 DEBUG_ENV = "COMPANION_DEBUG"
@@ -32,18 +31,26 @@ def _internal_error(what: str, exc: BaseException) -> int:
         raise exc
     message = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
     message = message[:300] + ("..." if len(message) > 300 else "")
-    print(_printable(f"internal error: {what}: {type(exc).__name__}"
-                     + (f": {message}" if message else "")
-                     + f" (set {DEBUG_ENV}=1 for the traceback)"), file=sys.stderr)
+    print(
+        _printable(
+            f"internal error: {what}: {type(exc).__name__}"
+            + (f": {message}" if message else "")
+            + f" (set {DEBUG_ENV}=1 for the traceback)"
+        ),
+        file=sys.stderr,
+    )
     return EXIT_FAILED
 
 
 def _progress(group: str, rec, cost_si: float) -> None:
     verdict = "accepted" if rec.accepted else "rejected"
     rho = "   -  " if rec.rho != rec.rho else f"{rec.rho:6.2f}"
-    print(f"[{group}] iter {rec.iteration:3d}  cost {cost_si:9.4f}  virtual {rec.virtual_control:8.2e}  "
-          f"radius {rec.trust_region:8.3g}  rho {rho}  {verdict}  ({rec.wall_time_s * 1e3:.0f} ms)",
-          file=sys.stderr, flush=True)
+    print(
+        f"[{group}] iter {rec.iteration:3d}  cost {cost_si:9.4f}  virtual {rec.virtual_control:8.2e}  "
+        f"radius {rec.trust_region:8.3g}  rho {rho}  {verdict}  ({rec.wall_time_s * 1e3:.0f} ms)",
+        file=sys.stderr,
+        flush=True,
+    )
 
 
 def _load(path: str):
@@ -65,8 +72,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     links = f", {len(mission.links)} rod(s)" if mission.links else ""
     obstacles = f", {len(mission.obstacles)} obstacle(s)" if mission.obstacles else ""
-    print(_printable(f"{args.mission}: ok — mission '{mission.name}', "
-                     f"{len(mission.vehicles)} vehicle(s){links}{obstacles}"))
+    print(
+        _printable(
+            f"{args.mission}: ok — mission '{mission.name}', "
+            f"{len(mission.vehicles)} vehicle(s){links}{obstacles}"
+        )
+    )
     return EXIT_OK
 
 
@@ -108,8 +119,10 @@ def _plan(args: argparse.Namespace, mission) -> int:
             print(_printable(f"{args.plots}: cannot write plots: {err}"), file=sys.stderr)
             return EXIT_BAD_INPUT
     margins = plan.verification.margins
-    summary = (f"{mission.name}: final time {plan.final_time:.3f} s, {plan.iterations} SCvx iterations, "
-               f"plan time {plan.plan_time_s * 1e3:.0f} ms, converged={plan.converged}, feasible={plan.feasible}")
+    summary = (
+        f"{mission.name}: final time {plan.final_time:.3f} s, {plan.iterations} SCvx iterations, "
+        f"plan time {plan.plan_time_s * 1e3:.0f} ms, converged={plan.converged}, feasible={plan.feasible}"
+    )
     if "rod_length_error_dense_m" in margins:
         summary += f", max rod-length error {margins['rod_length_error_dense_m']:.2e} m"
     print(summary, file=sys.stderr)
@@ -128,19 +141,19 @@ def cmd_daemon(args: argparse.Namespace) -> int:
     return run_daemon(args.config, args.fly)
 
 
-def cmd_upload(argv: List[str]) -> int:
+def cmd_upload(argv: list[str]) -> int:
     from companion.upload import main as upload_main
 
     return upload_main(argv)
 
 
-def cmd_demo(argv: List[str]) -> int:
+def cmd_demo(argv: list[str]) -> int:
     from companion.demo import main as demo_main
 
     return demo_main(argv)
 
 
-def cmd_sim(argv: List[str]) -> int:
+def cmd_sim(argv: list[str]) -> int:
     from companion.sim.cli import main as sim_main
 
     return sim_main(argv)
@@ -160,17 +173,25 @@ def build_parser() -> argparse.ArgumentParser:
     v.set_defaults(func=cmd_validate)
     d = sub.add_parser("daemon", help="the onboard daemon: connect to the vehicles, plan and fly missions")
     d.add_argument("--config", default="companion.yaml", help="daemon config (default: %(default)s)")
-    d.add_argument("--fly", metavar="MISSION.yaml", help="plan and fly this mission as soon as the vehicles are ready")
+    d.add_argument(
+        "--fly", metavar="MISSION.yaml", help="plan and fly this mission as soon as the vehicles are ready"
+    )
     d.set_defaults(func=cmd_daemon)
-    sub.add_parser("demo", help="fly the demo mission on simulated vehicles (see `companion demo --help`)",
-                   add_help=False)
-    sub.add_parser("upload", help="upload a mission to the daemon, optionally start it (see `companion upload --help`)",
-                   add_help=False)
+    sub.add_parser(
+        "demo",
+        help="fly the demo mission on simulated vehicles (see `companion demo --help`)",
+        add_help=False,
+    )
+    sub.add_parser(
+        "upload",
+        help="upload a mission to the daemon, optionally start it (see `companion upload --help`)",
+        add_help=False,
+    )
     sub.add_parser("sim", help="run simulated vehicles (see `companion sim --help`)", add_help=False)
     return parser
 
 
-def main(argv: Optional[List[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] == "sim":
         return cmd_sim(argv[1:])

@@ -15,7 +15,8 @@ from __future__ import annotations
 import sys
 import time
 from pathlib import Path
-from typing import List, Optional
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.daemon.config import DaemonConfig, VehicleConfig
 from companion.daemon.executor import MissionState
@@ -24,10 +25,11 @@ from companion.daemon.service import Daemon
 from companion.mavlink.ports import free_udp_ports
 from companion.mission import GeoPoint, Mission, MissionError, load_mission
 from companion.upload import DaemonSession, UploadFailed, upload_mission
-from pymavlink.dialects.v20 import ardupilotmega as mav
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 DEFAULT_MISSION = Path(__file__).resolve().parent.parent / "mission_configs" / "rod_around_pillar.yaml"
+
+
 def _sim_drag() -> float:
     from companion.sim import AirframeParams
 
@@ -64,15 +66,25 @@ def run_demo(mission_path: Path, flavor: str, out: Path) -> int:
     base = free_udp_ports(len(specs))
     gcs_port = free_udp_ports(1)
     config = DaemonConfig(
-        vehicles=tuple(VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", flavor, drag_per_s=SIM_DRAG_PER_S)
-                       for i, v in enumerate(mission.vehicles)),
-        gcs=f"udpout:127.0.0.1:{gcs_port}", log_dir=out, mission_dir=out / "missions",
-        hold_then_land_s=3.0, source="<demo>")
+        vehicles=tuple(
+            VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", flavor, drag_per_s=SIM_DRAG_PER_S)
+            for i, v in enumerate(mission.vehicles)
+        ),
+        gcs=f"udpout:127.0.0.1:{gcs_port}",
+        log_dir=out,
+        mission_dir=out / "missions",
+        hold_then_land_s=3.0,
+        source="<demo>",
+    )
     ground_url = f"udpin:127.0.0.1:{gcs_port}"
-    print(f"demo: {mission.name} on {len(specs)} simulated {flavor} vehicle(s), output in {out}/",
-          file=sys.stderr)
-    with SimFleet(specs, api_port_base=base, gcs_port=0, mission_origin=origin) as _fleet, \
-            Daemon(config, run_name="flight") as daemon:
+    print(
+        f"demo: {mission.name} on {len(specs)} simulated {flavor} vehicle(s), output in {out}/",
+        file=sys.stderr,
+    )
+    with (
+        SimFleet(specs, api_port_base=base, gcs_port=0, mission_origin=origin) as _fleet,
+        Daemon(config, run_name="flight") as daemon,
+    ):
         # The ground station's path: upload by MAVLink FTP, MISSION_START, follow, then land.
         try:
             upload_mission(mission_path, ground_url, start=True, key=None)
@@ -88,15 +100,18 @@ def run_demo(mission_path: Path, flavor: str, out: Path) -> int:
         final = daemon.wait(states=(MissionState.FINISHED, MissionState.FAILED), timeout=LANDING_TIMEOUT_S)
         outcome = run.executor.outcome
         state = run.executor.state
-    lines = [f"mission {mission.name}: {'completed' if completed else 'NOT completed: ' + (outcome.reason or state.value)}"
-             f", {'landed' if final is MissionState.FINISHED else 'not landed'}",
-             f"plan: final time {run.plan.final_time:.3f} s, {run.plan.iterations} SCvx iterations, "
-             f"plan time {run.plan.plan_time_s * 1e3:.0f} ms"]
+    lines = [
+        f"mission {mission.name}: {'completed' if completed else 'NOT completed: ' + (outcome.reason or state.value)}"
+        f", {'landed' if final is MissionState.FINISHED else 'not landed'}",
+        f"plan: final time {run.plan.final_time:.3f} s, {run.plan.iterations} SCvx iterations, "
+        f"plan time {run.plan.plan_time_s * 1e3:.0f} ms",
+    ]
     measured = _measure(daemon, mission, run)
     if measured is not None:
         report, tracks = measured
         lines += summary_lines(report)
         from companion.plots import write_flight_plots
+
         for path in write_flight_plots(mission, run.plan.trajectories, tracks, report, out):
             print(f"wrote {path}", file=sys.stderr)
     lines += [f"tlog: {daemon.tlog_path}", f"events: {daemon.events_path}"]
@@ -132,16 +147,24 @@ def _measure(daemon: Daemon, mission: Mission, run):
     ends = events.find("mission_complete") or events.find("fault")
     system_ids = {r["vehicle"]: r["system_id"] for r in events.find("vehicle_origin")}
     origins = {r["vehicle"]: GeoPoint(**r["origin"]) for r in events.find("vehicle_origin")}
-    tracks = read_tracks(daemon.tlog_path, system_ids, mission.origin, starts[0]["t0_unix"],
-                         origins=origins, t_end_unix=ends[0]["time"] if ends else None)
+    tracks = read_tracks(
+        daemon.tlog_path,
+        system_ids,
+        mission.origin,
+        starts[0]["t0_unix"],
+        origins=origins,
+        t_end_unix=ends[0]["time"] if ends else None,
+    )
     return flight_report(mission, run.plan.trajectories, tracks), tracks
 
 
-def main(argv: Optional[List[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     import argparse
 
     parser = argparse.ArgumentParser(prog="companion demo", description=__doc__.splitlines()[0])
-    parser.add_argument("--mission", type=Path, default=DEFAULT_MISSION, help="mission YAML (default: %(default)s)")
+    parser.add_argument(
+        "--mission", type=Path, default=DEFAULT_MISSION, help="mission YAML (default: %(default)s)"
+    )
     parser.add_argument("--flavor", choices=("px4", "ardupilot"), default="px4")
     parser.add_argument("--out", type=Path, help="output folder (default: ./demo-YYYYmmdd-HHMMSS)")
     args = parser.parse_args(argv)

@@ -6,8 +6,9 @@ Axes are drawn east / north / up (up = -down) so that pictures look like maps; t
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, List, Mapping
+from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -25,7 +26,7 @@ if TYPE_CHECKING:  # types only: plots need nothing else from the daemon
 PAIR_COLOURS = ("tab:red", "tab:blue")
 
 
-def _colours(n: int) -> List[str]:
+def _colours(n: int) -> list[str]:
     if n <= 2:
         return list(PAIR_COLOURS[:n])
     cmap = plt.get_cmap("tab10")
@@ -66,9 +67,13 @@ def _draw_cylinder_shapes(ax, mission: Mission, zs: np.ndarray, three_d: bool) -
         if three_d:
             lo, hi = ob.z_range if ob.z_range else (zs.min() - 1.0, max(zs.max() + 1.0, 0.0))
             T, Z = np.meshgrid(theta, np.linspace(-hi, -lo, 2))
-            ax.plot_surface(e + ob.radius * np.sin(T), n + ob.radius * np.cos(T), Z, color="tab:green", alpha=0.35)
+            ax.plot_surface(
+                e + ob.radius * np.sin(T), n + ob.radius * np.cos(T), Z, color="tab:green", alpha=0.35
+            )
         else:
-            ax.fill(e + ob.radius * np.sin(theta), n + ob.radius * np.cos(theta), color="tab:green", alpha=0.5)
+            ax.fill(
+                e + ob.radius * np.sin(theta), n + ob.radius * np.cos(theta), color="tab:green", alpha=0.5
+            )
             if ob.margin > 0:
                 ax.plot(e + ob.keep_out * np.sin(theta), n + ob.keep_out * np.cos(theta), "g--", lw=0.8)
 
@@ -109,14 +114,20 @@ def plot_iterations(plan: Plan, mission: Mission, path: Path) -> Path:
         if group.iterate_positions:
             problem = build_problem(mission, vehicles)
             guess = problem.unpack(problem.initial_guess())["p"]
-            for k, name in enumerate(group.vehicles):
-                ax.plot(guess[k][:, 1], guess[k][:, 0], "k--", lw=1, label="initial guess" if k == 0 else None)
+            for k in range(len(group.vehicles)):
+                ax.plot(
+                    guess[k][:, 1], guess[k][:, 0], "k--", lw=1, label="initial guess" if k == 0 else None
+                )
         n = len(group.iterate_positions)
         for i, positions in enumerate(group.iterate_positions):
             shade = plt.get_cmap("viridis")(i / max(n - 1, 1))
             last = i == n - 1
             for name, p in positions.items():
-                label = (f"iteration {i + 1}" if last else ("iterations" if i == 0 else None)) if name == group.vehicles[0] else None
+                label = (
+                    (f"iteration {i + 1}" if last else ("iterations" if i == 0 else None))
+                    if name == group.vehicles[0]
+                    else None
+                )
                 ax.plot(p[:, 1], p[:, 0], color=shade, lw=2 if last else 0.8, label=label)
     _draw_cylinders(ax, plan, mission, False)
     ax.set_xlabel("east [m]"), ax.set_ylabel("north [m]"), ax.set_aspect("equal")
@@ -149,13 +160,15 @@ def plot_fixed_times(mission: Mission, final_time: float, path: Path) -> Path:
         for name in plan.trajectories:
             s = _dense(plan, name)
             along = np.linalg.norm(s.position[:, :2] - s.position[0, :2], axis=1)  # horizontal distance
-            ax.plot(along, -s.position[:, 2], label=f"T = {T:.2f} s" + ("" if plan.feasible else " (infeasible)"))
+            ax.plot(
+                along, -s.position[:, 2], label=f"T = {T:.2f} s" + ("" if plan.feasible else " (infeasible)")
+            )
     ax.set_xlabel("horizontal distance from start [m]"), ax.set_ylabel("up [m]"), ax.legend()
     ax.set_title("fixed final time, minimum energy")
     return _save(fig, path)
 
 
-def write_plots(plan: Plan, mission: Mission, out_dir: str | Path) -> List[Path]:
+def write_plots(plan: Plan, mission: Mission, out_dir: str | Path) -> list[Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written = [
@@ -170,14 +183,19 @@ def write_plots(plan: Plan, mission: Mission, out_dir: str | Path) -> List[Path]
 
 
 # ------------------------------------------------------------------ flown vs planned (post-flight)
-def _flown_at(track: "FlownTrack", t: np.ndarray) -> np.ndarray:
+def _flown_at(track: FlownTrack, t: np.ndarray) -> np.ndarray:
     """A flown track's positions at times t (linear interpolation), NED m."""
     return np.stack([np.interp(t, track.t, track.position[:, k]) for k in range(3)], axis=-1)
 
 
-def plot_flight_xy(mission: Mission, trajectories: Mapping[str, VehicleTrajectory],
-                   tracks: Mapping[str, "FlownTrack"], report: "FlightReport", path: Path,
-                   rod_instants: int = 6) -> Path:
+def plot_flight_xy(
+    mission: Mission,
+    trajectories: Mapping[str, VehicleTrajectory],
+    tracks: Mapping[str, FlownTrack],
+    report: FlightReport,
+    path: Path,
+    rod_instants: int = 6,
+) -> Path:
     """Horizontal view like trajectory_xy: planned dashed, flown solid, flown rods in black."""
     fig, ax = plt.subplots(figsize=(7, 6))
     zs = np.concatenate([tr.position[:, 2] for tr in tracks.values()])
@@ -194,11 +212,13 @@ def plot_flight_xy(mission: Mission, trajectories: Mapping[str, VehicleTrajector
         ax.plot(planned[:, 1], planned[:, 0], "--", color=colour, lw=1, label=f"{v.name} planned")
         ax.plot(flown[:, 1], flown[:, 0], "-", color=colour, label=f"{v.name} flown")
     ax.set_xlabel("east [m]"), ax.set_ylabel("north [m]"), ax.set_aspect("equal"), ax.legend(fontsize=8)
-    ax.set_title(f"{mission.name}: planned (dashed) vs flown, max tracking error {report.max_tracking_error_m:.3f} m")
+    ax.set_title(
+        f"{mission.name}: planned (dashed) vs flown, max tracking error {report.max_tracking_error_m:.3f} m"
+    )
     return _save(fig, path)
 
 
-def plot_rod_length(report: "FlightReport", path: Path, band_rel: float = 0.05) -> Path:
+def plot_rod_length(report: FlightReport, path: Path, band_rel: float = 0.05) -> Path:
     """Flown rod length per link against time, nominal length and a ±band_rel band."""
     fig, ax = plt.subplots(figsize=(7, 4))
     for colour, link in zip(_colours(len(report.links)), report.links):
@@ -211,7 +231,7 @@ def plot_rod_length(report: "FlightReport", path: Path, band_rel: float = 0.05) 
     return _save(fig, path)
 
 
-def plot_tracking_error(mission: Mission, report: "FlightReport", path: Path) -> Path:
+def plot_tracking_error(mission: Mission, report: FlightReport, path: Path) -> Path:
     """|flown - planned| per vehicle against time."""
     fig, ax = plt.subplots(figsize=(7, 4))
     for colour, v in zip(_colours(len(mission.vehicles)), mission.vehicles):
@@ -223,9 +243,13 @@ def plot_tracking_error(mission: Mission, report: "FlightReport", path: Path) ->
     return _save(fig, path)
 
 
-def write_flight_plots(mission: Mission, trajectories: Mapping[str, VehicleTrajectory],
-                       tracks: Mapping[str, "FlownTrack"], report: "FlightReport",
-                       out_dir: str | Path) -> List[Path]:
+def write_flight_plots(
+    mission: Mission,
+    trajectories: Mapping[str, VehicleTrajectory],
+    tracks: Mapping[str, FlownTrack],
+    report: FlightReport,
+    out_dir: str | Path,
+) -> list[Path]:
     """flight_xy.png, rod_length.png (only with links) and tracking_error.png in out_dir."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

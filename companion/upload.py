@@ -19,9 +19,9 @@ import os
 import sys
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Deque, Dict, List, Optional
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -47,9 +47,9 @@ class UploadFailed(Exception):
 class TextAssembler:
     """Reassembles STATUSTEXT chunks (MAVLink 2 ``id`` / ``chunk_seq``) into whole texts."""
 
-    parts: Dict[int, List[str]] = field(default_factory=dict)
+    parts: dict[int, list[str]] = field(default_factory=dict)
 
-    def feed(self, msg) -> Optional[str]:
+    def feed(self, msg) -> str | None:
         text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
         text_id = getattr(msg, "id", 0) or 0
         if text_id == 0:
@@ -64,35 +64,45 @@ class TextAssembler:
 class DaemonSession:
     """One connection to the daemon's ground-station link."""
 
-    def __init__(self, url: str, key: Optional[bytes], say: Callable[[str], None]) -> None:
+    def __init__(self, url: str, key: bytes | None, say: Callable[[str], None]) -> None:
         self.say = say
-        self.conn = mavutil.mavlink_connection(url, source_system=CLIENT_SYSTEM_ID,
-                                               source_component=CLIENT_COMPONENT_ID, dialect="ardupilotmega")
+        self.conn = mavutil.mavlink_connection(
+            url, source_system=CLIENT_SYSTEM_ID, source_component=CLIENT_COMPONENT_ID, dialect="ardupilotmega"
+        )
         if key is not None:
             # Heartbeats are heard whatever their signature (to find the daemon and say "wrong
             # key?" rather than "nobody there"); everything else must verify.
-            self.conn.setup_signing(key, sign_outgoing=True,
-                                    allow_unsigned_callback=lambda _m, msg_id: msg_id == mav.MAVLINK_MSG_ID_HEARTBEAT)
+            self.conn.setup_signing(
+                key,
+                sign_outgoing=True,
+                allow_unsigned_callback=lambda _m, msg_id: msg_id == mav.MAVLINK_MSG_ID_HEARTBEAT,
+            )
         self.texts = TextAssembler()
-        self.system_id: Optional[int] = None
+        self.system_id: int | None = None
         # Every STATUSTEXT the daemon sends, also while pymavlink's FTP client owns the
         # connection (it discards what it does not need): the reasons for refusals.
         # Every STATUSTEXT and COMMAND_ACK from the daemon is caught by a message hook, also
         # while pymavlink's FTP client owns the connection (it discards what it does not need):
         # a verdict or a refusal that arrives during an upload is never lost.
-        self.refusals: List[str] = []
-        self._events: Deque[tuple] = deque()
+        self.refusals: list[str] = []
+        self._events: deque[tuple] = deque()
         self.conn.message_hooks.append(self._watch)
 
     def _watch(self, _conn, msg) -> None:
         mtype = msg.get_type()
-        if mtype not in ("STATUSTEXT", "COMMAND_ACK") or msg.get_srcComponent() != DAEMON_COMPONENT_ID \
-                or (self.system_id is not None and msg.get_srcSystem() != self.system_id):
+        if (
+            mtype not in ("STATUSTEXT", "COMMAND_ACK")
+            or msg.get_srcComponent() != DAEMON_COMPONENT_ID
+            or (self.system_id is not None and msg.get_srcSystem() != self.system_id)
+        ):
             return
         if mtype == "COMMAND_ACK":
             # only acks to us: one meant for another ground station (a second starter's
             # TEMPORARILY_REJECTED) says nothing about our command
-            if msg.target_system in (0, CLIENT_SYSTEM_ID) and msg.target_component in (0, CLIENT_COMPONENT_ID):
+            if msg.target_system in (0, CLIENT_SYSTEM_ID) and msg.target_component in (
+                0,
+                CLIENT_COMPONENT_ID,
+            ):
                 self._events.append(("ack", msg))
             return
         text = self.texts.feed(msg)
@@ -115,12 +125,14 @@ class DaemonSession:
                 self.heartbeat()
                 next_beat = time.monotonic() + 1.0
             msg = self.conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
-            if msg is not None and msg.get_srcComponent() == DAEMON_COMPONENT_ID \
-                    and msg.type == mav.MAV_TYPE_ONBOARD_CONTROLLER:
+            if (
+                msg is not None
+                and msg.get_srcComponent() == DAEMON_COMPONENT_ID
+                and msg.type == mav.MAV_TYPE_ONBOARD_CONTROLLER
+            ):
                 self.system_id = msg.get_srcSystem()
                 return self.system_id
-        raise UploadFailed(f"no companion daemon heard within {timeout:g} s "
-                           "(a HEARTBEAT from component 191)")
+        raise UploadFailed(f"no companion daemon heard within {timeout:g} s (a HEARTBEAT from component 191)")
 
     def next_event(self, timeout: float):
         """The next STATUSTEXT (reassembled) or COMMAND_ACK from the daemon: ("text", str) or
@@ -142,14 +154,23 @@ class DaemonSession:
 def _progress_bar(done: int, total: int) -> None:
     width = 30
     filled = int(width * done / max(total, 1))
-    print(f"\r  upload [{'#' * filled}{'.' * (width - filled)}] {done}/{total} bytes", end="",
-          file=sys.stderr, flush=True)
+    print(
+        f"\r  upload [{'#' * filled}{'.' * (width - filled)}] {done}/{total} bytes",
+        end="",
+        file=sys.stderr,
+        flush=True,
+    )
     if done >= total:
         print(file=sys.stderr)
 
 
-def upload_mission(path: Path, url: str, start: bool, key: Optional[bytes],
-                   say: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True)) -> None:
+def upload_mission(
+    path: Path,
+    url: str,
+    start: bool,
+    key: bytes | None,
+    say: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True),
+) -> None:
     """Steps 2-5 of the module docstring; raises UploadFailed with the reason."""
     from companion.mavlink.ftp_client import FtpError, upload
 
@@ -163,8 +184,11 @@ def upload_mission(path: Path, url: str, start: bool, key: Optional[bytes],
         except FtpError as err:
             why = f" (daemon: {session.refusals[-1]})" if session.refusals else ""
             if err.reason == "RemoteReplyTimeout" or any("signed" in r for r in session.refusals):
-                why += ("; the daemon may require signing: give its key with --key" if key is None
-                        else "; is --key the daemon's key?")
+                why += (
+                    "; the daemon may require signing: give its key with --key"
+                    if key is None
+                    else "; is --key the daemon's key?"
+                )
             raise UploadFailed(f"upload refused: {err}{why}") from None
         say(f"stored {name}, CRC32 {crc:08x} verified")
         _wait_verdict(session, name)
@@ -183,7 +207,7 @@ def _wait_verdict(session: DaemonSession, name: str) -> None:
         kind, value = event
         if kind != "text" or not value.startswith(f"{name}: "):
             continue
-        verdict = value[len(name) + 2:]
+        verdict = value[len(name) + 2 :]
         session.say(f"daemon: {value}")
         if verdict.startswith("ready"):
             return
@@ -229,7 +253,7 @@ def _start_and_follow(session: DaemonSession) -> None:
     raise UploadFailed(f"no end of mission reported within {FLIGHT_TIMEOUT_S:g} s")
 
 
-def main(argv: Optional[List[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     import argparse
 
     from companion.daemon.config import read_signing_key

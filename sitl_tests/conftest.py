@@ -16,7 +16,7 @@ import socket
 import threading
 import time
 from collections import defaultdict, deque
-from typing import Callable, Deque, Dict, List, Optional
+from collections.abc import Callable
 
 os.environ.setdefault("MAVLINK20", "1")  # pymavlink's mavutil: speak MAVLink 2
 
@@ -25,8 +25,8 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
 from companion.mavlink.modes import Px4Mode  # noqa: E402
-from companion.mavlink.setpoint import LocalSetpoint, type_mask_for  # noqa: E402
 from companion.mavlink.ports import free_udp_ports  # noqa: E402
+from companion.mavlink.setpoint import LocalSetpoint, type_mask_for  # noqa: E402
 from companion.sim import SimFleet  # noqa: E402
 
 NAN = float("nan")
@@ -50,18 +50,22 @@ def free_port_block(n: int = 1) -> int:
 class MavClient:
     """A pymavlink GCS on ``udpin:127.0.0.1:port`` with a background reader."""
 
-    def __init__(self, port: int, source_system: int = 245, source_component: int = 190,
-                 target_system: int = 1) -> None:
-        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="ardupilotmega",
-                                               source_system=source_system,
-                                               source_component=source_component)
+    def __init__(
+        self, port: int, source_system: int = 245, source_component: int = 190, target_system: int = 1
+    ) -> None:
+        self.conn = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{port}",
+            dialect="ardupilotmega",
+            source_system=source_system,
+            source_component=source_component,
+        )
         self.target_system = target_system
-        self.latest: Dict[str, object] = {}
-        self.history: Dict[str, Deque] = defaultdict(lambda: deque(maxlen=2000))
-        self.counts: Dict[str, int] = defaultdict(int)
-        self.acks: List = []
-        self.statustexts: List[str] = []
-        self.param_values: Dict[str, object] = {}
+        self.latest: dict[str, object] = {}
+        self.history: dict[str, deque] = defaultdict(lambda: deque(maxlen=2000))
+        self.counts: dict[str, int] = defaultdict(int)
+        self.acks: list = []
+        self.statustexts: list[str] = []
+        self.param_values: dict[str, object] = {}
         self._cv = threading.Condition()
         self._stop = threading.Event()
         self._send_lock = threading.Lock()
@@ -107,9 +111,13 @@ class MavClient:
                 self._cv.wait(min(left, 0.1))
             return True
 
-    def wait_message(self, mtype: str, timeout: float = 5.0,
-                     condition: Callable[[object], bool] = lambda m: True,
-                     after: Optional[float] = None):
+    def wait_message(
+        self,
+        mtype: str,
+        timeout: float = 5.0,
+        condition: Callable[[object], bool] = lambda m: True,
+        after: float | None = None,
+    ):
         """The first ``mtype`` message received after ``after`` (monotonic time, default:
         now) that satisfies ``condition``, or None. Pass the time taken *before* sending a
         request, so that a fast reply cannot slip in before the wait starts."""
@@ -155,14 +163,14 @@ class MavClient:
         with self._send_lock:
             self.conn.mav.send(msg)
 
-    def command(self, command: int, *params: float, timeout: float = 3.0,
-                target_component: int = 1) -> Optional[int]:
+    def command(
+        self, command: int, *params: float, timeout: float = 3.0, target_component: int = 1
+    ) -> int | None:
         """COMMAND_LONG; returns the ACK result (None if no ACK arrived)."""
         p = list(params) + [0.0] * (7 - len(params))
         n_before = len(self.acks)
-        self.send(mav.MAVLink_command_long_message(self.target_system, target_component,
-                                                   command, 0, *p))
-        result: List[int] = []
+        self.send(mav.MAVLink_command_long_message(self.target_system, target_component, command, 0, *p))
+        result: list[int] = []
 
         def check() -> bool:
             for _, ack in self.acks[n_before:]:
@@ -180,18 +188,34 @@ class MavClient:
         got = self.wait_for(lambda: self.counts[mtype] > before, 1.0)
         return result, (self.latest[mtype] if got else None)
 
-    def set_position_target(self, position=(NAN, NAN, NAN), velocity=(NAN, NAN, NAN),
-                            acceleration=(NAN, NAN, NAN), yaw: float = 0.0,
-                            frame: int = mav.MAV_FRAME_LOCAL_NED) -> None:
-        sp = LocalSetpoint(position=tuple(position), velocity=tuple(velocity),
-                           acceleration=tuple(acceleration), yaw=yaw)
+    def set_position_target(
+        self,
+        position=(NAN, NAN, NAN),
+        velocity=(NAN, NAN, NAN),
+        acceleration=(NAN, NAN, NAN),
+        yaw: float = 0.0,
+        frame: int = mav.MAV_FRAME_LOCAL_NED,
+    ) -> None:
+        sp = LocalSetpoint(
+            position=tuple(position), velocity=tuple(velocity), acceleration=tuple(acceleration), yaw=yaw
+        )
         z = [0.0 if not math.isfinite(c) else c for c in (*position, *velocity, *acceleration)]
-        self.send(mav.MAVLink_set_position_target_local_ned_message(
-            int(time.monotonic() * 1000) & 0xFFFFFFFF, self.target_system, 1, frame,
-            type_mask_for(sp), *z, yaw if math.isfinite(yaw) else 0.0, 0.0))
+        self.send(
+            mav.MAVLink_set_position_target_local_ned_message(
+                int(time.monotonic() * 1000) & 0xFFFFFFFF,
+                self.target_system,
+                1,
+                frame,
+                type_mask_for(sp),
+                *z,
+                yaw if math.isfinite(yaw) else 0.0,
+                0.0,
+            )
+        )
 
-    def param_set(self, name: str, value: float, ptype: int = mav.MAV_PARAM_TYPE_REAL32,
-                  timeout: float = 3.0):
+    def param_set(
+        self, name: str, value: float, ptype: int = mav.MAV_PARAM_TYPE_REAL32, timeout: float = 3.0
+    ):
         self.param_values.pop(name, None)
         self.send(mav.MAVLink_param_set_message(self.target_system, 1, name.encode(), value, ptype))
         ok = self.wait_for(lambda: name in self.param_values, timeout)
@@ -212,7 +236,7 @@ class MavClient:
 @pytest.fixture
 def make_fleet():
     """Factory: ``make_fleet(specs, **SimFleet kwargs) -> (fleet, port_base)``."""
-    fleets: List[SimFleet] = []
+    fleets: list[SimFleet] = []
 
     def factory(specs, **kwargs):
         base = free_port_block(len(specs))
@@ -229,7 +253,7 @@ def make_fleet():
 @pytest.fixture
 def clients():
     """Factory for MavClients, closed at teardown."""
-    made: List[MavClient] = []
+    made: list[MavClient] = []
 
     def factory(port: int, **kwargs) -> MavClient:
         c = MavClient(port, **kwargs)
@@ -253,8 +277,7 @@ def px4_mode(name: str) -> int:
 def set_mode(client: MavClient, name: str) -> int:
     """DO_SET_MODE to a PX4 mode by name (``OFFBOARD``, ``AUTO.LOITER`` ...); ACK result."""
     m = Px4Mode.from_name(name)
-    return client.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                          m.main, m.sub)
+    return client.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, m.main, m.sub)
 
 
 def wait_truth(fleet: SimFleet, index: int, predicate, timeout: float) -> bool:
@@ -285,10 +308,10 @@ def takeoff(client: MavClient, fleet: SimFleet, index: int = 0, height: float = 
     PX4's takeoff spools up (COM_SPOOLUP_TIME 1 s) and ramps its climb rate up over
     MPC_TKO_RAMP_T (3 s) before climbing at MPC_TKO_SPEED, hence the generous wait."""
     assert client.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
-    assert client.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == \
-        mav.MAV_RESULT_ACCEPTED
-    assert wait_truth(fleet, index, lambda s: s.mode == "AUTO.LOITER"
-                      and s.position[2] < -(height - 0.2), 12.0)
+    assert client.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == mav.MAV_RESULT_ACCEPTED
+    assert wait_truth(
+        fleet, index, lambda s: s.mode == "AUTO.LOITER" and s.position[2] < -(height - 0.2), 12.0
+    )
 
 
 class SetpointStreamer:
@@ -327,23 +350,23 @@ class Lockstep:
         p = list(params) + [0.0] * (7 - len(params))
         c.send(mav.MAVLink_command_long_message(c.target_system, 1, command, 0, *p))
         self.fleet.advance(0.02)
-        assert c.wait_for(lambda: any(a.command == command for _, a in c.acks[n:]), 2.0), \
+        assert c.wait_for(lambda: any(a.command == command for _, a in c.acks[n:]), 2.0), (
             f"no COMMAND_ACK for {command}"
+        )
         return next(a.result for _, a in c.acks[n:] if a.command == command)
 
     def set_mode(self, name: str) -> int:
         m = Px4Mode.from_name(name)
-        return self.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                            m.main, m.sub)
+        return self.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, m.main, m.sub)
 
     def sync(self, timeout: float = 5.0) -> None:
         """Wait (wall clock) until the client has read the telemetry up to about now in
         simulated time, so a burst of simulated seconds cannot overflow its socket."""
         sim_ms = self.fleet.sim_time * 1000.0 - 250.0
         c = self.client
-        assert c.wait_for(lambda: "ATTITUDE" in c.latest
-                          and c.latest["ATTITUDE"].time_boot_ms >= sim_ms, timeout), \
-            "the client fell behind the lockstep simulation"
+        assert c.wait_for(
+            lambda: "ATTITUDE" in c.latest and c.latest["ATTITUDE"].time_boot_ms >= sim_ms, timeout
+        ), "the client fell behind the lockstep simulation"
 
     def wait_message(self, mtype: str, condition=lambda m: True, sim_timeout: float = 2.0):
         """Advance until the client has received a matching ``mtype`` sent from now on."""
@@ -370,17 +393,19 @@ class Lockstep:
 
     def takeoff_px4(self, height: float) -> None:
         assert self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
-        assert self.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == \
-            mav.MAV_RESULT_ACCEPTED
-        assert self.advance_until(lambda s: s.mode == "AUTO.LOITER"
-                                  and s.position[2] < -(height - 0.2), 20.0)
+        assert self.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == mav.MAV_RESULT_ACCEPTED
+        assert self.advance_until(lambda s: s.mode == "AUTO.LOITER" and s.position[2] < -(height - 0.2), 20.0)
 
 
 #: Lockstep runs many simulated seconds in a fraction of one: at PX4's onboard rates the
 #: telemetry of one advance() could overflow the client's UDP receive buffer (and take a
 #: COMMAND_ACK with it). Lockstep clients ask for these at 10 Hz, as any client may.
-_FAST_STREAMS = (mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
-                 mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+_FAST_STREAMS = (
+    mav.MAVLINK_MSG_ID_ATTITUDE,
+    mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+    mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+)
 
 
 def throttle_telemetry(ls: Lockstep) -> None:
@@ -390,15 +415,14 @@ def throttle_telemetry(ls: Lockstep) -> None:
     except OSError:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
     for msg_id in _FAST_STREAMS:
-        assert ls.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 100_000) == \
-            mav.MAV_RESULT_ACCEPTED
+        assert ls.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 100_000) == mav.MAV_RESULT_ACCEPTED
 
 
 @pytest.fixture
 def lockstep():
     """Factory: ``lockstep(specs, index=0, **SimFleet kwargs) -> Lockstep`` (vehicle
     ``index``'s client); the fleet is not started, tests drive it with ``advance``."""
-    made: List[tuple] = []
+    made: list[tuple] = []
 
     def factory(specs, index: int = 0, **kwargs) -> Lockstep:
         base = free_port_block(len(specs))

@@ -14,16 +14,15 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from conftest import free_port_block
 
 from companion.daemon.config import DaemonConfig, VehicleConfig
 from companion.daemon.executor import MissionState
 from companion.daemon.service import Daemon
 from companion.demo import SIM_DRAG_PER_S
-from companion.sim.fleet import mission_specs
 from companion.scvx.geometry import segment_point_distance
 from companion.sim import SimFleet
-
-from conftest import free_port_block
+from companion.sim.fleet import mission_specs
 
 ROOT = Path(__file__).resolve().parent.parent
 MISSIONS = ROOT / "mission_configs"
@@ -41,7 +40,9 @@ class TruthRecorder:
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            self.samples.append((time.time(), {n: np.array(self.fleet.mission_position(n)) for n in self.names}))
+            self.samples.append(
+                (time.time(), {n: np.array(self.fleet.mission_position(n)) for n in self.names})
+            )
             self._stop.wait(0.02)
 
     def between(self, t_from: float, t_to: float):
@@ -63,12 +64,22 @@ def flying(mission, flavor: str, tmp_path: Path, gcs_port: int = 0, vehicle_spec
         specs = [vehicle_spec(i, s) for i, s in enumerate(specs)]
     base = free_port_block(len(specs))
     cfg = DaemonConfig(
-        vehicles=tuple(VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", flavor, drag_per_s=SIM_DRAG_PER_S)
-                       for i, v in enumerate(mission.vehicles)),
-        **{"log_dir": tmp_path, "mission_dir": tmp_path, "health_timeout_s": 30.0, "hold_then_land_s": 1.5,
-           **config})
-    with SimFleet(specs, api_port_base=base, gcs_port=gcs_port, mission_origin=origin) as fleet, \
-            Daemon(cfg, run_name="flight") as daemon:
+        vehicles=tuple(
+            VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", flavor, drag_per_s=SIM_DRAG_PER_S)
+            for i, v in enumerate(mission.vehicles)
+        ),
+        **{
+            "log_dir": tmp_path,
+            "mission_dir": tmp_path,
+            "health_timeout_s": 30.0,
+            "hold_then_land_s": 1.5,
+            **config,
+        },
+    )
+    with (
+        SimFleet(specs, api_port_base=base, gcs_port=gcs_port, mission_origin=origin) as fleet,
+        Daemon(cfg, run_name="flight") as daemon,
+    ):
         recorder = TruthRecorder(fleet, [v.name for v in mission.vehicles])
         try:
             yield fleet, daemon, recorder
@@ -104,8 +115,9 @@ def assert_rod_and_pillar(mission, samples, rod_tolerance_rel=0.05):
     link = mission.links[0]
     a, b = link.between
     lengths = np.array([np.linalg.norm(s[a] - s[b]) for s in samples])
-    assert np.abs(lengths - link.length).max() <= rod_tolerance_rel * link.length, \
+    assert np.abs(lengths - link.length).max() <= rod_tolerance_rel * link.length, (
         f"rod length {lengths.min():.3f}..{lengths.max():.3f} m, nominal {link.length} m"
+    )
     for cyl in mission.obstacles:
         centre = np.asarray(cyl.center)
         pa = np.array([s[a][:2] for s in samples])

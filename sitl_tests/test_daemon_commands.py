@@ -9,16 +9,15 @@ import time
 from pathlib import Path
 
 import yaml
+from conftest import free_port_block
 from pymavlink import mavutil
 
 from companion.daemon.config import DaemonConfig, VehicleConfig
 from companion.daemon.service import Daemon, MissionRejected
 from companion.demo import SIM_DRAG_PER_S
-from companion.sim.fleet import mission_specs
 from companion.mission import load_mission, parse_mission
 from companion.sim import SimFleet
-
-from conftest import free_port_block
+from companion.sim.fleet import mission_specs
 
 ROOT = Path(__file__).resolve().parent.parent
 MISSIONS = ROOT / "mission_configs"
@@ -43,12 +42,20 @@ def test_component_heartbeats_and_statustext_on_the_gcs_link(tmp_path):
     text = text.replace("goal:  {position: [20, 1, -3]", "goal:  {position: [10, 1, -3]")
     impossible = parse_mission(text, "impossible.yaml")
     gcs_port = free_port_block(1)
-    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255, dialect="ardupilotmega")
+    gcs = mavutil.mavlink_connection(
+        f"udpin:127.0.0.1:{gcs_port}", source_system=255, dialect="ardupilotmega"
+    )
     origin, specs = mission_specs(mission, "px4")
     base = free_port_block(len(specs))
-    cfg = DaemonConfig(vehicles=tuple(VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", "px4")
-                                      for i, v in enumerate(mission.vehicles)),
-                       gcs=f"udpout:127.0.0.1:{gcs_port}", log_dir=tmp_path, system_id=42)
+    cfg = DaemonConfig(
+        vehicles=tuple(
+            VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", "px4")
+            for i, v in enumerate(mission.vehicles)
+        ),
+        gcs=f"udpout:127.0.0.1:{gcs_port}",
+        log_dir=tmp_path,
+        system_id=42,
+    )
     try:
         with SimFleet(specs, api_port_base=base, gcs_port=0, mission_origin=origin), Daemon(cfg) as daemon:
             heard = _collect(gcs, 3.2)
@@ -83,8 +90,14 @@ def test_component_heartbeats_and_statustext_on_the_gcs_link(tmp_path):
 
 def _run(args, timeout, cwd):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.run([sys.executable, "-m", "companion.cli", *args], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "companion.cli", *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def test_companion_daemon_fly_as_a_process(tmp_path):
@@ -93,16 +106,33 @@ def test_companion_daemon_fly_as_a_process(tmp_path):
     origin, specs = mission_specs(mission, "ardupilot")
     base = free_port_block(len(specs))
     config = tmp_path / "companion.yaml"
-    config.write_text(yaml.safe_dump({
-        "vehicles": [{"name": v.name, "url": f"udpin:127.0.0.1:{base + i}", "flavor": "ardupilot",
-                      "drag_per_s": SIM_DRAG_PER_S} for i, v in enumerate(mission.vehicles)],
-        "log_dir": "logs", "health_timeout_s": 30,
-    }))
+    config.write_text(
+        yaml.safe_dump(
+            {
+                "vehicles": [
+                    {
+                        "name": v.name,
+                        "url": f"udpin:127.0.0.1:{base + i}",
+                        "flavor": "ardupilot",
+                        "drag_per_s": SIM_DRAG_PER_S,
+                    }
+                    for i, v in enumerate(mission.vehicles)
+                ],
+                "log_dir": "logs",
+                "health_timeout_s": 30,
+            }
+        )
+    )
     with SimFleet(specs, api_port_base=base, gcs_port=0, mission_origin=origin) as fleet:
-        done = _run(["daemon", "--config", str(config), "--fly", str(MISSIONS / "rod_around_pillar.yaml")],
-                    timeout=150, cwd=tmp_path)
+        done = _run(
+            ["daemon", "--config", str(config), "--fly", str(MISSIONS / "rod_around_pillar.yaml")],
+            timeout=150,
+            cwd=tmp_path,
+        )
         # landed = on the ground; ArduPilot disarms itself ~3.3 s after touchdown
-        landed = [fleet.wait_until(lambda f, i=i: not f.truth(i).armed, timeout=8.0) for i in range(len(specs))]
+        landed = [
+            fleet.wait_until(lambda f, i=i: not f.truth(i).armed, timeout=8.0) for i in range(len(specs))
+        ]
     assert done.returncode == 0, done.stderr[-2000:]
     assert "finished" in done.stderr
     assert all(landed)
@@ -124,9 +154,21 @@ def test_companion_demo_exits_0(tmp_path):
     done = _run(["demo", "--out", str(out)], timeout=150, cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-3000:]
     summary = done.stdout
-    for words in ("completed", "landed", "SCvx iterations", "max tracking error",
-                  "max rod length error", "min obstacle clearance"):
+    for words in (
+        "completed",
+        "landed",
+        "SCvx iterations",
+        "max tracking error",
+        "max rod length error",
+        "min obstacle clearance",
+    ):
         assert words in summary, summary
-    for name in ("flight.tlog", "flight.events.jsonl", "flight_xy.png", "rod_length.png", "tracking_error.png",
-                 "summary.txt"):
+    for name in (
+        "flight.tlog",
+        "flight.events.jsonl",
+        "flight_xy.png",
+        "rod_length.png",
+        "tracking_error.png",
+        "summary.txt",
+    ):
         assert (out / name).stat().st_size > 0, name

@@ -12,15 +12,21 @@ import time
 
 import numpy as np
 import pytest
+from conftest import MavClient, free_port_block, wait_for
+from flights import (
+    MISSIONS,
+    assert_rod_and_pillar,
+    flight_window,
+    fly_and_land,
+    flying,
+    truth_mode,
+    wait_flying,
+)
 
 from companion.daemon.executor import MissionState, Phase
 from companion.daemon.service import MissionRejected
 from companion.mavlink.impairment import Impairment
 from companion.mission import load_mission, parse_mission
-
-from conftest import MavClient, free_port_block, wait_for
-from flights import MISSIONS, assert_rod_and_pillar, flight_window, fly_and_land, flying, truth_mode, wait_flying
-
 
 
 @pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
@@ -47,7 +53,9 @@ def test_swap4_keeps_separation(tmp_path):
         fly_and_land(daemon, mission)
         samples = recorder.between(*flight_window(daemon))
     names = [v.name for v in mission.vehicles]
-    closest = min(np.linalg.norm(s[i] - s[j]) for s in samples for k, i in enumerate(names) for j in names[k + 1:])
+    closest = min(
+        np.linalg.norm(s[i] - s[j]) for s in samples for k, i in enumerate(names) for j in names[k + 1 :]
+    )
     # the plan keeps exactly `separation`; allow the tracking error on both vehicles
     assert closest >= 0.8 * mission.separation, f"closest approach {closest:.3f} m"
     for v in mission.vehicles:
@@ -61,8 +69,9 @@ def test_link_cut_mid_flight_others_hold_within_1s(tmp_path):
         wait_flying(daemon)
         cut = time.monotonic()
         fleet.link(1).set_impairment(Impairment(loss=1.0), Impairment(loss=1.0))  # bravo goes silent
-        assert fleet.wait_until(lambda f: truth_mode(f, 0) == "AUTO.LOITER", timeout=1.0), \
+        assert fleet.wait_until(lambda f: truth_mode(f, 0) == "AUTO.LOITER", timeout=1.0), (
             f"alpha is {truth_mode(fleet, 0)} 1 s after bravo's link was cut"
+        )
         held_after = time.monotonic() - cut
         faults = daemon.events.find("fault")
         assert faults and faults[0]["vehicle"] == "bravo" and "link lost" in faults[0]["reason"]
@@ -79,7 +88,9 @@ def test_pilot_mode_change_all_hold(tmp_path):
             run = daemon.fly(mission)
             wait_flying(daemon)
             client.conn.mav.command_long_send(2, 1, 176, 0, 1, 3, 0, 0, 0, 0, 0)  # DO_SET_MODE POSCTL
-            assert fleet.wait_until(lambda f: truth_mode(f, 0) == "AUTO.LOITER", timeout=2.0), truth_mode(fleet, 0)
+            assert fleet.wait_until(lambda f: truth_mode(f, 0) == "AUTO.LOITER", timeout=2.0), truth_mode(
+                fleet, 0
+            )
             assert truth_mode(fleet, 1) == "POSCTL"  # the pilot's vehicle is left to the pilot
             fault = daemon.events.find("fault")[0]
             assert fault["vehicle"] == "bravo" and "mode changed to POSCTL" in fault["reason"]
@@ -100,11 +111,15 @@ def test_gust_over_tracking_bound_holds(tmp_path):
             vehicle.wind = Wind(WindSpec(mean=(0.0, 25.0, 0.0)))  # a 25 m/s blast from the west
 
         fleet.call(gust, 0)
-        assert daemon.wait(states=(MissionState.ABORTED, MissionState.LANDING), timeout=10) in \
-            (MissionState.ABORTED, MissionState.LANDING)
+        assert daemon.wait(states=(MissionState.ABORTED, MissionState.LANDING), timeout=10) in (
+            MissionState.ABORTED,
+            MissionState.LANDING,
+        )
         fault = daemon.events.find("fault")[0]
         assert fault["vehicle"] == "alpha" and "tracking error" in fault["reason"]
-        assert fleet.wait_until(lambda f: truth_mode(f, 1) == "AUTO.LOITER", timeout=1.0), truth_mode(fleet, 1)
+        assert fleet.wait_until(lambda f: truth_mode(f, 1) == "AUTO.LOITER", timeout=1.0), truth_mode(
+            fleet, 1
+        )
         assert run.executor.outcome.reason.startswith("alpha: tracking error")
 
 
@@ -164,6 +179,11 @@ def test_a_pilot_taking_a_holding_vehicle_is_not_fought(tmp_path):
     log = mavutil.mavlink_connection(str(tlog))
     fought = []
     while (m := log.recv_match(type="COMMAND_LONG")) is not None:
-        if m.get_srcComponent() == 191 and m.target_system == 1 and m.command == 176 and m._timestamp > changed_at:
+        if (
+            m.get_srcComponent() == 191
+            and m.target_system == 1
+            and m.command == 176
+            and m._timestamp > changed_at
+        ):
             fought.append(m)
     assert fought == []

@@ -11,12 +11,19 @@ holds and the reason names the vehicle and what it lost.
 from __future__ import annotations
 
 import numpy as np
+from flights import (
+    MISSIONS,
+    assert_rod_and_pillar,
+    flight_window,
+    fly_and_land,
+    flying,
+    truth_mode,
+    wait_flying,
+)
 
 from companion.daemon.executor import MissionState
 from companion.mavlink.impairment import Impairment
 from companion.mission import load_mission
-
-from flights import MISSIONS, assert_rod_and_pillar, flight_window, fly_and_land, flying, truth_mode, wait_flying
 
 #: The worst link a mission is promised to complete over (each direction, each vehicle).
 WORST_LINK = Impairment(loss=0.30, latency=0.200, jitter=0.030, duplicate=0.05, reorder=0.05)
@@ -24,7 +31,11 @@ WORST_LINK = Impairment(loss=0.30, latency=0.200, jitter=0.030, duplicate=0.05, 
 
 def test_rod_mission_completes_over_the_worst_link_in_the_bound(tmp_path):
     mission = load_mission(MISSIONS / "rod_around_pillar.yaml")
-    with flying(mission, "px4", tmp_path, vehicle_spec={"impairment": WORST_LINK}) as (fleet, daemon, recorder):
+    with flying(mission, "px4", tmp_path, vehicle_spec={"impairment": WORST_LINK}) as (
+        fleet,
+        daemon,
+        recorder,
+    ):
         run = fly_and_land(daemon, mission)
         samples = recorder.between(*flight_window(daemon))
         dropped = [fleet.link(i).stats.dropped_in for i in range(2)]
@@ -44,9 +55,13 @@ def test_beyond_the_bound_every_vehicle_holds_with_the_reason(tmp_path):
         wait_flying(daemon, 0.5)
         # 97 % loss both ways on bravo: silences longer than the 0.5 s link timeout follow
         fleet.link(1).set_impairment(Impairment(loss=0.97), Impairment(loss=0.97))
-        assert daemon.wait(states=(MissionState.ABORTED, MissionState.LANDING), timeout=20) in \
-            (MissionState.ABORTED, MissionState.LANDING)
-        assert fleet.wait_until(lambda f: truth_mode(f, 0) == "AUTO.LOITER", timeout=2.0), truth_mode(fleet, 0)
+        assert daemon.wait(states=(MissionState.ABORTED, MissionState.LANDING), timeout=20) in (
+            MissionState.ABORTED,
+            MissionState.LANDING,
+        )
+        assert fleet.wait_until(lambda f: truth_mode(f, 0) == "AUTO.LOITER", timeout=2.0), truth_mode(
+            fleet, 0
+        )
         fault = daemon.events.find("fault")[0]
         # whichever comes first: total silence, or positions missing while a few messages pass
         assert fault["vehicle"] == "bravo", fault

@@ -19,18 +19,17 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+from conftest import free_port_block, wait_for
+from flights import MISSIONS, flying, truth_mode, wait_flying
 from pymavlink import mavutil
 
 from companion.daemon.config import DaemonConfig, VehicleConfig
 from companion.daemon.executor import MissionState
 from companion.daemon.service import Daemon
 from companion.demo import SIM_DRAG_PER_S
-from companion.sim.fleet import mission_specs
 from companion.mission import load_mission
 from companion.sim import SimFleet
-
-from conftest import free_port_block, wait_for
-from flights import MISSIONS, flying, truth_mode, wait_flying
+from companion.sim.fleet import mission_specs
 
 ROD = MISSIONS / "rod_around_pillar.yaml"
 
@@ -59,20 +58,41 @@ def test_daemon_killed_in_flight_restarted_takes_nothing_over(tmp_path):
     mission = load_mission(ROD)
     origin, specs = mission_specs(mission, "px4")
     base = free_port_block(len(specs))
-    vehicles = [VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", "px4", drag_per_s=SIM_DRAG_PER_S)
-                for i, v in enumerate(mission.vehicles)]
+    vehicles = [
+        VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", "px4", drag_per_s=SIM_DRAG_PER_S)
+        for i, v in enumerate(mission.vehicles)
+    ]
     config = tmp_path / "companion.yaml"
-    config.write_text(yaml.safe_dump({
-        "vehicles": [{"name": v.name, "url": v.url, "flavor": v.flavor, "drag_per_s": v.drag_per_s} for v in vehicles],
-        "log_dir": "first", "health_timeout_s": 30}))
+    config.write_text(
+        yaml.safe_dump(
+            {
+                "vehicles": [
+                    {"name": v.name, "url": v.url, "flavor": v.flavor, "drag_per_s": v.drag_per_s}
+                    for v in vehicles
+                ],
+                "log_dir": "first",
+                "health_timeout_s": 30,
+            }
+        )
+    )
     with SimFleet(specs, api_port_base=base, gcs_port=0, mission_origin=origin) as fleet:
         stderr = (tmp_path / "first.stderr").open("w")  # a file: a full pipe would block the daemon
-        first = subprocess.Popen([sys.executable, "-m", "companion.cli", "daemon", "--config", str(config),
-                                  "--fly", str(ROD)], cwd=tmp_path, env=dict(os.environ, PYTHONUNBUFFERED="1"),
-                                 stdout=subprocess.DEVNULL, stderr=stderr)
+        first = subprocess.Popen(
+            [sys.executable, "-m", "companion.cli", "daemon", "--config", str(config), "--fly", str(ROD)],
+            cwd=tmp_path,
+            env=dict(os.environ, PYTHONUNBUFFERED="1"),
+            stdout=subprocess.DEVNULL,
+            stderr=stderr,
+        )
         try:
-            assert wait_for(lambda: any(e["event"] == "mission_start" for f in (tmp_path / "first").glob("*.jsonl")
-                                        for e in _events(f)), 90.0), (tmp_path / "first.stderr").read_text()[-3000:]
+            assert wait_for(
+                lambda: any(
+                    e["event"] == "mission_start"
+                    for f in (tmp_path / "first").glob("*.jsonl")
+                    for e in _events(f)
+                ),
+                90.0,
+            ), (tmp_path / "first.stderr").read_text()[-3000:]
             time.sleep(1.5)  # mid-flight
             first.send_signal(signal.SIGKILL)  # no shutdown path at all: the process is gone
             first.wait(timeout=10)
@@ -83,17 +103,20 @@ def test_daemon_killed_in_flight_restarted_takes_nothing_over(tmp_path):
         killed_at = [np.array(fleet.mission_position(i)) for i in range(2)]
         # Each vehicle falls into its own offboard-loss failsafe (COM_OF_LOSS_T, then
         # COM_OBL_RC_ACT: POSCTL, which brakes and holds) and stays in the air.
-        assert fleet.wait_until(lambda f: all(truth_mode(f, i) == "POSCTL" for i in range(2)), timeout=5.0), \
-            [truth_mode(fleet, i) for i in range(2)]
+        assert fleet.wait_until(lambda f: all(truth_mode(f, i) == "POSCTL" for i in range(2)), timeout=5.0), [
+            truth_mode(fleet, i) for i in range(2)
+        ]
         modes = [truth_mode(fleet, i) for i in range(2)]
 
-        cfg = DaemonConfig(vehicles=tuple(vehicles), log_dir=tmp_path / "second", mission_dir=tmp_path,
-                           health_timeout_s=30.0)
+        cfg = DaemonConfig(
+            vehicles=tuple(vehicles), log_dir=tmp_path / "second", mission_dir=tmp_path, health_timeout_s=30.0
+        )
         time.sleep(2.0)  # braked to a stop
         settled = [np.array(fleet.mission_position(i)) for i in range(2)]
         with Daemon(cfg, run_name="restarted") as daemon:
-            assert wait_for(lambda: len(daemon.events.find("vehicle_found_flying")) == 2, 10.0), \
+            assert wait_for(lambda: len(daemon.events.find("vehicle_found_flying")) == 2, 10.0), (
                 daemon.events.find("vehicle_found") + daemon.events.find("vehicle_found_flying")
+            )
             found = {e["vehicle"]: e for e in daemon.events.find("vehicle_found_flying")}
             assert found["alpha"]["armed"] and found["alpha"]["mode"] == "POSCTL"
             assert found["alpha"]["landed_state"] == "MAV_LANDED_STATE_IN_AIR"
@@ -120,7 +143,11 @@ def test_a_vehicle_that_never_becomes_healthy_keeps_the_mission_on_the_ground(tm
     def no_gps_on_bravo(i, spec):
         return spec if i == 0 else replace(spec, gps_delay=1e6)
 
-    with flying(mission, "px4", tmp_path, vehicle_spec=no_gps_on_bravo, health_timeout_s=4.0) as (fleet, daemon, _):
+    with flying(mission, "px4", tmp_path, vehicle_spec=no_gps_on_bravo, health_timeout_s=4.0) as (
+        fleet,
+        daemon,
+        _,
+    ):
         run = daemon.fly(mission)
         assert daemon.wait(states=(MissionState.FAILED,), timeout=15) is MissionState.FAILED
         reason = run.executor.outcome.reason
@@ -145,7 +172,9 @@ def test_a_vehicle_rebooting_in_flight_is_lost_reported_and_never_taken_back(tmp
         run = daemon.fly(mission)
         wait_flying(daemon)
         fleet.power_cycle(1, downtime_s=3.0)  # bravo's autopilot resets: it falls, silent, reboots
-        assert fleet.wait_until(lambda f: truth_mode(f, 0) == "AUTO.LOITER", timeout=1.5), truth_mode(fleet, 0)
+        assert fleet.wait_until(lambda f: truth_mode(f, 0) == "AUTO.LOITER", timeout=1.5), truth_mode(
+            fleet, 0
+        )
         fault = daemon.events.find("fault")[0]
         assert fault["vehicle"] == "bravo" and "link lost" in fault["reason"], fault
         assert wait_for(lambda: daemon.events.find("vehicle_back"), 8.0)
@@ -165,11 +194,15 @@ def test_a_gps_jump_on_one_vehicle_is_a_tracking_fault_and_every_vehicle_holds(t
         wait_flying(daemon)
         jumped = time.monotonic()
         fleet.gps_jump(0, (0.0, 5.0, 0.0))  # alpha's estimate: 5 m east, at once
-        assert daemon.wait(states=(MissionState.ABORTED, MissionState.LANDING), timeout=5) in \
-            (MissionState.ABORTED, MissionState.LANDING)
+        assert daemon.wait(states=(MissionState.ABORTED, MissionState.LANDING), timeout=5) in (
+            MissionState.ABORTED,
+            MissionState.LANDING,
+        )
         reacted = time.monotonic() - jumped
         fault = daemon.events.find("fault")[0]
         assert fault["vehicle"] == "alpha" and "tracking error" in fault["reason"], fault
-        assert fleet.wait_until(lambda f: truth_mode(f, 1) == "AUTO.LOITER", timeout=1.5), truth_mode(fleet, 1)
+        assert fleet.wait_until(lambda f: truth_mode(f, 1) == "AUTO.LOITER", timeout=1.5), truth_mode(
+            fleet, 1
+        )
         assert run.executor.outcome.reason.startswith("alpha: tracking error")
     assert reacted < 0.5

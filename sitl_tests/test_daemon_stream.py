@@ -48,14 +48,18 @@ def test_two_vehicle_stream_on_the_wire(tmp_path):
     assert flight >= 2.0, f"only {flight:.2f} s of flight to measure {context}"
     for v in r.vehicles.values():
         assert v.count >= 0.9 * flight * RATE_HZ, f"{v.name}: {v.count} setpoints in {flight:.2f} s {context}"
-        assert abs(v.rate_error) <= 0.02, f"{v.name}: {v.rate_hz:.3f} Hz vs {RATE_HZ:g} Hz configured {context}"
+        assert abs(v.rate_error) <= 0.02, (
+            f"{v.name}: {v.rate_hz:.3f} Hz vs {RATE_HZ:g} Hz configured {context}"
+        )
     assert r.first_ticks_equal, f"first mission setpoints of different ticks {context}"
     assert r.first_spread <= 0.020, f"first mission setpoints {r.first_spread * 1e3:.1f} ms apart {context}"
     # Every setpoint of the whole run, as received and as sent.
     for side, report in (("received", r), ("sent", res.sent)):
         assert report is not None and report.all_setpoints > 0, side
         assert report.non_finite == 0, f"{side}: {report.non_finite} setpoints with non-finite values"
-        assert report.wrong_mask == 0, f"{side}: {report.wrong_mask} setpoints with type_mask != MASK_TRAJECTORY"
+        assert report.wrong_mask == 0, (
+            f"{side}: {report.wrong_mask} setpoints with type_mask != MASK_TRAJECTORY"
+        )
         assert report.wrong_frame == 0, f"{side}: {report.wrong_frame} setpoints not in MAV_FRAME_LOCAL_NED"
     assert res.sent.all_setpoints == r.all_setpoints, "setpoints lost on loopback"
 
@@ -79,8 +83,15 @@ def test_wire_stats_on_synthetic_arrivals():
             values = (math.nan,) + (0.0,) * 10 if (name == "a" and k == 7) else (0.0,) * 11
             sps.append(_sp(arrival, int(sent * 1000) & 0xFFFFFFFF, values))
         streams[name] = sps
-    rep = wire_stats.stream_report(streams, 1 / period, t0_unix, t0_unix + 100 * period + 0.005, t0_mono,
-                                   expected_mask=0, expected_frame=1)
+    rep = wire_stats.stream_report(
+        streams,
+        1 / period,
+        t0_unix,
+        t0_unix + 100 * period + 0.005,
+        t0_mono,
+        expected_mask=0,
+        expected_frame=1,
+    )
     assert rep.tick_clock == "time_boot_ms"
     assert rep.vehicles["a"].count == 101 and rep.vehicles["c"].missing_ticks == 1
     assert abs(rep.vehicles["a"].rate_error) < 1e-9

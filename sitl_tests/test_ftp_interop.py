@@ -10,18 +10,17 @@ import struct
 import threading
 import time
 from pathlib import Path
-from typing import List
 
 os.environ.setdefault("MAVLINK20", "1")
 
 import pytest  # noqa: E402
+from conftest import free_port_block, wait_for  # noqa: E402
 from pymavlink import mavftp, mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
 from companion.mavlink.connection import MavConnection  # noqa: E402
 from companion.mavlink.ftp import ErrorCode, FtpEndpoint, FtpPayload, FtpServer, Opcode, crc32  # noqa: E402
 from companion.mavlink.ftp_client import FtpError, upload  # noqa: E402
-from conftest import free_port_block, wait_for  # noqa: E402
 
 pytestmark = pytest.mark.timeout(20)
 
@@ -37,17 +36,21 @@ class Harness:
 
     def __init__(self, root: Path, **server_kw) -> None:
         self.port = free_port_block(1)
-        self.written: List[Path] = []
+        self.written: list[Path] = []
         server_kw.setdefault("on_file_written", self.written.append)
         self.server = FtpServer(root, **server_kw)
-        self.connection = MavConnection(f"udpin:127.0.0.1:{self.port}", source_system=SYSID,
-                                        source_component=COMPID, on_message=self._on_message,
-                                        name="ftp-test")
+        self.connection = MavConnection(
+            f"udpin:127.0.0.1:{self.port}",
+            source_system=SYSID,
+            source_component=COMPID,
+            on_message=self._on_message,
+            name="ftp-test",
+        )
         self.endpoint = FtpEndpoint(self.server, self.connection, SYSID, COMPID)
         self._stop = threading.Event()
         self._ticker = threading.Thread(target=self._tick, daemon=True)
 
-    def start(self) -> "Harness":
+    def start(self) -> Harness:
         self.connection.start()
         self._ticker.start()
         return self
@@ -57,8 +60,11 @@ class Harness:
 
     def _tick(self) -> None:
         while not self._stop.wait(0.2):
-            self.connection.send(self.connection.mav.heartbeat_encode(
-                mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE))
+            self.connection.send(
+                self.connection.mav.heartbeat_encode(
+                    mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE
+                )
+            )
             self.server.service()
 
     def close(self) -> None:
@@ -89,11 +95,12 @@ def make_harness(area):
 
 
 def gcs(port: int, system: int = 245, component: int = 190):
-    return mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=system,
-                                      source_component=component, dialect="ardupilotmega")
+    return mavutil.mavlink_connection(
+        f"udpout:127.0.0.1:{port}", source_system=system, source_component=component, dialect="ardupilotmega"
+    )
 
 
-def listing(area: Path) -> List[str]:
+def listing(area: Path) -> list[str]:
     return sorted(str(p.relative_to(area)) for p in area.rglob("*"))
 
 
@@ -105,8 +112,9 @@ class RawClient:
         self.system = system
         self.seq = 0
 
-    def __call__(self, opcode: int, data: bytes = b"", session: int = 0, offset: int = 0,
-                 timeout: float = 2.0) -> FtpPayload:
+    def __call__(
+        self, opcode: int, data: bytes = b"", session: int = 0, offset: int = 0, timeout: float = 2.0
+    ) -> FtpPayload:
         seq, self.seq = self.seq, self.seq + 1
         payload = FtpPayload(seq, session, opcode, len(data), 0, 0, offset, data).pack()
         self.conn.mav.file_transfer_protocol_send(0, SYSID, COMPID, payload)
@@ -195,8 +203,11 @@ def test_companion_upload_signed(make_harness, area):
     key = bytes(range(32))
     h = make_harness()
     # the daemon's link: signs what it sends, accepts unsigned HEARTBEAT only
-    h.connection.conn.setup_signing(key, sign_outgoing=True,
-                                    allow_unsigned_callback=lambda _m, msg_id: msg_id == mav.MAVLINK_MSG_ID_HEARTBEAT)
+    h.connection.conn.setup_signing(
+        key,
+        sign_outgoing=True,
+        allow_unsigned_callback=lambda _m, msg_id: msg_id == mav.MAVLINK_MSG_ID_HEARTBEAT,
+    )
     conn = gcs(h.port)
     conn.setup_signing(key, sign_outgoing=True)
     try:
@@ -238,12 +249,15 @@ def test_upload_refused_while_flying(make_harness, area):
 
 
 # ---------------------------------------------------------------------------- (d) confinement
-@pytest.mark.parametrize("remote, reason", [
-    ("../escape.yaml", "FileProtected"),
-    ("/../../escape.yaml", "FileProtected"),
-    ("sub/../../escape.yaml", "FileProtected"),
-    ("ABSOLUTE", "FileNotFound"),  # an absolute path into outside/: root-relative, no such dir
-])
+@pytest.mark.parametrize(
+    "remote, reason",
+    [
+        ("../escape.yaml", "FileProtected"),
+        ("/../../escape.yaml", "FileProtected"),
+        ("sub/../../escape.yaml", "FileProtected"),
+        ("ABSOLUTE", "FileNotFound"),  # an absolute path into outside/: root-relative, no such dir
+    ],
+)
 def test_escape_refused(make_harness, area, remote, reason):
     if remote == "ABSOLUTE":
         remote = str(area / "outside" / "escape.yaml")
@@ -305,7 +319,10 @@ def test_abandoned_transfer_leaves_nothing(make_harness, area):
     try:
         r = client(Opcode.CREATE_FILE, b"half.yaml")
         for ofs in range(0, len(data) // 2, 239):
-            assert client(Opcode.WRITE_FILE, data[ofs:ofs + 239], session=r.session, offset=ofs).opcode == Opcode.ACK
+            assert (
+                client(Opcode.WRITE_FILE, data[ofs : ofs + 239], session=r.session, offset=ofs).opcode
+                == Opcode.ACK
+            )
         assert len(os.listdir(area / "root")) == 1  # the hidden temp file, nothing named half.yaml
         # the client goes away: the session times out and its temp file goes with it
         assert wait_for(lambda: os.listdir(area / "root") == [], 5.0)

@@ -6,12 +6,11 @@ from __future__ import annotations
 import math
 
 import pytest
+from conftest import NAN
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.mavlink.modes import CopterMode
 from companion.sim import VehicleSpec
-
-from conftest import NAN
 
 ACCEPTED = mav.MAV_RESULT_ACCEPTED
 
@@ -57,8 +56,10 @@ def test_px4_takeoff_below_the_minimum_uses_mis_takeoff_alt(lockstep):
 
 
 def _ap_guided_airborne(ls, height: float) -> float:
-    assert ls.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                      int(CopterMode.GUIDED)) == ACCEPTED
+    assert (
+        ls.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, int(CopterMode.GUIDED))
+        == ACCEPTED
+    )
     assert ls.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
     start = ls.fleet.sim_time
     assert ls.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, height) == ACCEPTED

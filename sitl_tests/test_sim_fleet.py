@@ -13,6 +13,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
+from conftest import MavClient, free_port_block
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.mavlink.impairment import Impairment
@@ -20,8 +21,6 @@ from companion.mission import load_mission
 from companion.sim import VehicleSpec
 from companion.sim.fleet import mission_specs
 from companion.sim.geo import GeoPoint, LocalProjection
-
-from conftest import MavClient, free_port_block
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -58,17 +57,21 @@ def test_mission_places_each_vehicle_on_its_own_home_port_and_id(tmp_path, make_
         client = clients(port + i, target_system=i + 1)
         hb = client.heartbeat()
         assert client.latest["HEARTBEAT"].get_srcSystem() == i + 1
-        assert hb.autopilot == (mav.MAV_AUTOPILOT_ARDUPILOTMEGA if name == "charlie"
-                                else mav.MAV_AUTOPILOT_PX4)
+        assert hb.autopilot == (
+            mav.MAV_AUTOPILOT_ARDUPILOTMEGA if name == "charlie" else mav.MAV_AUTOPILOT_PX4
+        )
         if name == "charlie":  # ArduPilot streams only what is asked for (SRn_* = 0)
-            client.send(mav.MAVLink_request_data_stream_message(
-                i + 1, 1, mav.MAV_DATA_STREAM_POSITION, 10, 1))
-        result, gorigin = client.request(mav.MAV_CMD_REQUEST_MESSAGE, "GPS_GLOBAL_ORIGIN",
-                                         mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+            client.send(
+                mav.MAVLink_request_data_stream_message(i + 1, 1, mav.MAV_DATA_STREAM_POSITION, 10, 1)
+            )
+        result, gorigin = client.request(
+            mav.MAV_CMD_REQUEST_MESSAGE, "GPS_GLOBAL_ORIGIN", mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
+        )
         assert result == mav.MAV_RESULT_ACCEPTED
         # The vehicle's local origin is its own home: the start's north/east, origin alt.
-        local = proj.to_local(GeoPoint(gorigin.latitude * 1e-7, gorigin.longitude * 1e-7,
-                                       gorigin.altitude * 1e-3))
+        local = proj.to_local(
+            GeoPoint(gorigin.latitude * 1e-7, gorigin.longitude * 1e-7, gorigin.altitude * 1e-3)
+        )
         assert local == pytest.approx((n, e, 0.0), abs=0.02)
         origins.add((gorigin.latitude, gorigin.longitude))
         lp = client.wait_message("LOCAL_POSITION_NED", 2.0)
@@ -80,21 +83,36 @@ def test_mission_places_each_vehicle_on_its_own_home_port_and_id(tmp_path, make_
 
 def _cli(*args: str) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    return subprocess.Popen([sys.executable, "-m", "companion.sim.cli", *args], cwd=REPO,
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "companion.sim.cli", *args],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 @pytest.mark.timeout(40)
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_cli_runs_vehicles_and_shuts_down_cleanly(sig):
     port = free_port_block(2)
-    proc = _cli("--vehicles", "2", "--flavor", "px4,ardupilot", "--base-port", str(port),
-                "--local-port-base", "0", "--gcs-port", "0")
+    proc = _cli(
+        "--vehicles",
+        "2",
+        "--flavor",
+        "px4,ardupilot",
+        "--base-port",
+        str(port),
+        "--local-port-base",
+        "0",
+        "--gcs-port",
+        "0",
+    )
     clients = [MavClient(port + i, target_system=i + 1) for i in range(2)]
     try:
         hbs = [c.heartbeat(timeout=15.0) for c in clients]
-        assert [hb.autopilot for hb in hbs] == [mav.MAV_AUTOPILOT_PX4,
-                                                mav.MAV_AUTOPILOT_ARDUPILOTMEGA]
+        assert [hb.autopilot for hb in hbs] == [mav.MAV_AUTOPILOT_PX4, mav.MAV_AUTOPILOT_ARDUPILOTMEGA]
         # The vehicle answers commands through the CLI process too.
         assert clients[0].command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
         assert clients[0].wait_heartbeat_where(lambda hb: hb.base_mode & 128, 3.0)
@@ -121,8 +139,9 @@ def test_cli_rejects_bad_input(tmp_path):
     proc = _cli("--mission", str(bad))
     _, err = proc.communicate(timeout=20)
     assert proc.returncode == 2 and f"{bad}:3: vehicles[0].name: required field is missing" in err
-    bad.write_text("origin: {lat: 47.0, lon: 8.0, alt: 400}\n"
-                   "vehicles:\n  - name: a\n    start: {position: [0, 1]}\n")
+    bad.write_text(
+        "origin: {lat: 47.0, lon: 8.0, alt: 400}\nvehicles:\n  - name: a\n    start: {position: [0, 1]}\n"
+    )
     proc = _cli("--mission", str(bad))
     _, err = proc.communicate(timeout=20)
     assert proc.returncode == 2 and f"{bad}:4: vehicles[0].start.position: expected 3 values" in err
@@ -135,8 +154,9 @@ def test_cli_rejects_bad_input(tmp_path):
 
 @pytest.mark.timeout(30)
 def test_packet_loss_drops_that_share_of_telemetry(make_fleet, clients):
-    fleet, port = make_fleet([VehicleSpec(flavor="px4"),
-                              VehicleSpec(flavor="px4", impairment=Impairment(loss=0.4))])
+    fleet, port = make_fleet(
+        [VehicleSpec(flavor="px4"), VehicleSpec(flavor="px4", impairment=Impairment(loss=0.4))]
+    )
     clean, lossy = clients(port, target_system=1), clients(port + 1, target_system=2)
     clean.heartbeat(), lossy.heartbeat()
     before = clean.counts["LOCAL_POSITION_NED"], lossy.counts["LOCAL_POSITION_NED"]
@@ -151,8 +171,7 @@ def test_packet_loss_drops_that_share_of_telemetry(make_fleet, clients):
 
 @pytest.mark.timeout(30)
 def test_latency_delays_both_directions(make_fleet, clients):
-    fleet, port = make_fleet([VehicleSpec(flavor="px4",
-                                          impairment=Impairment(latency=0.15, jitter=0.01))])
+    fleet, port = make_fleet([VehicleSpec(flavor="px4", impairment=Impairment(latency=0.15, jitter=0.01))])
     client = clients(port)
     client.heartbeat()
     rtts = []
@@ -181,6 +200,7 @@ def test_faster_than_real_time_and_tlog(tmp_path, make_fleet, clients):
     fleet.stop()
     # Every packet in and out went to a .tlog that pymavlink reads back.
     from pymavlink import mavutil
+
     log = mavutil.mavlink_connection(str(tmp_path / "vehicle0_api.tlog"), dialect="ardupilotmega")
     seen = Counter()
     while (m := log.recv_match()) is not None:

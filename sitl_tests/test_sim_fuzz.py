@@ -33,9 +33,9 @@ import struct
 import time
 
 import pytest
-from hypothesis import HealthCheck, assume, given, settings, strategies as st
-
 from conftest import FAST, NAN, Lockstep, MavClient, free_port_block, throttle_telemetry
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.mavlink.modes import CopterMode
@@ -48,36 +48,85 @@ ACCEPTED, DENIED = mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_DENIED
 FAILED = mav.MAV_RESULT_FAILED
 
 #: Derandomized: the same examples on every run (and no .hypothesis database written).
-FUZZ = settings(derandomize=True, database=None, deadline=None, print_blob=False,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+FUZZ = settings(
+    derandomize=True,
+    database=None,
+    deadline=None,
+    print_blob=False,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 
 #: Values that broke or could break something: non-finite, float32 extremes, ids just out
 #: of range, a latitude of 300 ...
-EXTREMES = [NAN, math.inf, -math.inf, F32_MAX, -F32_MAX, 1.4e-45, -1.0, 0.0, 1.0, 0.5, 2.0,
-            65535.0, 65536.0, float(1 << 24), 1e10, -1e10, 300.0, -300.0, 90.0, 180.5]
+EXTREMES = [
+    NAN,
+    math.inf,
+    -math.inf,
+    F32_MAX,
+    -F32_MAX,
+    1.4e-45,
+    -1.0,
+    0.0,
+    1.0,
+    0.5,
+    2.0,
+    65535.0,
+    65536.0,
+    float(1 << 24),
+    1e10,
+    -1e10,
+    300.0,
+    -300.0,
+    90.0,
+    180.5,
+]
 #: Float32-representable hostile floats (pymavlink packs '<f': anything wider cannot be
 #: sent). 21196 (the force magic) is left out: a forced disarm in the air is a legitimate
 #: kill, and a falling vehicle says nothing about the autopilot's speed limits.
-hostile_float = st.one_of(st.sampled_from(EXTREMES), st.floats(width=32)).filter(
-    lambda x: x != 21196.0)
-hostile_int32 = st.one_of(st.sampled_from([0, 1, -1, 900_000_000, 1_800_000_001,
-                                           2**31 - 1, -2**31]),
-                          st.integers(-2**31, 2**31 - 1))
+hostile_float = st.one_of(st.sampled_from(EXTREMES), st.floats(width=32)).filter(lambda x: x != 21196.0)
+hostile_int32 = st.one_of(
+    st.sampled_from([0, 1, -1, 900_000_000, 1_800_000_001, 2**31 - 1, -(2**31)]),
+    st.integers(-(2**31), 2**31 - 1),
+)
 
 #: Every command either flavor handles, and a sample of ones neither does.
-HANDLED = [mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_CMD_NAV_TAKEOFF, mav.MAV_CMD_NAV_LAND,
-           mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, mav.MAV_CMD_NAV_LOITER_UNLIM,
-           mav.MAV_CMD_DO_SET_MODE, mav.MAV_CMD_DO_REPOSITION, mav.MAV_CMD_DO_SET_HOME,
-           mav.MAV_CMD_MISSION_START, mav.MAV_CMD_DO_CHANGE_SPEED, mav.MAV_CMD_REQUEST_MESSAGE,
-           mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAV_CMD_GET_MESSAGE_INTERVAL,
-           mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, mav.MAV_CMD_REQUEST_PROTOCOL_VERSION]
-UNHANDLED = [mav.MAV_CMD_DO_SET_SERVO, mav.MAV_CMD_PREFLIGHT_CALIBRATION,
-             mav.MAV_CMD_GET_HOME_POSITION, mav.MAV_CMD_DO_FLIGHTTERMINATION, 0, 65535]
-GLOBAL_FRAMES = [mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT,
-                 mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_FRAME_LOCAL_NED]
+HANDLED = [
+    mav.MAV_CMD_COMPONENT_ARM_DISARM,
+    mav.MAV_CMD_NAV_TAKEOFF,
+    mav.MAV_CMD_NAV_LAND,
+    mav.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    mav.MAV_CMD_NAV_LOITER_UNLIM,
+    mav.MAV_CMD_DO_SET_MODE,
+    mav.MAV_CMD_DO_REPOSITION,
+    mav.MAV_CMD_DO_SET_HOME,
+    mav.MAV_CMD_MISSION_START,
+    mav.MAV_CMD_DO_CHANGE_SPEED,
+    mav.MAV_CMD_REQUEST_MESSAGE,
+    mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+    mav.MAV_CMD_GET_MESSAGE_INTERVAL,
+    mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+    mav.MAV_CMD_REQUEST_PROTOCOL_VERSION,
+]
+UNHANDLED = [
+    mav.MAV_CMD_DO_SET_SERVO,
+    mav.MAV_CMD_PREFLIGHT_CALIBRATION,
+    mav.MAV_CMD_GET_HOME_POSITION,
+    mav.MAV_CMD_DO_FLIGHTTERMINATION,
+    0,
+    65535,
+]
+GLOBAL_FRAMES = [
+    mav.MAV_FRAME_GLOBAL,
+    mav.MAV_FRAME_GLOBAL_INT,
+    mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    mav.MAV_FRAME_LOCAL_NED,
+]
 
-_POS_BITS = (mav.POSITION_TARGET_TYPEMASK_X_IGNORE | mav.POSITION_TARGET_TYPEMASK_Y_IGNORE
-             | mav.POSITION_TARGET_TYPEMASK_Z_IGNORE)
+_POS_BITS = (
+    mav.POSITION_TARGET_TYPEMASK_X_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_Z_IGNORE
+)
 _VEL_BITS = _POS_BITS << 3
 _ACC_BITS = _POS_BITS << 6
 _YAW_BITS = mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
@@ -128,8 +177,9 @@ def rig():
 #: drag the tilt limit alone caps the speed near 10 m/s, below MPC_XY_VEL_MAX, and a
 #: missing velocity limit would go unnoticed (the probe saw 47 m/s).
 SLIPPERY = AirframeParams(drag=0.25)
-PX4_SPEC = VehicleSpec(flavor="px4", airframe=SLIPPERY,
-                       params={**FAST, "COM_DISARM_LAND": -1.0, "COM_DISARM_PRFLT": -1.0})
+PX4_SPEC = VehicleSpec(
+    flavor="px4", airframe=SLIPPERY, params={**FAST, "COM_DISARM_LAND": -1.0, "COM_DISARM_PRFLT": -1.0}
+)
 AP_SPEC = VehicleSpec(flavor="ardupilot", airframe=SLIPPERY, params={"DISARM_DELAY": 0})
 
 
@@ -138,8 +188,10 @@ def takeoff_px4(ls: Lockstep) -> None:
 
 
 def takeoff_ardupilot(ls: Lockstep, index: int, height: float = 5.0) -> None:
-    assert ls.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                      CopterMode.GUIDED) == ACCEPTED
+    assert (
+        ls.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, CopterMode.GUIDED)
+        == ACCEPTED
+    )
     assert ls.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
     assert ls.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, height) == ACCEPTED
     assert ls.advance_until(lambda s: s.position[2] < -(height - 0.5), 20.0, index=index)
@@ -153,6 +205,7 @@ def speed_limits(fleet: SimFleet, index: int, with_acceleration: bool):
     MPC_Z_VEL_MAX_UP/DN). With them: what the tilt and thrust limits allow against the
     airframe's linear drag -- full thrust at the tilt limit horizontally, full thrust
     against gravity upwards, free fall downwards."""
+
     def read(v):
         return v.controller.gains, v.airframe
 
@@ -160,8 +213,7 @@ def speed_limits(fleet: SimFleet, index: int, with_acceleration: bool):
     if not with_acceleration:
         return gains.vel_max_xy, gains.vel_max_up, gains.vel_max_down
     t_max = gains.thr_max * GRAVITY / gains.hover_thrust
-    return (t_max * math.sin(gains.tilt_max) / air.drag, (t_max - GRAVITY) / air.drag,
-            GRAVITY / air.drag)
+    return (t_max * math.sin(gains.tilt_max) / air.drag, (t_max - GRAVITY) / air.drag, GRAVITY / air.drag)
 
 
 def check_state(fleet: SimFleet, index: int, with_acceleration: bool, what: str) -> None:
@@ -203,16 +255,19 @@ def heartbeats_continue(rig: Rig) -> None:
     before = [c.counts["HEARTBEAT"] for c in rig.clients]
     rig.advance(2.5)
     for c, n in zip(rig.clients, before):
-        assert c.wait_for(lambda c=c, n=n: c.counts["HEARTBEAT"] >= n + 2, 3.0), \
+        assert c.wait_for(lambda c=c, n=n: c.counts["HEARTBEAT"] >= n + 2, 3.0), (
             f"vehicle {c.target_system} stopped heartbeating"
+        )
 
 
 # ---------------------------------------------------------------------- raw bytes
-def _v2_packet(msg_id: int, payload: bytes, crc_extra: int, seq: int = 0,
-               src: int = 245, comp: int = 190) -> bytes:
+def _v2_packet(
+    msg_id: int, payload: bytes, crc_extra: int, seq: int = 0, src: int = 245, comp: int = 190
+) -> bytes:
     """A MAVLink 2 packet with any payload length and a correct checksum."""
-    header = struct.pack("<BBBBBBBHB", 0xFD, len(payload), 0, 0, seq, src, comp,
-                         msg_id & 0xFFFF, msg_id >> 16)
+    header = struct.pack(
+        "<BBBBBBBHB", 0xFD, len(payload), 0, 0, seq, src, comp, msg_id & 0xFFFF, msg_id >> 16
+    )
     crc = mav.x25crc(header[1:] + payload)
     crc.accumulate(bytes([crc_extra]))
     return header + payload + struct.pack("<H", crc.crc)
@@ -221,8 +276,9 @@ def _v2_packet(msg_id: int, payload: bytes, crc_extra: int, seq: int = 0,
 def _garbage(rng: random.Random, encoder: mav.MAVLink, sysid: int) -> bytes:
     """One datagram of hostile bytes (several kinds, chosen by ``rng``)."""
     kind = rng.randrange(8)
-    good = mav.MAVLink_command_long_message(sysid, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0,
-                                            rng.choice(EXTREMES), 0, 0, 0, 0, 0, 0)
+    good = mav.MAVLink_command_long_message(
+        sysid, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, rng.choice(EXTREMES), 0, 0, 0, 0, 0, 0
+    )
     packet = bytearray(good.pack(encoder))
     if kind == 0:  # random bytes
         return bytes(rng.getrandbits(8) for _ in range(rng.randrange(1, 300)))
@@ -230,17 +286,15 @@ def _garbage(rng: random.Random, encoder: mav.MAVLink, sysid: int) -> bytes:
         packet[-1] ^= 0xFF
         return bytes(packet)
     if kind == 2:  # a truncated MAVLink 2 payload (legal: trailing zeros trimmed) ...
-        payload = bytes(packet[10:-2])[:rng.randrange(0, 33)]
+        payload = bytes(packet[10:-2])[: rng.randrange(0, 33)]
         return _v2_packet(good.id, payload, good.crc_extra)
     if kind == 3:  # ... an extended one (longer than the message), correct checksum
         payload = bytes(packet[10:-2]) + bytes(rng.getrandbits(8) for _ in range(40))
         return _v2_packet(good.id, payload[:255], good.crc_extra)
     if kind == 4:  # an unknown message id
-        return _v2_packet(rng.randrange(20000, 1 << 24), rng.randbytes(rng.randrange(60)),
-                          rng.getrandbits(8))
+        return _v2_packet(rng.randrange(20000, 1 << 24), rng.randbytes(rng.randrange(60)), rng.getrandbits(8))
     if kind == 5:  # MAVLink FTP with random bytes (the simulator has no FTP: ignored)
-        ftp = mav.MAVLink_file_transfer_protocol_message(
-            0, sysid, 1, list(rng.randbytes(251)))
+        ftp = mav.MAVLink_file_transfer_protocol_message(0, sysid, 1, list(rng.randbytes(251)))
         return bytes(ftp.pack(encoder))
     if kind == 6:  # a length field that lies, then a valid heartbeat in the same datagram
         packet[1] = rng.randrange(256)
@@ -279,10 +333,8 @@ def test_garbage_bytes_and_malformed_packets_are_dropped(make_fleet, clients):
     # PX4: commands addressed elsewhere are not answered; its own system id is.
     n_acks = len(cs[0].acks)
     for target in (0, 3, 255):
-        cs[0].send(mav.MAVLink_command_long_message(target, 1, mav.MAV_CMD_NAV_LAND, 0,
-                                                    0, 0, 0, 0, 0, 0, 0))
-    assert cs[0].command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION) \
-        == ACCEPTED
+        cs[0].send(mav.MAVLink_command_long_message(target, 1, mav.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0))
+    assert cs[0].command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == ACCEPTED
     assert not any(a.command == mav.MAV_CMD_NAV_LAND for _, a in cs[0].acks[n_acks:])
     assert fleet.running and fleet._error is None
     assert all(fleet.link(i).stats.bad_data > 50 for i in range(2))  # it reached the parser
@@ -290,14 +342,14 @@ def test_garbage_bytes_and_malformed_packets_are_dropped(make_fleet, clients):
     for c in cs:  # still alive and talking
         before = c.counts["HEARTBEAT"]
         assert c.wait_for(lambda c=c, b=before: c.counts["HEARTBEAT"] >= b + 2, 4.0)
-        assert c.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION) \
-            == ACCEPTED
+        assert c.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == ACCEPTED
 
 
 # ---------------------------------------------------------------------- isolation
 @pytest.mark.timeout(30)
 def test_a_raising_handler_or_builder_is_isolated_counted_and_logged_once(
-        make_fleet, clients, monkeypatch, caplog):
+    make_fleet, clients, monkeypatch, caplog
+):
     """Deliverable 1 in isolation: with a handler and a telemetry builder made to raise,
     the message / that stream is dropped, counted by kind, logged once; the loop, the
     other streams and the other vehicle go on."""
@@ -360,13 +412,17 @@ def test_probe_findings_are_refused_as_the_autopilots_do(rig):
     assert reply is not None and reply.interval_us == 2**31 - 1
     assert px4.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, att, 100_000) == ACCEPTED
     # PX4 does not let a client silence its heartbeat.
-    assert px4.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_HEARTBEAT, -1) \
-        == FAILED
+    assert px4.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_HEARTBEAT, -1) == FAILED
     # DO_SET_HOME outside the globe: DENIED (used to be accepted, then every
     # GLOBAL_POSITION_INT / HOME_POSITION failed to pack).
     home = r.fleet.vehicle(0).home
-    for lat, lon, alt in ((300.0, 8.5, 500.0), (47.0, -180.5, 500.0), (NAN, 8.5, 500.0),
-                          (47.0, 8.5, 3e9), (47.0, 8.5, math.inf)):
+    for lat, lon, alt in (
+        (300.0, 8.5, 500.0),
+        (47.0, -180.5, 500.0),
+        (NAN, 8.5, 500.0),
+        (47.0, 8.5, 3e9),
+        (47.0, 8.5, math.inf),
+    ):
         assert px4.command(mav.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, lat, lon, alt) == DENIED
     assert r.fleet.vehicle(0).home == home
     assert px4.command(mav.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, 47.3, 8.5, 480.0) == ACCEPTED
@@ -379,22 +435,30 @@ def test_probe_findings_are_refused_as_the_autopilots_do(rig):
     takeoff_px4(px4)
     x_only = int(0xFFFF & ~mav.POSITION_TARGET_TYPEMASK_X_IGNORE)
     for _ in range(3):
-        px4.client.send(mav.MAVLink_set_position_target_local_ned_message(
-            0, 1, 1, mav.MAV_FRAME_LOCAL_NED, x_only, 1e6, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0))
+        px4.client.send(
+            mav.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, mav.MAV_FRAME_LOCAL_NED, x_only, 1e6, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        )
         r.advance(0.1)
     assert px4.set_mode("OFFBOARD") == ACCEPTED
     top = 0.0
     for _ in range(30):
-        px4.client.send(mav.MAVLink_set_position_target_local_ned_message(
-            0, 1, 1, mav.MAV_FRAME_LOCAL_NED, x_only, 1e6, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0))
+        px4.client.send(
+            mav.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, mav.MAV_FRAME_LOCAL_NED, x_only, 1e6, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        )
         r.advance(0.1)
         top = max(top, float(math.hypot(*r.fleet.truth(0).velocity[:2])))
     assert r.fleet.truth(0).mode == "OFFBOARD" and top < 0.5
     # ... while x and y (and z) together fly, within MPC_XY_VEL_MAX.
     for _ in range(40):
-        px4.client.send(mav.MAVLink_set_position_target_local_ned_message(
-            0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 0b110111111000, 1e6, 1e6, -3.0,
-            0, 0, 0, 0, 0, 0, 0, 0))
+        px4.client.send(
+            mav.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 0b110111111000, 1e6, 1e6, -3.0, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        )
         r.advance(0.1)
         check_state(r.fleet, 0, False, "x, y, z far away")
     assert math.hypot(*r.fleet.truth(0).velocity[:2]) > 5.0
@@ -402,18 +466,25 @@ def test_probe_findings_are_refused_as_the_autopilots_do(rig):
     # ArduPilot: one ignored position axis ignores the position; with nothing else used
     # the target is invalid and GUIDED stops (mode_guided.init(true)).
     takeoff_ardupilot(ap, 1)
-    ap.client.send(mav.MAVLink_set_position_target_local_ned_message(
-        0, 2, 1, mav.MAV_FRAME_LOCAL_NED, 0b110111111000, 20.0, 0.0, -5.0, 0, 0, 0, 0, 0, 0,
-        0, 0))
+    ap.client.send(
+        mav.MAVLink_set_position_target_local_ned_message(
+            0, 2, 1, mav.MAV_FRAME_LOCAL_NED, 0b110111111000, 20.0, 0.0, -5.0, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+    )
     r.advance(1.5)
     assert math.hypot(*r.fleet.truth(1).velocity[:2]) > 1.0  # a full position: flown
-    ap.client.send(mav.MAVLink_set_position_target_local_ned_message(
-        0, 2, 1, mav.MAV_FRAME_LOCAL_NED, x_only, 1e6, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0))
+    ap.client.send(
+        mav.MAVLink_set_position_target_local_ned_message(
+            0, 2, 1, mav.MAV_FRAME_LOCAL_NED, x_only, 1e6, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+    )
     r.advance(4.0)
     assert math.hypot(*r.fleet.truth(1).velocity) < 0.3  # x alone: refused, stopped
-    ap.client.send(mav.MAVLink_set_position_target_local_ned_message(  # 1001 m/s: insane
-        0, 2, 1, mav.MAV_FRAME_LOCAL_NED, 0b110111000111, 0, 0, 0, 1001.0, 0, 0, 0, 0, 0,
-        0, 0))
+    ap.client.send(
+        mav.MAVLink_set_position_target_local_ned_message(  # 1001 m/s: insane
+            0, 2, 1, mav.MAV_FRAME_LOCAL_NED, 0b110111000111, 0, 0, 0, 1001.0, 0, 0, 0, 0, 0, 0, 0
+        )
+    )
     r.advance(2.0)
     assert math.hypot(*r.fleet.truth(1).velocity) < 0.3
     assert r.fleet.stats.faults == 0, r.fleet.stats
@@ -429,8 +500,9 @@ def test_param_set_with_nan_or_inf_changes_nothing(rig):
         before = r.fleet.call(lambda v: {n: v.params[n] for n in v.params.names()}, i)
         for name in names:
             for value in (NAN, math.inf, -math.inf):
-                ls.client.send(mav.MAVLink_param_set_message(
-                    i + 1, 1, name.encode(), value, mav.MAV_PARAM_TYPE_REAL32))
+                ls.client.send(
+                    mav.MAVLink_param_set_message(i + 1, 1, name.encode(), value, mav.MAV_PARAM_TYPE_REAL32)
+                )
             r.advance(0.02)
         after = r.fleet.call(lambda v: {n: v.params[n] for n in v.params.names()}, i)
         assert after == before
@@ -450,20 +522,32 @@ def test_every_command_with_hostile_parameters(rig):
     commands = st.sampled_from(HANDLED + UNHANDLED)
 
     @settings(FUZZ, max_examples=120)
-    @given(index=st.integers(0, 1), command=commands, as_int=st.booleans(),
-           params=st.lists(hostile_float, min_size=7, max_size=7),
-           xy=st.tuples(hostile_int32, hostile_int32),
-           frame=st.sampled_from(GLOBAL_FRAMES), target=st.sampled_from([None, None, None, 0]))
+    @given(
+        index=st.integers(0, 1),
+        command=commands,
+        as_int=st.booleans(),
+        params=st.lists(hostile_float, min_size=7, max_size=7),
+        xy=st.tuples(hostile_int32, hostile_int32),
+        frame=st.sampled_from(GLOBAL_FRAMES),
+        target=st.sampled_from([None, None, None, 0]),
+    )
     def run(index, command, as_int, params, xy, frame, target):
         # Turning HEARTBEAT (ArduPilot allows it) or ATTITUDE (the lockstep sync reads it)
         # off is a legitimate request, not hostile input: not what this test is about.
-        assume(not (command == mav.MAV_CMD_SET_MESSAGE_INTERVAL and message_id(params[0]) in
-                    (mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_ATTITUDE)))
+        assume(
+            not (
+                command == mav.MAV_CMD_SET_MESSAGE_INTERVAL
+                and message_id(params[0]) in (mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_ATTITUDE)
+            )
+        )
         c = r.clients[index]
         system = c.target_system if target is None else target
         if as_int:
-            c.send(mav.MAVLink_command_int_message(system, 1, frame, command, 0, 0,
-                                                   *params[:4], xy[0], xy[1], params[6]))
+            c.send(
+                mav.MAVLink_command_int_message(
+                    system, 1, frame, command, 0, 0, *params[:4], xy[0], xy[1], params[6]
+                )
+            )
         else:
             c.send(mav.MAVLink_command_long_message(system, 1, command, 0, *params))
         r.fleet.advance(0.1)
@@ -473,13 +557,26 @@ def test_every_command_with_hostile_parameters(rig):
     # Every command, both encodings, every parameter set to each special value ...
     for command in HANDLED + UNHANDLED:
         for value in (NAN, math.inf, -math.inf, F32_MAX, -F32_MAX, -1.0, 1e10, 300.0):
-            for index, c in enumerate(r.clients):
-                c.send(mav.MAVLink_command_long_message(c.target_system, 1, command, 0,
-                                                        *[value] * 7))
-                for x in (2**31 - 1, -2**31, 0):
-                    c.send(mav.MAVLink_command_int_message(
-                        c.target_system, 1, mav.MAV_FRAME_GLOBAL_INT, command, 0, 0,
-                        value, value, value, value, x, x, value))
+            for c in r.clients:
+                c.send(mav.MAVLink_command_long_message(c.target_system, 1, command, 0, *[value] * 7))
+                for x in (2**31 - 1, -(2**31), 0):
+                    c.send(
+                        mav.MAVLink_command_int_message(
+                            c.target_system,
+                            1,
+                            mav.MAV_FRAME_GLOBAL_INT,
+                            command,
+                            0,
+                            0,
+                            value,
+                            value,
+                            value,
+                            value,
+                            x,
+                            x,
+                            value,
+                        )
+                    )
             r.fleet.advance(0.05)
             for i in range(2):
                 check_state(r.fleet, i, False, f"command {command} all params {value}")
@@ -523,18 +620,28 @@ def _type_mask(rng: random.Random, with_acceleration: bool) -> int:
     if rng.random() < 0.15:
         mask = rng.getrandbits(16)  # anything
     else:
-        mask = (_group_bits(rng, _POS_BITS) | _group_bits(rng, _VEL_BITS)
-                | _group_bits(rng, _ACC_BITS) | (_YAW_BITS & rng.getrandbits(16))
-                | (mav.POSITION_TARGET_TYPEMASK_FORCE_SET if rng.random() < 0.1 else 0))
+        mask = (
+            _group_bits(rng, _POS_BITS)
+            | _group_bits(rng, _VEL_BITS)
+            | _group_bits(rng, _ACC_BITS)
+            | (_YAW_BITS & rng.getrandbits(16))
+            | (mav.POSITION_TARGET_TYPEMASK_FORCE_SET if rng.random() < 0.1 else 0)
+        )
     return mask if with_acceleration else mask | _ACC_BITS
 
 
 def _frame(rng: random.Random) -> int:
     if rng.random() < 0.1:
         return rng.randrange(256)
-    return rng.choice([mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_NED,
-                       mav.MAV_FRAME_LOCAL_OFFSET_NED, mav.MAV_FRAME_BODY_NED,
-                       mav.MAV_FRAME_BODY_OFFSET_NED])
+    return rng.choice(
+        [
+            mav.MAV_FRAME_LOCAL_NED,
+            mav.MAV_FRAME_LOCAL_NED,
+            mav.MAV_FRAME_LOCAL_OFFSET_NED,
+            mav.MAV_FRAME_BODY_NED,
+            mav.MAV_FRAME_BODY_OFFSET_NED,
+        ]
+    )
 
 
 def _other_setpoint(rng: random.Random, system: int):
@@ -542,10 +649,18 @@ def _other_setpoint(rng: random.Random, system: int):
     f = [_hostile_f32(rng) for _ in range(9)]
     if rng.random() < 0.5:
         return mav.MAVLink_set_position_target_global_int_message(
-            0, system, 1, rng.choice(GLOBAL_FRAMES), rng.getrandbits(16),
-            rng.randrange(-2**31, 2**31), rng.randrange(-2**31, 2**31), *f)
-    return mav.MAVLink_set_attitude_target_message(0, system, 1, rng.getrandbits(8), f[:4],
-                                                   f[4], f[5], f[6], f[7])
+            0,
+            system,
+            1,
+            rng.choice(GLOBAL_FRAMES),
+            rng.getrandbits(16),
+            rng.randrange(-(2**31), 2**31),
+            rng.randrange(-(2**31), 2**31),
+            *f,
+        )
+    return mav.MAVLink_set_attitude_target_message(
+        0, system, 1, rng.getrandbits(8), f[:4], f[4], f[5], f[6], f[7]
+    )
 
 
 def _recover(r: Rig, index: int) -> None:
@@ -561,8 +676,7 @@ def _recover(r: Rig, index: int) -> None:
             if not r.fleet.truth(index).armed:
                 ls.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     elif s.mode != "GUIDED" or not s.armed or s.landed:
-        ls.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                   CopterMode.GUIDED)
+        ls.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, CopterMode.GUIDED)
         if not r.fleet.truth(index).armed:
             ls.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         if r.fleet.truth(index).landed:
@@ -601,8 +715,7 @@ def test_hostile_setpoints_keep_the_vehicle_within_its_limits(rig, flavor):
             to = system if rng.random() < 0.9 else rng.choice([0, 3, 255])
             what = f"{flavor} #{n} frame {frame} mask {mask:#06x} fields {f}"
             for _ in range(rng.randrange(4, 21)):  # 20 Hz for 0.2 .. 1 s
-                ls.client.send(mav.MAVLink_set_position_target_local_ned_message(
-                    0, to, 1, frame, mask, *f))
+                ls.client.send(mav.MAVLink_set_position_target_local_ned_message(0, to, 1, frame, mask, *f))
                 if rng.random() < 0.1:
                     ls.client.send(_other_setpoint(rng, system))
                 r.fleet.advance(0.05)

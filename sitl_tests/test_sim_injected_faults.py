@@ -45,7 +45,9 @@ def test_gps_jump_moves_the_estimate_and_the_vehicle_follows_it(lockstep):
     ls.fleet.gps_jump(0, (0.0, 5.0, 0.0))
     ls.fleet.advance(0.05)
     s = ls.fleet.truth(0)
-    assert np.allclose(s.estimate_position - s.position, (0.0, 5.0, 0.0), atol=0.01)  # (estimate: before the step)
+    assert np.allclose(
+        s.estimate_position - s.position, (0.0, 5.0, 0.0), atol=0.01
+    )  # (estimate: before the step)
     jumped_ms = ls.fleet.sim_time * 1000.0 - 50.0
     lp = ls.wait_message("LOCAL_POSITION_NED", lambda m: m.time_boot_ms > jumped_ms)  # sent after the jump
     assert abs(lp.y - (s.position[1] + 5.0)) < 0.2  # what it reports is the estimate

@@ -20,10 +20,9 @@ import sys
 import time
 
 import pytest
+from conftest import wait_truth
 
 from companion.sim import VehicleSpec
-
-from conftest import wait_truth
 
 MAVPROXY_MODULES = "arm,mode,cmdlong,param"
 
@@ -37,10 +36,20 @@ class MavProxy:
         self.log_path = workdir / "mavproxy.log"
         self._log = open(self.log_path, "w")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpin:127.0.0.1:{port}",
-             "--no-state", f"--default-modules={MAVPROXY_MODULES}"],
-            stdin=subprocess.PIPE, stdout=self._log, stderr=subprocess.STDOUT, text=True,
-            cwd=workdir)
+            [
+                sys.executable,
+                "-m",
+                "MAVProxy.mavproxy",
+                f"--master=udpin:127.0.0.1:{port}",
+                "--no-state",
+                f"--default-modules={MAVPROXY_MODULES}",
+            ],
+            stdin=subprocess.PIPE,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            text=True,
+            cwd=workdir,
+        )
 
     def send(self, line: str) -> None:
         assert self.proc.poll() is None, self.output()
@@ -83,8 +92,9 @@ def mavproxy(tmp_path):
 
 
 def _until(fleet, predicate, timeout: float, proxy: MavProxy, what: str) -> None:
-    assert wait_truth(fleet, 0, predicate, timeout), \
+    assert wait_truth(fleet, 0, predicate, timeout), (
         f"{what}: {fleet.truth(0)}\n--- MAVProxy output ---\n{proxy.output()[-3000:]}"
+    )
 
 
 @pytest.mark.timeout(40)
@@ -95,16 +105,17 @@ def test_mavproxy_flies_ardupilot_guided_takeoff(make_fleet, mavproxy):
     from pymavlink.dialects.v20 import ardupilotmega as mav
 
     def streaming(_s) -> bool:
-        return fleet.call(lambda v: v.links[0].streams.interval(
-            mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT), 0) is not None
+        return (
+            fleet.call(lambda v: v.links[0].streams.interval(mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT), 0)
+            is not None
+        )
 
     # MAVProxy requests them (REQUEST_DATA_STREAM, all groups) every 15 s and whenever its
     # streamrate setting changes: change it rather than wait.
     proxy.wait_output("online system 1", 15.0)
     proxy.send("set streamrate 5")
     _until(fleet, streaming, 10.0, proxy, "MAVProxy did not request streams")
-    interval = fleet.call(lambda v: v.links[0].streams.interval(
-        mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT), 0)
+    interval = fleet.call(lambda v: v.links[0].streams.interval(mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT), 0)
     assert interval == pytest.approx(0.2)
     proxy.send("mode guided")
     _until(fleet, lambda s: s.mode == "GUIDED", 5.0, proxy, "mode guided")
@@ -132,7 +143,12 @@ def test_mavproxy_flies_px4_takeoff(make_fleet, mavproxy):
     _until(fleet, lambda s: s.armed, 5.0, proxy, "arm throttle")
     proxy.send("takeoff 5")  # param7 = 5 m AMSL: below home, PX4 uses MIS_TAKEOFF_ALT
     _until(fleet, lambda s: s.mode == "AUTO.TAKEOFF", 5.0, proxy, "takeoff 5")
-    _until(fleet, lambda s: s.mode == "AUTO.LOITER" and s.position[2] < -4.7, 20.0, proxy,
-           "climb to 5 m, then Hold")
+    _until(
+        fleet,
+        lambda s: s.mode == "AUTO.LOITER" and s.position[2] < -4.7,
+        20.0,
+        proxy,
+        "climb to 5 m, then Hold",
+    )
     s = fleet.truth(0)
     assert s.position[2] == pytest.approx(-5.0, abs=0.3) and s.armed and not s.on_ground

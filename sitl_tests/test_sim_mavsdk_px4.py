@@ -14,6 +14,7 @@ import math
 import time
 
 import pytest
+from conftest import wait_for, wait_truth
 from mavsdk import ComponentType, Configuration, Mavsdk
 from mavsdk.plugins.action import Action
 from mavsdk.plugins.offboard import AccelerationNed, Offboard, PositionNedYaw, VelocityNedYaw
@@ -22,15 +23,15 @@ from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
 
 from companion.sim import VehicleSpec
 
-from conftest import wait_truth, wait_for
-
 
 def min_jerk(t: float, duration: float, distance: float):
     """Position, velocity, acceleration of a rest-to-rest minimum-jerk move."""
     s = min(max(t / duration, 0.0), 1.0)
-    return (distance * (10 * s**3 - 15 * s**4 + 6 * s**5),
-            distance * (30 * s**2 - 60 * s**3 + 30 * s**4) / duration,
-            distance * (60 * s - 180 * s**2 + 120 * s**3) / duration**2)
+    return (
+        distance * (10 * s**3 - 15 * s**4 + 6 * s**5),
+        distance * (30 * s**2 - 60 * s**3 + 30 * s**4) / duration,
+        distance * (60 * s - 180 * s**2 + 120 * s**3) / duration**2,
+    )
 
 
 @pytest.mark.timeout(90)
@@ -45,8 +46,9 @@ def test_mavsdk_flies_px4_vehicle_in_offboard(make_fleet):
         offboard, param = Offboard(system), Param(system)
 
         # Health (SYS_STATUS bits) and home (HOME_POSITION) as MAVSDK judges them.
-        assert wait_for(lambda: telemetry.health().is_armable and telemetry.health_all_ok(), 10.0), \
+        assert wait_for(lambda: telemetry.health().is_armable and telemetry.health_all_ok(), 10.0), (
             telemetry.health()
+        )
         assert telemetry.health().is_home_position_ok
         home = telemetry.home()
         assert home.latitude_deg == pytest.approx(47.397742, abs=1e-6)
@@ -66,8 +68,12 @@ def test_mavsdk_flies_px4_vehicle_in_offboard(make_fleet):
         assert wait_for(telemetry.armed, 3.0)
         action.takeoff()
         assert wait_for(lambda: telemetry.flight_mode() == FlightMode.TAKEOFF, 3.0)
-        assert wait_for(lambda: telemetry.flight_mode() == FlightMode.HOLD
-                     and telemetry.position().relative_altitude_m > 4.7, 15.0)
+        assert wait_for(
+            lambda: (
+                telemetry.flight_mode() == FlightMode.HOLD and telemetry.position().relative_altitude_m > 4.7
+            ),
+            15.0,
+        )
         assert telemetry.in_air()
         assert fleet.truth(0).position[2] == pytest.approx(-5.0, abs=0.3)
 
@@ -75,8 +81,10 @@ def test_mavsdk_flies_px4_vehicle_in_offboard(make_fleet):
         start = telemetry.position_velocity_ned().position
         n0, e0, d0 = start.north_m, start.east_m, -5.0
         offboard.set_position_velocity_acceleration_ned(
-            PositionNedYaw(n0, e0, d0, 0.0), VelocityNedYaw(0.0, 0.0, 0.0, 0.0),
-            AccelerationNed(0.0, 0.0, 0.0))
+            PositionNedYaw(n0, e0, d0, 0.0),
+            VelocityNedYaw(0.0, 0.0, 0.0, 0.0),
+            AccelerationNed(0.0, 0.0, 0.0),
+        )
         offboard.start()
         assert wait_for(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 3.0)
 
@@ -87,8 +95,10 @@ def test_mavsdk_flies_px4_vehicle_in_offboard(make_fleet):
             t = time.monotonic() - t0
             p, v, a = min_jerk(t, duration, distance)
             offboard.set_position_velocity_acceleration_ned(
-                PositionNedYaw(n0 + p, e0, d0, 0.0), VelocityNedYaw(v, 0.0, 0.0, 0.0),
-                AccelerationNed(a, 0.0, 0.0))
+                PositionNedYaw(n0 + p, e0, d0, 0.0),
+                VelocityNedYaw(v, 0.0, 0.0, 0.0),
+                AccelerationNed(a, 0.0, 0.0),
+            )
             if t > duration + 2.0:
                 break
             time.sleep(0.02)
@@ -130,18 +140,21 @@ def test_mavsdk_canonical_offboard_example_from_the_ground(make_fleet):
         system = mavsdk.first_autopilot(10.0)
         assert system is not None
         telemetry, action, offboard = Telemetry(system), Action(system), Offboard(system)
-        assert wait_for(lambda: telemetry.health().is_global_position_ok
-                     and telemetry.health().is_home_position_ok, 10.0)
+        assert wait_for(
+            lambda: telemetry.health().is_global_position_ok and telemetry.health().is_home_position_ok, 10.0
+        )
         action.arm()
         offboard.set_position_velocity_acceleration_ned(
-            PositionNedYaw(0.0, 0.0, 0.0, 0.0), VelocityNedYaw(0.0, 0.0, 0.0, 0.0),
-            AccelerationNed(0.0, 0.0, 0.0))
+            PositionNedYaw(0.0, 0.0, 0.0, 0.0),
+            VelocityNedYaw(0.0, 0.0, 0.0, 0.0),
+            AccelerationNed(0.0, 0.0, 0.0),
+        )
         offboard.start()
         assert offboard.is_active()
         assert wait_for(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 3.0)
 
         # A few setpoints: climb 3 m, then 3 m east, each a 3 s minimum-jerk segment.
-        for (dn, de, dd) in ((0.0, 0.0, -3.0), (0.0, 3.0, 0.0)):
+        for dn, de, dd in ((0.0, 0.0, -3.0), (0.0, 3.0, 0.0)):
             here = fleet.truth(0).setpoint_position
             t0 = time.monotonic()
             while (t := time.monotonic() - t0) <= 3.0:
@@ -149,7 +162,8 @@ def test_mavsdk_canonical_offboard_example_from_the_ground(make_fleet):
                 offboard.set_position_velocity_acceleration_ned(
                     PositionNedYaw(here[0] + dn * p, here[1] + de * p, here[2] + dd * p, 0.0),
                     VelocityNedYaw(dn * v, de * v, dd * v, 0.0),
-                    AccelerationNed(dn * a, de * a, dd * a))
+                    AccelerationNed(dn * a, de * a, dd * a),
+                )
                 time.sleep(0.05)
         assert telemetry.in_air()
         assert wait_truth(fleet, 0, lambda s: math.dist(s.position, (0.0, 3.0, -3.0)) < 0.3, 10.0)

@@ -8,12 +8,11 @@ import statistics
 import time
 
 import pytest
+from conftest import FAST, SetpointStreamer, set_mode, takeoff
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.sim import NoiseSpec, VehicleSpec, WindSpec
 from companion.sim.physics import GRAVITY
-
-from conftest import FAST, SetpointStreamer, set_mode, takeoff
 
 
 def tilt(s) -> float:
@@ -22,10 +21,8 @@ def tilt(s) -> float:
 
 @pytest.mark.timeout(40)
 @pytest.mark.parametrize("tilt_max", [45.0, 30.0])
-def test_acceleration_setpoint_is_limited_by_tilt_and_keeps_altitude(make_fleet, clients,
-                                                                     tilt_max):
-    fleet, port = make_fleet([VehicleSpec(flavor="px4",
-                                          params={**FAST, "MPC_TILTMAX_AIR": tilt_max})])
+def test_acceleration_setpoint_is_limited_by_tilt_and_keeps_altitude(make_fleet, clients, tilt_max):
+    fleet, port = make_fleet([VehicleSpec(flavor="px4", params={**FAST, "MPC_TILTMAX_AIR": tilt_max})])
     client = clients(port)
     client.heartbeat()
     assert fleet.truth(0).on_ground and fleet.truth(0).position[2] == 0.0
@@ -77,16 +74,16 @@ def test_position_hold_in_wind(lockstep):
     assert math.dist(s.position, target) < 0.1
     # ... leaning into the wind (west = negative roll) by atan(drag * wind / g).
     drag = ls.fleet.vehicle(0).airframe.drag
-    assert math.degrees(s.roll) == pytest.approx(-math.degrees(math.atan(drag * wind / GRAVITY)),
-                                                 abs=0.6)
+    assert math.degrees(s.roll) == pytest.approx(-math.degrees(math.atan(drag * wind / GRAVITY)), abs=0.6)
     assert ls.wait_message("HEARTBEAT", lambda hb: hb.custom_mode == (4 << 16) | (3 << 24))
 
 
 @pytest.mark.timeout(40)
 def test_navigation_noise_is_reported_and_flown(make_fleet, clients):
     sigma = 0.3
-    fleet, port = make_fleet([VehicleSpec(flavor="px4", noise=NoiseSpec(position_std=sigma,
-                                                                        position_tau=0.5))])
+    fleet, port = make_fleet(
+        [VehicleSpec(flavor="px4", noise=NoiseSpec(position_std=sigma, position_tau=0.5))]
+    )
     client = clients(port)
     client.heartbeat()
     diffs, truth_z = [], []

@@ -8,12 +8,11 @@ import struct
 import time
 
 import pytest
+from conftest import px4_mode
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.sim import VehicleSpec
 from companion.sim.geo import LocalProjection
-
-from conftest import px4_mode
 
 ACCEPTED = mav.MAV_RESULT_ACCEPTED
 
@@ -41,15 +40,27 @@ def test_heartbeat_and_onboard_stream_rates(px4):
     time.sleep(3.0)
     rate = {k: (client.counts[k] - start.get(k, 0)) / 3.0 for k in client.counts}
     # PX4's onboard-link rates.
-    expected = {"HEARTBEAT": 1, "SYS_STATUS": 5, "EXTENDED_SYS_STATE": 5, "ATTITUDE": 100,
-                "ATTITUDE_QUATERNION": 50, "LOCAL_POSITION_NED": 30, "GLOBAL_POSITION_INT": 50,
-                "ALTITUDE": 10, "GPS_RAW_INT": 5}
+    expected = {
+        "HEARTBEAT": 1,
+        "SYS_STATUS": 5,
+        "EXTENDED_SYS_STATE": 5,
+        "ATTITUDE": 100,
+        "ATTITUDE_QUATERNION": 50,
+        "LOCAL_POSITION_NED": 30,
+        "GLOBAL_POSITION_INT": 50,
+        "ALTITUDE": 10,
+        "GPS_RAW_INT": 5,
+    }
     for name, hz in expected.items():
         assert rate.get(name, 0.0) == pytest.approx(hz, rel=0.2, abs=0.5), (name, rate)
     assert rate.get("HOME_POSITION", 0) > 0 and rate.get("BATTERY_STATUS", 0) > 0
     status = client.latest["SYS_STATUS"]
-    for bit in (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO, mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
-                mav.MAV_SYS_STATUS_SENSOR_3D_MAG, mav.MAV_SYS_STATUS_SENSOR_GPS):
+    for bit in (
+        mav.MAV_SYS_STATUS_SENSOR_3D_GYRO,
+        mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
+        mav.MAV_SYS_STATUS_SENSOR_3D_MAG,
+        mav.MAV_SYS_STATUS_SENSOR_GPS,
+    ):
         assert status.onboard_control_sensors_present & bit
         assert status.onboard_control_sensors_health & bit
     # PX4 reports pre-arm readiness in health only (streams/SYS_STATUS.hpp), never in present
@@ -75,8 +86,9 @@ def test_set_message_interval_and_request_message(px4):
     time.sleep(0.3)
     assert client.count_over("LOCAL_POSITION_NED", 2.0) / 2.0 == pytest.approx(30.0, rel=0.2)
 
-    result, version = client.request(mav.MAV_CMD_REQUEST_MESSAGE, "AUTOPILOT_VERSION",
-                                     mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    result, version = client.request(
+        mav.MAV_CMD_REQUEST_MESSAGE, "AUTOPILOT_VERSION", mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+    )
     assert result == ACCEPTED
     caps = version.capabilities
     assert caps & mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
@@ -85,18 +97,22 @@ def test_set_message_interval_and_request_message(px4):
     assert version.flight_sw_version >> 24 == 1
 
     home = fleet.vehicle(0).cfg.home
-    result, origin = client.request(mav.MAV_CMD_REQUEST_MESSAGE, "GPS_GLOBAL_ORIGIN",
-                                    mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+    result, origin = client.request(
+        mav.MAV_CMD_REQUEST_MESSAGE, "GPS_GLOBAL_ORIGIN", mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
+    )
     assert result == ACCEPTED
     assert (origin.latitude, origin.longitude) == (round(home.lat * 1e7), round(home.lon * 1e7))
     assert origin.altitude == round(home.alt * 1000)
-    result, home_msg = client.request(mav.MAV_CMD_REQUEST_MESSAGE, "HOME_POSITION",
-                                      mav.MAVLINK_MSG_ID_HOME_POSITION)
+    result, home_msg = client.request(
+        mav.MAV_CMD_REQUEST_MESSAGE, "HOME_POSITION", mav.MAVLINK_MSG_ID_HOME_POSITION
+    )
     assert result == ACCEPTED and home_msg.latitude == round(home.lat * 1e7)
     assert (home_msg.x, home_msg.y, home_msg.z) == (0.0, 0.0, 0.0)
     # A message the vehicle cannot produce, and a command it does not know.
-    assert client.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_CAMERA_INFORMATION) \
+    assert (
+        client.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_CAMERA_INFORMATION)
         == mav.MAV_RESULT_DENIED
+    )
     assert client.command(mav.MAV_CMD_DO_SET_SERVO, 1, 1500) == mav.MAV_RESULT_UNSUPPORTED
     # ACKs are addressed to the sender.
     ack = client.acks[-1][1]
@@ -151,8 +167,7 @@ def test_ping_timesync_and_position_consistency(px4):
     assert client.wait_for(lambda: "GPS_GLOBAL_ORIGIN" in client.latest, 2.0)
     origin = client.latest["GPS_GLOBAL_ORIGIN"]
     proj = LocalProjection(fleet.vehicle(0).cfg.home)
-    n, e, d = proj.to_local(type(fleet.vehicle(0).cfg.home)(gp.lat * 1e-7, gp.lon * 1e-7,
-                                                           gp.alt * 1e-3))
+    n, e, d = proj.to_local(type(fleet.vehicle(0).cfg.home)(gp.lat * 1e-7, gp.lon * 1e-7, gp.alt * 1e-3))
     assert math.dist((n, e, d), (lp.x, lp.y, lp.z)) < 0.05
     assert origin.latitude == gp.lat and gp.relative_alt == 0
 
@@ -172,8 +187,7 @@ def test_a_second_client_does_not_steal_the_telemetry(px4):
         other.bind(("127.0.0.1", 0))
         other.settimeout(0.2)
         enc = mav2.MAVLink(None, srcSystem=246, srcComponent=190)
-        hb = mav2.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID,
-                                            0, 0, 0, 3)
+        hb = mav2.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
         for _ in range(5):
             other.sendto(hb.pack(enc), fleet.api_address(0))
             time.sleep(0.05)
@@ -183,7 +197,7 @@ def test_a_second_client_does_not_steal_the_telemetry(px4):
         try:
             while True:
                 got += len(other.recv(65535))
-        except socket.timeout:
+        except TimeoutError:
             pass
         assert got == 0
     finally:
@@ -194,13 +208,14 @@ def test_udp_link_follow_sender_policies():
     from companion.mavlink.link import UdpLink
 
     def hb():
-        return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID,
-                                             0, 0, 0, 3)
+        return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
 
-    with UdpLink(source_system=1, source_component=1) as first, \
-            UdpLink(source_system=1, source_component=1, follow_sender="last") as last, \
-            UdpLink(source_system=200, source_component=1) as a, \
-            UdpLink(source_system=201, source_component=1) as b:
+    with (
+        UdpLink(source_system=1, source_component=1) as first,
+        UdpLink(source_system=1, source_component=1, follow_sender="last") as last,
+        UdpLink(source_system=200, source_component=1) as a,
+        UdpLink(source_system=201, source_component=1) as b,
+    ):
         for vehicle in (first, last):
             for sender in (a, b):
                 sender.remote = vehicle.local_address

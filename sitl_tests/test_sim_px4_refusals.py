@@ -11,11 +11,10 @@ import math
 import time
 
 import pytest
+from conftest import FAST, first_truth, px4_mode, takeoff, wait_truth
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.sim import VehicleSpec
-
-from conftest import FAST, first_truth, px4_mode, takeoff, wait_truth
 
 REJECTED = mav.MAV_RESULT_TEMPORARILY_REJECTED
 ACCEPTED = mav.MAV_RESULT_ACCEPTED
@@ -31,8 +30,9 @@ def test_px4_arming_without_home_is_rejected(make_fleet, clients):
     assert status.onboard_control_sensors_present & mav.MAV_SYS_STATUS_SENSOR_GPS
     assert not status.onboard_control_sensors_health & mav.MAV_SYS_STATUS_SENSOR_GPS
     assert not status.onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK
-    assert client.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_HOME_POSITION) == \
-        mav.MAV_RESULT_DENIED
+    assert (
+        client.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_HOME_POSITION) == mav.MAV_RESULT_DENIED
+    )
     # No origin yet: no global position, but PX4 streams its local position from boot.
     assert client.wait_message("LOCAL_POSITION_NED", 2.0)
     assert "GLOBAL_POSITION_INT" not in client.latest
@@ -49,8 +49,9 @@ def test_px4_arming_without_home_is_rejected(make_fleet, clients):
 
     # Once the GPS has a fix there is a home, the health bits turn on and arming works.
     assert client.wait_message("HOME_POSITION", 6.0)
-    assert client.wait_message("SYS_STATUS", 2.0, lambda m: m.onboard_control_sensors_health
-                               & mav.MAV_SYS_STATUS_PREARM_CHECK)
+    assert client.wait_message(
+        "SYS_STATUS", 2.0, lambda m: m.onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK
+    )
     assert client.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
     assert client.wait_heartbeat_where(lambda hb: hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
 
@@ -135,8 +136,10 @@ def test_px4_offboard_loss_goes_to_position_mode_which_brakes_then_holds(lockste
     held = ls.fleet.truth(0)
     # ... and then holds there, in the air, armed.
     assert math.dist(held.position, stopped.position) < 0.15 and held.armed and not held.on_ground
-    assert ls.wait_message("HEARTBEAT", lambda hb: hb.custom_mode == px4_mode("POSCTL")
-                           and hb.system_status == mav.MAV_STATE_CRITICAL)
+    assert ls.wait_message(
+        "HEARTBEAT",
+        lambda hb: hb.custom_mode == px4_mode("POSCTL") and hb.system_status == mav.MAV_STATE_CRITICAL,
+    )
     assert any("Failsafe" in t for t in c.statustexts)
     # A commanded mode change clears the failsafe.
     assert ls.set_mode("AUTO.LOITER") == ACCEPTED
@@ -162,8 +165,7 @@ def test_px4_offboard_loss_land_then_auto_disarm(lockstep, disarm_land):
         disarmed = ls.advance_until(lambda s: not s.armed, 4.0)
         assert disarmed is not None
         assert disarmed.time - landed_at == pytest.approx(disarm_land, abs=0.05)
-        assert ls.wait_message("HEARTBEAT",
-                               lambda hb: not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+        assert ls.wait_message("HEARTBEAT", lambda hb: not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
     else:
         ls.fleet.advance(3.0)
         assert ls.fleet.truth(0).armed
@@ -198,6 +200,5 @@ def test_px4_auto_disarm_when_armed_without_takeoff(make_fleet, clients):
     disarmed = first_truth(fleet, 0, lambda s: not s.armed, 4.0)
     assert disarmed is not None
     assert disarmed.time - armed_at == pytest.approx(2.0, abs=0.1)  # sim clock
-    assert client.wait_heartbeat_where(lambda hb: not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED,
-                                       2.0)
+    assert client.wait_heartbeat_where(lambda hb: not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED, 2.0)
     assert fleet.truth(0).on_ground

@@ -16,19 +16,20 @@ from __future__ import annotations
 import math
 
 import pytest
+from conftest import FAST, NAN, Lockstep, MavClient, free_port_block, throttle_telemetry
 
 from companion.sim import SimFleet, VehicleSpec
-
-from conftest import FAST, NAN, Lockstep, MavClient, free_port_block, throttle_telemetry
 
 ALT = -3.0
 
 
 def min_jerk(t: float, duration: float, distance: float):
     s = min(max(t / duration, 0.0), 1.0)
-    return (distance * (10 * s**3 - 15 * s**4 + 6 * s**5),
-            distance * (30 * s**2 - 60 * s**3 + 30 * s**4) / duration,
-            distance * (60 * s - 180 * s**2 + 120 * s**3) / duration**2)
+    return (
+        distance * (10 * s**3 - 15 * s**4 + 6 * s**5),
+        distance * (30 * s**2 - 60 * s**3 + 30 * s**4) / duration,
+        distance * (60 * s - 180 * s**2 + 120 * s**3) / duration**2,
+    )
 
 
 def diagonal(t: float):
@@ -43,8 +44,9 @@ def diagonal(t: float):
 @pytest.fixture
 def two_px4():
     base = free_port_block(2)
-    fleet = SimFleet([VehicleSpec(flavor="px4", params=FAST), VehicleSpec(flavor="px4", params=FAST)],
-                     api_port_base=base)
+    fleet = SimFleet(
+        [VehicleSpec(flavor="px4", params=FAST), VehicleSpec(flavor="px4", params=FAST)], api_port_base=base
+    )
     clients = [MavClient(base + i, target_system=i + 1) for i in range(2)]
     fleet.advance(1.0)
     for c in clients:
@@ -119,8 +121,7 @@ def test_acceleration_feedforward_reduces_the_tracking_error(two_px4):
 
     errors = _fly(fleet, (a, b), [with_ff, without_ff], diagonal, 5.0, 50.0, settle=12.0)
     rms = {i: _rms(e, 5.0) for i, e in errors.items()}
-    print(f"RMS tracking error over the move: with acc feed-forward {rms[0]:.3f} m, "
-          f"without {rms[1]:.3f} m")
+    print(f"RMS tracking error over the move: with acc feed-forward {rms[0]:.3f} m, without {rms[1]:.3f} m")
     # PX4 defaults (MPC_XY_P 0.95, MPC_XY_VEL_P_ACC 1.8 ...) on SIH's draggy airframe (drag
     # 1 1/s: 3.8 m/s^2 at peak speed, which no feed-forward carries): a stock vehicle is
     # most of a metre behind on this move, not centimetres ...
@@ -154,8 +155,10 @@ def test_min_jerk_10m_at_10hz_lags_like_px4_sih(lockstep):
     during = [e[0] for t, e in errors if t <= 5.0]
     end = next(e[0] for t, e in errors if t >= 5.0)
     after = [e[0] for t, e in errors if t > 5.0]
-    print(f"10 Hz min-jerk 10 m/5 s: max lag {max(during):.2f} m, at t=5 s {end:.2f} m, "
-          f"overshoot after {-min(after):.2f} m, final {lag[-1]:.2f} m")
+    print(
+        f"10 Hz min-jerk 10 m/5 s: max lag {max(during):.2f} m, at t=5 s {end:.2f} m, "
+        f"overshoot after {-min(after):.2f} m, final {lag[-1]:.2f} m"
+    )
     assert 1.0 < max(during) < 2.2
     # The velocity integrator, wound up against the drag, carries it past the goal (SIH
     # ended 0.66 m off) ...

@@ -11,6 +11,7 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
+from conftest import free_port_block, wait_for
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -18,13 +19,11 @@ from companion.daemon.config import DaemonConfig, SigningConfig, VehicleConfig
 from companion.daemon.executor import MissionState
 from companion.daemon.service import Daemon
 from companion.demo import SIM_DRAG_PER_S
-from companion.sim.fleet import mission_specs
 from companion.mavlink.ftp_client import upload
 from companion.mission import load_mission
 from companion.sim import SimFleet
+from companion.sim.fleet import mission_specs
 from companion.upload import DaemonSession
-
-from conftest import free_port_block, wait_for
 
 ROOT = Path(__file__).resolve().parent.parent
 MISSIONS = ROOT / "mission_configs"
@@ -38,12 +37,22 @@ def daemon_with_ground(tmp_path: Path, key: bytes = None, vehicles: bool = True)
     base = free_port_block(len(specs))
     gcs_port = free_port_block(1)
     cfg = DaemonConfig(
-        vehicles=tuple(VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", "px4", drag_per_s=SIM_DRAG_PER_S)
-                       for i, v in enumerate(mission.vehicles)),
-        gcs=f"udpout:127.0.0.1:{gcs_port}", log_dir=tmp_path / "logs", mission_dir=tmp_path / "missions",
-        health_timeout_s=30.0, hold_then_land_s=1.5, signing=SigningConfig(None, key))
+        vehicles=tuple(
+            VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", "px4", drag_per_s=SIM_DRAG_PER_S)
+            for i, v in enumerate(mission.vehicles)
+        ),
+        gcs=f"udpout:127.0.0.1:{gcs_port}",
+        log_dir=tmp_path / "logs",
+        mission_dir=tmp_path / "missions",
+        health_timeout_s=30.0,
+        hold_then_land_s=1.5,
+        signing=SigningConfig(None, key),
+    )
     if vehicles:
-        with SimFleet(specs, api_port_base=base, gcs_port=0, mission_origin=origin) as fleet, Daemon(cfg) as daemon:
+        with (
+            SimFleet(specs, api_port_base=base, gcs_port=0, mission_origin=origin) as fleet,
+            Daemon(cfg) as daemon,
+        ):
             yield daemon, f"udpin:127.0.0.1:{gcs_port}", fleet
     else:
         with Daemon(cfg) as daemon:
@@ -52,8 +61,13 @@ def daemon_with_ground(tmp_path: Path, key: bytes = None, vehicles: bool = True)
 
 def _upload_cli(*args, timeout=150):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.run([sys.executable, "-m", "companion.cli", "upload", *map(str, args)],
-                          capture_output=True, text=True, timeout=timeout, env=env)
+    return subprocess.run(
+        [sys.executable, "-m", "companion.cli", "upload", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
 
 
 def _texts_until(session: DaemonSession, predicate, timeout: float = 10.0):
@@ -112,7 +126,9 @@ def test_upload_and_start_refused_while_flying_and_flight_unaltered(tmp_path):
         try:
             session.find_daemon()
             session.command(mav.MAV_CMD_MISSION_START)
-            seen = _texts_until(session, lambda e: e[0] == "ack" and e[1].command == mav.MAV_CMD_MISSION_START)
+            seen = _texts_until(
+                session, lambda e: e[0] == "ack" and e[1].command == mav.MAV_CMD_MISSION_START
+            )
         finally:
             session.close()
         acks = [v for k, v in seen if k == "ack" and v.command == mav.MAV_CMD_MISSION_START]
@@ -123,7 +139,9 @@ def test_upload_and_start_refused_while_flying_and_flight_unaltered(tmp_path):
 
 def _status_ack(session: DaemonSession, timeout: float = 2.0):
     session.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_STATUSTEXT)
-    seen = _texts_until(session, lambda e: e[0] == "ack" and e[1].command == mav.MAV_CMD_REQUEST_MESSAGE, timeout)
+    seen = _texts_until(
+        session, lambda e: e[0] == "ack" and e[1].command == mav.MAV_CMD_REQUEST_MESSAGE, timeout
+    )
     return [v for k, v in seen if k == "ack" and v.command == mav.MAV_CMD_REQUEST_MESSAGE]
 
 
@@ -153,8 +171,19 @@ def test_signing_refuses_unsigned_wrong_and_replayed_and_accepts_the_key(tmp_pat
             acks = _status_ack(right)
             assert acks and acks[0].result == mav.MAV_RESULT_ACCEPTED
             # a replay of a correctly signed command is refused: same bytes, old timestamp
-            msg = right.conn.mav.command_long_encode(right.system_id, 191, mav.MAV_CMD_REQUEST_MESSAGE, 0,
-                                                     mav.MAVLINK_MSG_ID_STATUSTEXT, 0, 0, 0, 0, 0, 0)
+            msg = right.conn.mav.command_long_encode(
+                right.system_id,
+                191,
+                mav.MAV_CMD_REQUEST_MESSAGE,
+                0,
+                mav.MAVLINK_MSG_ID_STATUSTEXT,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
             right.conn.mav.send(msg)
             packet = bytes(msg.get_msgbuf())
             first = _texts_until(right, lambda e: e[0] == "ack", 2.0)
@@ -180,26 +209,38 @@ def test_signing_refuses_unsigned_wrong_and_replayed_and_accepts_the_key(tmp_pat
 def daemon_listening(tmp_path: Path):
     """A daemon whose gcs link listens (udpin), as for clients that send first (MAVSDK)."""
     port = free_port_block(1)
-    cfg = DaemonConfig(vehicles=(VehicleConfig("alpha", f"udpin:127.0.0.1:{free_port_block(1)}", "px4"),
-                                 VehicleConfig("bravo", f"udpin:127.0.0.1:{free_port_block(1)}", "px4")),
-                       gcs=f"udpin:127.0.0.1:{port}", log_dir=tmp_path / "logs", mission_dir=tmp_path / "missions",
-                       system_id=7)
+    cfg = DaemonConfig(
+        vehicles=(
+            VehicleConfig("alpha", f"udpin:127.0.0.1:{free_port_block(1)}", "px4"),
+            VehicleConfig("bravo", f"udpin:127.0.0.1:{free_port_block(1)}", "px4"),
+        ),
+        gcs=f"udpin:127.0.0.1:{port}",
+        log_dir=tmp_path / "logs",
+        mission_dir=tmp_path / "missions",
+        system_id=7,
+    )
     with Daemon(cfg) as daemon:
         yield daemon, port
 
 
 def test_mavftp_and_mavsdk_uploads_land_byte_identical_and_are_planned(tmp_path):
+    import threading
+
     from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.ftp import Ftp, FtpResult
     from pymavlink import mavftp
-    import threading
 
     with daemon_listening(tmp_path) as (daemon, port):
-        conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=250, dialect="ardupilotmega")
+        conn = mavutil.mavlink_connection(
+            f"udpout:127.0.0.1:{port}", source_system=250, dialect="ardupilotmega"
+        )
         try:
             conn.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             client = mavftp.MAVFTP(conn, 7, 191)
-            assert client.cmd_put([str(MISSIONS / "swap4.yaml"), "/swap4.yaml"]).error_code == mavftp.FtpError.Success
+            assert (
+                client.cmd_put([str(MISSIONS / "swap4.yaml"), "/swap4.yaml"]).error_code
+                == mavftp.FtpError.Success
+            )
             assert client.process_ftp_reply("CreateFile", timeout=10).error_code == mavftp.FtpError.Success
         finally:
             conn.close()
@@ -222,8 +263,12 @@ def test_mavftp_and_mavsdk_uploads_land_byte_identical_and_are_planned(tmp_path)
             sdk.destroy()
         for name, source in (("swap4.yaml", MISSIONS / "swap4.yaml"), (ROD.name, ROD)):
             assert (tmp_path / "missions" / name).read_bytes() == source.read_bytes()
-            assert wait_for(lambda n=name: (daemon.store.get(n) or None) is not None
-                         and daemon.store.get(n).state != "planning", 30.0)
+            assert wait_for(
+                lambda n=name: (
+                    (daemon.store.get(n) or None) is not None and daemon.store.get(n).state != "planning"
+                ),
+                30.0,
+            )
         # swap4's vehicles are not in this daemon's config: it is refused, with the reason
         assert daemon.store.get("swap4.yaml").state == "rejected"
         assert "not in the daemon config" in daemon.store.get("swap4.yaml").reason
@@ -237,14 +282,18 @@ def test_random_ftp_payloads_and_bytes_leave_the_daemon_serving(tmp_path):
 
     rng = random.Random(7)
     with daemon_listening(tmp_path) as (daemon, port):
-        conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=250, dialect="ardupilotmega")
+        conn = mavutil.mavlink_connection(
+            f"udpout:127.0.0.1:{port}", source_system=250, dialect="ardupilotmega"
+        )
         raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             conn.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             for _ in range(600):
                 payload = bytes(rng.randrange(256) for _ in range(251))
                 conn.mav.file_transfer_protocol_send(0, 7, 191, payload)
-                raw.sendto(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))), ("127.0.0.1", port))
+                raw.sendto(
+                    bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))), ("127.0.0.1", port)
+                )
             # The property is "keeps serving", not speed: let it work through the junk first
             # (until its counters stop moving). pymavlink parses UDP as a byte stream, so junk
             # datagrams also swallow some of the FTP payloads around them: not all 600 arrive.
@@ -263,5 +312,9 @@ def test_random_ftp_payloads_and_bytes_leave_the_daemon_serving(tmp_path):
         assert (tmp_path / "missions" / "after.yaml").read_bytes() == ROD.read_bytes()
         assert value
         assert daemon.ground.ftp.stats.internal_errors == 0
-        outside = [p for p in tmp_path.rglob("*") if p.is_file() and "missions" not in p.parts and "logs" not in p.parts]
+        outside = [
+            p
+            for p in tmp_path.rglob("*")
+            if p.is_file() and "missions" not in p.parts and "logs" not in p.parts
+        ]
         assert outside == []

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Optional, Sequence
 
 import cvxpy as cp
 import numpy as np
@@ -33,16 +33,36 @@ def vehicle(name: str, start, goal, v0=(0, 0, 0), vf=(0, 0, 0), vmax=5.0, amax=1
     return Vehicle(name, BoundaryState(f(start), f(v0)), BoundaryState(f(goal), f(vf)), Limits(vmax, amax))
 
 
-def mission(vehicles: Sequence[Vehicle], nodes: int = 40, final_time: Optional[float] = None,
-            links: Sequence[Link] = (), obstacles: Sequence[Cylinder] = (), separation=None,
-            scvx: ScvxSettings = ScvxSettings(), name: str = "test") -> Mission:
-    return Mission(name, ORIGIN, PlannerSettings(final_time=final_time, nodes=nodes, scvx=scvx),
-                   tuple(vehicles), tuple(links), tuple(obstacles), separation)
+def mission(
+    vehicles: Sequence[Vehicle],
+    nodes: int = 40,
+    final_time: float | None = None,
+    links: Sequence[Link] = (),
+    obstacles: Sequence[Cylinder] = (),
+    separation=None,
+    scvx: ScvxSettings = ScvxSettings(),
+    name: str = "test",
+) -> Mission:
+    return Mission(
+        name,
+        ORIGIN,
+        PlannerSettings(final_time=final_time, nodes=nodes, scvx=scvx),
+        tuple(vehicles),
+        tuple(links),
+        tuple(obstacles),
+        separation,
+    )
 
 
 def spec_of(v: Vehicle) -> VehicleSpec:
-    return VehicleSpec(np.array(v.start.position), np.array(v.start.velocity), np.array(v.goal.position),
-                       np.array(v.goal.velocity), v.limits.max_speed, v.limits.max_thrust_accel)
+    return VehicleSpec(
+        np.array(v.start.position),
+        np.array(v.start.velocity),
+        np.array(v.goal.position),
+        np.array(v.goal.velocity),
+        v.limits.max_speed,
+        v.limits.max_thrust_accel,
+    )
 
 
 def fixed_time_feasible(v: Vehicle, nodes: int, T: float) -> bool:

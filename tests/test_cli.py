@@ -37,13 +37,19 @@ def test_validate_ok(tmp_path, capsys):
 
 
 BAD = {
-    "thrust_at_or_below_g": (GOOD.replace("max_thrust_accel: 15.0", "max_thrust_accel: 9.8"), 4,
-                             "defaults.limits.max_thrust_accel"),
+    "thrust_at_or_below_g": (
+        GOOD.replace("max_thrust_accel: 15.0", "max_thrust_accel: 9.8"),
+        4,
+        "defaults.limits.max_thrust_accel",
+    ),
     "too_few_nodes": (GOOD.replace("nodes: 20", "nodes: 2"), 5, "planner.nodes"),
     "negative_limit": (GOOD.replace("max_speed: 5.0", "max_speed: -1"), 4, "defaults.limits.max_speed"),
     "nan_limit": (GOOD.replace("max_speed: 5.0", "max_speed: .nan"), 4, "defaults.limits.max_speed"),
-    "boundary_velocity_above_max": (GOOD.replace("velocity: [0, 0, 0]}\n    goal", "velocity: [6, 0, 0]}\n    goal"), 8,
-                                    "vehicles[0].start.velocity"),
+    "boundary_velocity_above_max": (
+        GOOD.replace("velocity: [0, 0, 0]}\n    goal", "velocity: [6, 0, 0]}\n    goal"),
+        8,
+        "vehicles[0].start.velocity",
+    ),
     "unknown_key": (GOOD.replace("nodes: 20", "nodes: 20, nodez: 3"), 5, "planner.nodez"),
 }
 
@@ -103,23 +109,50 @@ def test_no_convergence_is_exit_1_with_the_reason(tmp_path, capsys):
 
 def test_plots_are_written(tmp_path):
     plots = tmp_path / "plots"
-    assert main(["plan", _write(tmp_path, GOOD), "--out", str(tmp_path / "p.json"), "--plots", str(plots), "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "plan",
+                _write(tmp_path, GOOD),
+                "--out",
+                str(tmp_path / "p.json"),
+                "--plots",
+                str(plots),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     names = {p.name for p in plots.glob("*.png")}
-    assert {"trajectory_xy.png", "trajectory_3d.png", "norms.png", "iterations.png", "fixed_final_times.png"} <= names
+    assert {
+        "trajectory_xy.png",
+        "trajectory_3d.png",
+        "norms.png",
+        "iterations.png",
+        "fixed_final_times.png",
+    } <= names
     assert all((plots / n).stat().st_size > 10_000 for n in names)
 
 
 def test_console_script_runs(tmp_path):
-    result = subprocess.run([sys.executable, "-m", "companion.cli", "validate", _write(tmp_path, GOOD)],
-                            capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [sys.executable, "-m", "companion.cli", "validate", _write(tmp_path, GOOD)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert result.returncode == 0, result.stderr
-    bad = subprocess.run([sys.executable, "-m", "companion.cli", "bogus"], capture_output=True, text=True, timeout=120)
+    bad = subprocess.run(
+        [sys.executable, "-m", "companion.cli", "bogus"], capture_output=True, text=True, timeout=120
+    )
     assert bad.returncode == 2
 
 
 def test_impossible_mission_is_exit_1_naming_the_violated_constraint(tmp_path, capsys):
-    text = GOOD.replace("goal:  {position: [8, 3, -4]", "goal:  {position: [8, 3.2, -4]") + \
-        "obstacles:\n  - {type: cylinder, center: [8, 3], radius: 1.0, margin: 0.2}\n"
+    text = (
+        GOOD.replace("goal:  {position: [8, 3, -4]", "goal:  {position: [8, 3.2, -4]")
+        + "obstacles:\n  - {type: cylinder, center: [8, 3], radius: 1.0, margin: 0.2}\n"
+    )
     out = tmp_path / "plan.json"
     assert main(["plan", _write(tmp_path, text), "--out", str(out), "--quiet"]) == 1
     err = capsys.readouterr().err

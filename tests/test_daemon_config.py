@@ -70,8 +70,16 @@ def test_minimal_config_gets_every_default(tmp_path):
     assert cfg.system_id == 1
     # every number left out is the dataclass's declared default, as a float
     declared = {f.name: f.default for f in dataclasses.fields(DaemonConfig)}
-    numbers = ["setpoint_rate_hz", "tracking_limit_m", "link_timeout_s", "hold_then_land_s",
-               "health_timeout_s", "takeoff_timeout_s", "transfer_speed_m_s", "arrival_tolerance_m"]
+    numbers = [
+        "setpoint_rate_hz",
+        "tracking_limit_m",
+        "link_timeout_s",
+        "hold_then_land_s",
+        "health_timeout_s",
+        "takeoff_timeout_s",
+        "transfer_speed_m_s",
+        "arrival_tolerance_m",
+    ]
     for name in numbers:
         assert isinstance(getattr(cfg, name), float), name
         assert getattr(cfg, name) == declared[name], name
@@ -99,7 +107,9 @@ def test_valid_config_round_trips(tmp_path):
 
 
 def test_every_setting_is_read(tmp_path):
-    text = GOOD + """\
+    text = (
+        GOOD
+        + """\
 mission_dir: m
 log_dir: l
 system_id: 42
@@ -113,15 +123,21 @@ transfer_speed_m_s: 2.5
 arrival_tolerance_m: 0.1
 signing: {key_file: key.bin}
 """
+    )
     _key_file(tmp_path / "key.bin")
     cfg = load_config(_write(tmp_path, text))
     base = tmp_path.resolve()
     assert isinstance(cfg, DaemonConfig)
     assert cfg.system_id == 42 and isinstance(cfg.system_id, int)
     values = {
-        "setpoint_rate_hz": 25.0, "tracking_limit_m": 1.5, "link_timeout_s": 0.75,
-        "hold_then_land_s": 3.0, "health_timeout_s": 30.5, "takeoff_timeout_s": 45.0,
-        "transfer_speed_m_s": 2.5, "arrival_tolerance_m": 0.1,
+        "setpoint_rate_hz": 25.0,
+        "tracking_limit_m": 1.5,
+        "link_timeout_s": 0.75,
+        "hold_then_land_s": 3.0,
+        "health_timeout_s": 30.5,
+        "takeoff_timeout_s": 45.0,
+        "transfer_speed_m_s": 2.5,
+        "arrival_tolerance_m": 0.1,
     }
     for name, expected in values.items():
         got = getattr(cfg, name)
@@ -196,6 +212,7 @@ def test_absolute_paths_are_kept(tmp_path):
 
 # ----------------------------------------------------------------------------- bad input, one at a time
 
+
 def _vehicle(**overrides) -> str:
     fields = {"name": "alpha", "url": '"udpin:0.0.0.0:14540"', "flavor": "px4"}
     fields.update(overrides)
@@ -269,9 +286,19 @@ def test_setpoint_rate_out_of_range(tmp_path, rate):
     assert reason == f"{float(rate)!r} must be in [5, 200] Hz"
 
 
-@pytest.mark.parametrize("field", ["setpoint_rate_hz", "tracking_limit_m", "link_timeout_s",
-                                   "hold_then_land_s", "health_timeout_s", "takeoff_timeout_s",
-                                   "transfer_speed_m_s", "arrival_tolerance_m"])
+@pytest.mark.parametrize(
+    "field",
+    [
+        "setpoint_rate_hz",
+        "tracking_limit_m",
+        "link_timeout_s",
+        "hold_then_land_s",
+        "health_timeout_s",
+        "takeoff_timeout_s",
+        "transfer_speed_m_s",
+        "arrival_tolerance_m",
+    ],
+)
 def test_nan_is_rejected(tmp_path, field):
     line, reason = _only(_write(tmp_path, MINIMAL + f"{field}: .nan\n"), field)
     assert line == 3
@@ -285,9 +312,18 @@ def test_infinity_is_rejected(tmp_path, value):
     assert "not finite" in reason
 
 
-@pytest.mark.parametrize("field", ["tracking_limit_m", "link_timeout_s", "hold_then_land_s",
-                                   "health_timeout_s", "takeoff_timeout_s", "transfer_speed_m_s",
-                                   "arrival_tolerance_m"])
+@pytest.mark.parametrize(
+    "field",
+    [
+        "tracking_limit_m",
+        "link_timeout_s",
+        "hold_then_land_s",
+        "health_timeout_s",
+        "takeoff_timeout_s",
+        "transfer_speed_m_s",
+        "arrival_tolerance_m",
+    ],
+)
 @pytest.mark.parametrize("value", [-1, 0])
 def test_negative_or_zero_durations_and_bounds(tmp_path, field, value):
     line, reason = _only(_write(tmp_path, MINIMAL + f"{field}: {value}\n"), field)
@@ -316,8 +352,10 @@ def test_comments_only_file_is_empty(tmp_path):
     assert "the file is empty" in str(info.value)
 
 
-@pytest.mark.parametrize("text,what", [("- a\n- b\n", "a list"), ("42\n", "the number 42"),
-                                       ("just words\n", "the string 'just words'")])
+@pytest.mark.parametrize(
+    "text,what",
+    [("- a\n- b\n", "a list"), ("42\n", "the number 42"), ("just words\n", "the string 'just words'")],
+)
 def test_not_a_mapping(tmp_path, text, what):
     line, reason = _only(_write(tmp_path, text), "<document>")
     assert line == 1
@@ -468,12 +506,14 @@ def test_cli_daemon_bad_fly_mission_exits_2(tmp_path, capsys):
     assert "Traceback" not in captured.err + captured.out
 
 
-
-@pytest.mark.parametrize("content, why", [
-    (None, "cannot read the key file"),
-    (b"0123", "holds 4 bytes"),
-    (b"zz" * 32, "holds 64 bytes"),
-])
+@pytest.mark.parametrize(
+    "content, why",
+    [
+        (None, "cannot read the key file"),
+        (b"0123", "holds 4 bytes"),
+        (b"zz" * 32, "holds 64 bytes"),
+    ],
+)
 def test_a_bad_signing_key_is_reported_at_its_line(tmp_path, content, why):
     if content is not None:
         (tmp_path / "k.key").write_bytes(content)

@@ -6,8 +6,14 @@ import numpy as np
 import pytest
 
 from companion.daemon.monitors import (
-    ORIGIN_TOLERANCE_DEG, ORIGIN_TOLERANCE_M, link_lost, mode_changed, origin_moved, tracking_distance,
-    tracking_error)
+    ORIGIN_TOLERANCE_DEG,
+    ORIGIN_TOLERANCE_M,
+    link_lost,
+    mode_changed,
+    origin_moved,
+    tracking_distance,
+    tracking_error,
+)
 from companion.daemon.moves import MIN_JERK_PEAK_ACCEL, MIN_JERK_PEAK_SPEED, Hold, StraightMove
 from companion.mission.model import GeoPoint
 
@@ -111,7 +117,7 @@ def test_peak_speed_and_acceleration_over_the_move():
     accels = np.array([np.linalg.norm(move.at(t)[2]) for t in ts])
     assert speeds.max() == pytest.approx(1.875 * d / T, rel=1e-6)
     assert ts[speeds.argmax()] == pytest.approx(T / 2, abs=1e-9)
-    assert accels.max() == pytest.approx(MIN_JERK_PEAK_ACCEL * d / T ** 2, rel=1e-4)
+    assert accels.max() == pytest.approx(MIN_JERK_PEAK_ACCEL * d / T**2, rel=1e-4)
 
 
 @pytest.mark.parametrize("peak", [0.5, 1.0, 2.0, 3.7])
@@ -181,13 +187,19 @@ def test_origin_moved_thresholds():
     assert origin_moved(anchored, (anchored.lat, anchored.lon, anchored.alt)) is None
     # degE7 / mm quantisation is not a move
     assert origin_moved(anchored, (anchored.lat + 1e-7, anchored.lon - 1.5e-7, anchored.alt + 0.009)) is None
-    for moved in ((anchored.lat + 3e-7, anchored.lon, anchored.alt),
-                  (anchored.lat, anchored.lon - 3e-7, anchored.alt),
-                  (anchored.lat, anchored.lon, anchored.alt + 0.011),
-                  (anchored.lat, anchored.lon, anchored.alt - 5.0)):
+    for moved in (
+        (anchored.lat + 3e-7, anchored.lon, anchored.alt),
+        (anchored.lat, anchored.lon - 3e-7, anchored.alt),
+        (anchored.lat, anchored.lon, anchored.alt + 0.011),
+        (anchored.lat, anchored.lon, anchored.alt - 5.0),
+    ):
         reason = origin_moved(anchored, moved)
-        assert reason is not None and reason.startswith("local origin moved from (47.3977420, 8.5455940, 488.00)")
-    assert origin_moved(anchored, (47.3977430, 8.5455940, 488.0)).endswith("to (47.3977430, 8.5455940, 488.00)")
+        assert reason is not None and reason.startswith(
+            "local origin moved from (47.3977420, 8.5455940, 488.00)"
+        )
+    assert origin_moved(anchored, (47.3977430, 8.5455940, 488.0)).endswith(
+        "to (47.3977430, 8.5455940, 488.00)"
+    )
 
 
 def test_an_executor_bug_becomes_a_fault_not_a_dead_loop():

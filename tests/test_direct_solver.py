@@ -33,17 +33,35 @@ _rng = np.random.default_rng(20260610)
 
 def _random_missions() -> dict:
     r = _rng
-    single = [vehicle(f"r{i}", r.uniform(-10, 10, 3), r.uniform(-10, 10, 3), v0=r.uniform(-2, 2, 3),
-                      vmax=float(r.uniform(3, 8)), amax=float(r.uniform(11, 20))) for i in range(2)]
+    single = [
+        vehicle(
+            f"r{i}",
+            r.uniform(-10, 10, 3),
+            r.uniform(-10, 10, 3),
+            v0=r.uniform(-2, 2, 3),
+            vmax=float(r.uniform(3, 8)),
+            amax=float(r.uniform(11, 20)),
+        )
+        for i in range(2)
+    ]
     out = {f"random_single_{i}": mission([v], nodes=int(r.integers(20, 41))) for i, v in enumerate(single)}
     out["random_fixed_time"] = mission([single[0]], nodes=30, final_time=float(r.uniform(6, 9)))
-    crossing = [vehicle("a", (0, 0, -3), (12, 0, -3), vmax=6.0), vehicle("b", (6, -6, -3), (6, 6, -3), vmax=6.0)]
-    out["random_fixed_time_crossing"] = mission(crossing, nodes=25, final_time=float(r.uniform(5, 7)), separation=1.5)
+    crossing = [
+        vehicle("a", (0, 0, -3), (12, 0, -3), vmax=6.0),
+        vehicle("b", (6, -6, -3), (6, 6, -3), vmax=6.0),
+    ]
+    out["random_fixed_time_crossing"] = mission(
+        crossing, nodes=25, final_time=float(r.uniform(5, 7)), separation=1.5
+    )
     out["random_single_norm2"] = mission([single[1]], nodes=30, scvx=ScvxSettings(trust_region_norm="2"))
     east = float(r.uniform(-0.6, 0.6))
     pair = [vehicle("a", (0, -1, -3), (18, -1 + east, -3)), vehicle("b", (0, 1, -3), (18, 1 + east, -3))]
-    out["random_rod_pillar"] = mission(pair, nodes=30, links=[Link(("a", "b"), 2.0, 15.0)],
-                                       obstacles=[Cylinder((9.0, float(r.uniform(-0.4, 0.4))), 1.2, 0.3)])
+    out["random_rod_pillar"] = mission(
+        pair,
+        nodes=30,
+        links=[Link(("a", "b"), 2.0, 15.0)],
+        obstacles=[Cylinder((9.0, float(r.uniform(-0.4, 0.4))), 1.2, 0.3)],
+    )
     return out
 
 
@@ -54,8 +72,12 @@ RANDOM = _random_missions()
 #: 2e-8 for 1e-8, max_step_fraction 0.98 for 0.99), converges to points 2 mm to 1 cm apart (the
 #: direct path: 1.4 mm from it); on a neighbouring mission in 15 to 19 SCvx iterations, as the
 #: setting varied. Only T and the verdict are compared.
-ILL_DETERMINED = mission([vehicle("a", (0, -1, -3), (18, -1.3, -4)), vehicle("b", (0, 1, -3), (18, 0.7, -4))],
-                         nodes=30, links=[Link(("a", "b"), 2.0, 15.0)], obstacles=[Cylinder((9.0, 0.2), 1.2, 0.3)])
+ILL_DETERMINED = mission(
+    [vehicle("a", (0, -1, -3), (18, -1.3, -4)), vehicle("b", (0, 1, -3), (18, 0.7, -4))],
+    nodes=30,
+    links=[Link(("a", "b"), 2.0, 15.0)],
+    obstacles=[Cylinder((9.0, 0.2), 1.2, 0.3)],
+)
 #: Positions agree within 1e-5 m, unless the reference itself does not pin the plan down that
 #: far: some plans have directions the cost does not see (a rigid triangle's attitude on a
 #: minimum-time flight; minimum energy, sum |a|, is not strictly convex either), and there any
@@ -69,7 +91,9 @@ PERTURBATIONS = ({"static_regularization_constant": 2e-8}, {"max_step_fraction":
 
 
 def _max_position_difference(a, b) -> float:
-    return max(float(np.abs(a.trajectories[k].position - b.trajectories[k].position).max()) for k in a.trajectories)
+    return max(
+        float(np.abs(a.trajectories[k].position - b.trajectories[k].position).max()) for k in a.trajectories
+    )
 
 
 def _reference_spread(m, monkeypatch) -> float:
@@ -78,7 +102,9 @@ def _reference_spread(m, monkeypatch) -> float:
     base = _plan(m, "cvxpy")
     spread = 0.0
     for change in PERTURBATIONS:
-        monkeypatch.setitem(reference.SOLVER_OPTIONS, "CLARABEL", {**reference.SOLVER_OPTIONS["CLARABEL"], **change})
+        monkeypatch.setitem(
+            reference.SOLVER_OPTIONS, "CLARABEL", {**reference.SOLVER_OPTIONS["CLARABEL"], **change}
+        )
         spread = max(spread, _max_position_difference(base, _plan(m, "cvxpy")))
         monkeypatch.undo()
     return spread
@@ -200,9 +226,16 @@ def test_rebinding_changes_every_instance_number_including_matrix_values():
     base = load_mission(MISSION_CONFIGS / "fixed_time_single.yaml")
     (v,) = base.vehicles
     other = dataclasses.replace(
-        base, planner=dataclasses.replace(base.planner, final_time=10.0),
-        vehicles=(dataclasses.replace(v, limits=dataclasses.replace(v.limits, max_speed=5.0, max_thrust_accel=13.0),
-                                      goal=dataclasses.replace(v.goal, position=(18.0, 6.0, -5.0))),))
+        base,
+        planner=dataclasses.replace(base.planner, final_time=10.0),
+        vehicles=(
+            dataclasses.replace(
+                v,
+                limits=dataclasses.replace(v.limits, max_speed=5.0, max_thrust_accel=13.0),
+                goal=dataclasses.replace(v.goal, position=(18.0, 6.0, -5.0)),
+            ),
+        ),
+    )
     cache = subproblem.SubproblemCache()
     sub = cache.subproblem_for(build_problem(base, base.vehicles))
     problem = build_problem(other, other.vehicles)
@@ -220,7 +253,11 @@ def test_an_infeasible_convex_part_is_reported_alike():
     too_short = mission([vehicle("a", (0, 0, -2), (20, 8, -6), vmax=8.0)], nodes=20, final_time=1.0)
     ref, direct = _plan(too_short, "cvxpy"), _plan(too_short, "direct")
     assert not ref.converged and not direct.converged
-    assert ref.groups[0].reason == direct.groups[0].reason == "convex subproblem failed at iteration 1: infeasible"
+    assert (
+        ref.groups[0].reason
+        == direct.groups[0].reason
+        == "convex subproblem failed at iteration 1: infeasible"
+    )
 
 
 def test_a_numerical_failure_is_a_status_and_the_next_solve_recovers():

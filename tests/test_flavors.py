@@ -8,7 +8,14 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.mavlink.flavors import (
-    ARDUPILOT, CUSTOM_MODE_ENABLED, FLAVORS, ONE_SHOT, PX4, STREAMS, ModeSpec)
+    ARDUPILOT,
+    CUSTOM_MODE_ENABLED,
+    FLAVORS,
+    ONE_SHOT,
+    PX4,
+    STREAMS,
+    ModeSpec,
+)
 from companion.mavlink.vehicle import Telemetry
 
 
@@ -107,7 +114,11 @@ def test_ardupilot_takeoff_without_altitude_raises():
 
 def test_streams_and_one_shot_messages():
     assert STREAMS[mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED] >= 30.0
-    assert set(STREAMS) == {mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-                            mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, mav.MAVLINK_MSG_ID_SYS_STATUS}
+    assert set(STREAMS) == {
+        mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+        mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+        mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+        mav.MAVLINK_MSG_ID_SYS_STATUS,
+    }
     assert all(rate > 0 for rate in STREAMS.values())
     assert set(ONE_SHOT) == {mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, mav.MAVLINK_MSG_ID_HOME_POSITION}

@@ -43,22 +43,28 @@ def test_every_ready_mission_plans_feasibly(plans, name):
     # independently of verify(): a denser sampling (200 Hz) than the checker's 50 Hz
     pos = _dense_positions(plan)
     for ob in m.obstacles:
-        for name_, p in pos.items():
-            inside = np.ones(len(p), bool) if ob.z_range is None else (p[:, 2] >= ob.z_range[0]) & (p[:, 2] <= ob.z_range[1])
+        for p in pos.values():
+            inside = (
+                np.ones(len(p), bool)
+                if ob.z_range is None
+                else (p[:, 2] >= ob.z_range[0]) & (p[:, 2] <= ob.z_range[1])
+            )
             assert (np.linalg.norm(p[inside, :2] - ob.center, axis=1) >= ob.keep_out - 2e-3).all()
         for link in m.links:
             a, b = (pos[n] for n in link.between)
-            assert (segment_point_distance(a[:, :2], b[:, :2], np.array(ob.center)) >= ob.keep_out - 2e-3).all()
+            assert (
+                segment_point_distance(a[:, :2], b[:, :2], np.array(ob.center)) >= ob.keep_out - 2e-3
+            ).all()
     for link in m.links:
         a, b = (plan.trajectories[n].position for n in link.between)
         node_error = np.abs(np.linalg.norm(a - b, axis=1) - link.length).max()
         assert node_error <= 1e-3 * link.length
         assert margins["rod_length_error_dense_m"] <= Tolerances().rod_dense_rel * link.length
     if m.separation:
-        linked = {frozenset(l.between) for l in m.links}
+        linked = {frozenset(link.between) for link in m.links}
         names = list(pos)
         for i, a in enumerate(names):
-            for b in names[i + 1:]:
+            for b in names[i + 1 :]:
                 if frozenset((a, b)) not in linked:
                     assert (np.linalg.norm(pos[a] - pos[b], axis=1) >= m.separation - 2e-3).all()
 
@@ -92,7 +98,9 @@ def test_goal_inside_a_pillar_is_reported_infeasible_with_the_constraint_named()
 
 def test_caged_goal_is_reported_infeasible():
     """A goal ringed by pillars whose gaps are narrower than the keep-out allows."""
-    ring = [Cylinder((10 + 3 * np.cos(t), 3 * np.sin(t)), 1.0, 0.3) for t in np.linspace(0, 2 * np.pi, 9)[:-1]]
+    ring = [
+        Cylinder((10 + 3 * np.cos(t), 3 * np.sin(t)), 1.0, 0.3) for t in np.linspace(0, 2 * np.pi, 9)[:-1]
+    ]
     m = mission([vehicle("a", (0, 0, -3), (10, 0, -3))], obstacles=ring)
     plan = plan_mission(m)
     assert not plan.feasible
@@ -118,8 +126,11 @@ def test_rod_slope_bound_holds(plans):
 def test_a_rod_that_turns_round_keeps_its_length_and_plans(nodes):
     """The ends swap sides: the initial guess rotates the rod rigidly instead of letting it
     shrink to a point mid-flight (with odd N the straight-line guesses would coincide)."""
-    m = mission([vehicle("a", (0, -1, -3), (20, 1, -3)), vehicle("b", (0, 1, -3), (20, -1, -3))],
-                nodes=nodes, links=[Link(("a", "b"), 2.0, 15.0)])
+    m = mission(
+        [vehicle("a", (0, -1, -3), (20, 1, -3)), vehicle("b", (0, 1, -3), (20, -1, -3))],
+        nodes=nodes,
+        links=[Link(("a", "b"), 2.0, 15.0)],
+    )
     plan = plan_mission(m)
     assert plan.feasible, plan.reasons
     a, b = plan.trajectories["a"].position, plan.trajectories["b"].position
@@ -128,8 +139,14 @@ def test_a_rod_that_turns_round_keeps_its_length_and_plans(nodes):
 
 def test_moving_rod_pair_already_at_its_goal_near_a_pillar_does_not_crash():
     v = (1.0, 0.0, 0.0)
-    m = mission([vehicle("a", (0, -1, -3), (0, -1, -3), v0=v, vf=v), vehicle("b", (0, 1, -3), (0, 1, -3), v0=v, vf=v)],
-                links=[Link(("a", "b"), 2.0, None)], obstacles=[Cylinder((10.0, 0.0), 1.0, 0.2)])
+    m = mission(
+        [
+            vehicle("a", (0, -1, -3), (0, -1, -3), v0=v, vf=v),
+            vehicle("b", (0, 1, -3), (0, 1, -3), v0=v, vf=v),
+        ],
+        links=[Link(("a", "b"), 2.0, None)],
+        obstacles=[Cylinder((10.0, 0.0), 1.0, 0.2)],
+    )
     plan = plan_mission(m)
     # the start state is the goal state: the minimum time is zero, and that plan is feasible
     assert plan.feasible, plan.reasons
@@ -141,8 +158,11 @@ def test_moving_rod_pair_already_at_its_goal_near_a_pillar_does_not_crash():
 def test_coarse_nodes_do_not_let_a_chord_cut_through_a_pillar(nodes):
     """1 km at 15 m/s: nodes 25-50 m apart straddle a 5 m pillar. The chords between nodes get
     their own keep-out rows, and the plan goes round, checked at 50 Hz."""
-    m = mission([vehicle("a", (0, 0, -5), (1000, 0, -5), vmax=15.0)], nodes=nodes,
-                obstacles=[Cylinder((500.0, 0.0), 5.0, 0.5)])
+    m = mission(
+        [vehicle("a", (0, 0, -5), (1000, 0, -5), vmax=15.0)],
+        nodes=nodes,
+        obstacles=[Cylinder((500.0, 0.0), 5.0, 0.5)],
+    )
     plan = plan_mission(m)
     assert plan.feasible, plan.reasons
     assert plan.verification.margins["obstacle_clearance_dense_m"] >= 0.0

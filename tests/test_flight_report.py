@@ -48,7 +48,7 @@ def bang_bang(name: str, east: float, nodes: int = 21) -> VehicleTrajectory:
     A = 4 * DIST / T_PLAN**2
     acc = np.zeros((nodes, 3))
     half = (nodes - 1) // 2
-    acc[1:half + 1, 0], acc[half + 1:, 0] = A, -A
+    acc[1 : half + 1, 0], acc[half + 1 :, 0] = A, -A
     acc[0] = acc[1]
     p, v = np.zeros((nodes, 3)), np.zeros((nodes, 3))
     p[0] = (0.0, east, -3.0)
@@ -129,15 +129,19 @@ def build_tlog(path) -> dict:
     log.record(T0_US - 8_000_000, origin_msg(473000000, 85000000, 400000).pack(daemon))
     log.record(T0_US - 7_000_000, origin_msg(474000000, 86000000, 0).pack(log.sender(3, 191)))
     log.record(T0_US + 2_000_000, origin_msg(473000000, 85000000, 400000).pack(b))
-    log.record(T0_US - 7_000_000, mav.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(gcs, force_mavlink1=True))
+    log.record(
+        T0_US - 7_000_000, mav.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(gcs, force_mavlink1=True)
+    )
     counts = dict.fromkeys(SYS, 0)
     for k in range(-180, 226):  # t = -6.0 s .. 7.5 s
         usec = T0_US + k * DT_US
         t = k * DT_US * 1e-6
         boot = 100_000 + k * 33
         pa, pb = lpn("alpha", t, boot).pack(a), lpn("bravo", t, boot).pack(b)
-        noise = [mav.MAVLink_local_position_ned_message(boot, 999.0, 999.0, 999.0, 0, 0, 0).pack(s)
-                 for s in (daemon, gcs, stranger)]
+        noise = [
+            mav.MAVLink_local_position_ned_message(boot, 999.0, 999.0, 999.0, 0, 0, 0).pack(s)
+            for s in (daemon, gcs, stranger)
+        ]
         att = mav.MAVLink_attitude_message(boot, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(a)
         if k % 2 == 0:  # one record, many packets (a batched datagram)
             log.record(usec, pa, att, noise[0], pb)
@@ -165,7 +169,9 @@ def build_tlog(path) -> dict:
 def flown(tmp_path_factory):
     path = tmp_path_factory.mktemp("tlog") / "flight.tlog"
     counts = build_tlog(path)
-    tracks = read_tracks(path, SYS, ORIGIN, T0, origins={"charlie": ORIGINS["charlie"]}, t_end_unix=T0 + T_END)
+    tracks = read_tracks(
+        path, SYS, ORIGIN, T0, origins={"charlie": ORIGINS["charlie"]}, t_end_unix=T0 + T_END
+    )
     return path, counts, tracks
 
 
@@ -278,5 +284,7 @@ def test_flight_plots_are_written(tmp_path, flown, report):
     solo = mission([MISSION.vehicle("charlie")], obstacles=[PILLAR])
     tracks = {"charlie": flown[2]["charlie"]}
     r = flight_report(solo, {"charlie": PLANS["charlie"]}, tracks)
-    names = [p.name for p in write_flight_plots(solo, {"charlie": PLANS["charlie"]}, tracks, r, tmp_path / "solo")]
+    names = [
+        p.name for p in write_flight_plots(solo, {"charlie": PLANS["charlie"]}, tracks, r, tmp_path / "solo")
+    ]
     assert names == ["flight_xy.png", "tracking_error.png"]

@@ -35,9 +35,7 @@ def test_origin_maps_to_zero() -> None:
 def test_known_ecef() -> None:
     # On the equator at the prime meridian, ECEF x is the semi-major axis.
     np.testing.assert_allclose(geodetic_to_ecef(GeoPoint(0, 0, 0)), [6378137.0, 0, 0], atol=1e-6)
-    np.testing.assert_allclose(
-        geodetic_to_ecef(GeoPoint(90, 0, 0)), [0, 0, 6356752.314245], atol=1e-5
-    )
+    np.testing.assert_allclose(geodetic_to_ecef(GeoPoint(90, 0, 0)), [0, 0, 6356752.314245], atol=1e-5)
 
 
 @pytest.mark.parametrize(

@@ -26,7 +26,6 @@ import shutil
 import struct
 import tempfile
 from pathlib import Path
-from typing import Dict, List, Optional, Tuple
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -49,9 +48,13 @@ MAX_WRITE_SESSIONS = 2
 SECRET = b"outside root: never read, written or removed"
 SENDERS = [(245, 190), (246, 190), (1, 1)]
 
-FUZZ = settings(derandomize=True, database=None, deadline=None, max_examples=400,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
-                                       HealthCheck.filter_too_much])
+FUZZ = settings(
+    derandomize=True,
+    database=None,
+    deadline=None,
+    max_examples=400,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much],
+)
 
 
 class FakeClock:
@@ -81,17 +84,17 @@ class Area:
     def cleanup(self) -> None:
         shutil.rmtree(self.base, ignore_errors=True)
 
-    def tree(self) -> List[Path]:
+    def tree(self) -> list[Path]:
         """Everything under root, symlinks not followed (the planted one leads outside)."""
         found = []
         for folder, dirs, files in os.walk(self.root):
             found += [Path(folder) / n for n in dirs + files]
         return found
 
-    def temp_files(self) -> List[Path]:
+    def temp_files(self) -> list[Path]:
         return [p for p in self.tree() if p.name.startswith(TEMP_PREFIX)]
 
-    def entries(self) -> List[Path]:
+    def entries(self) -> list[Path]:
         """Files and directories under root but the temp files of uploads in progress."""
         return [p for p in self.tree() if not p.name.startswith(TEMP_PREFIX)]
 
@@ -102,39 +105,95 @@ class Area:
 
 
 # ------------------------------------------------------------------------------- payloads
-NAMES = [b"", b"/", b".", b"m.yaml", b"/m.yaml", b"./m.yaml", b"new.yaml", b"sub", b"sub/", b"sub/a.yaml",
-         b"sub/deeper/x", b"..", b"../outside/secret", b"/../outside/x", b"sub/../../outside/secret",
-         b"out", b"out/secret", b"out/new", b"out.yaml", b"\0", b"a\0b", b"\xff\xfe", b"m.yaml\0",
-         TEMP_PREFIX.encode() + b"x", b"sub/" + TEMP_PREFIX.encode(), b"//", b"x" * 239, b"d" * 100 + b"/y"]
-OFFSETS = [0, 1, MAX_DATA - 1, MAX_DATA, MAX_DATA + 1, MAX_FILE - 1, MAX_FILE, MAX_FILE + 1,
-           2 ** 31 - 1, 2 ** 31, 2 ** 32 - 1]
+NAMES = [
+    b"",
+    b"/",
+    b".",
+    b"m.yaml",
+    b"/m.yaml",
+    b"./m.yaml",
+    b"new.yaml",
+    b"sub",
+    b"sub/",
+    b"sub/a.yaml",
+    b"sub/deeper/x",
+    b"..",
+    b"../outside/secret",
+    b"/../outside/x",
+    b"sub/../../outside/secret",
+    b"out",
+    b"out/secret",
+    b"out/new",
+    b"out.yaml",
+    b"\0",
+    b"a\0b",
+    b"\xff\xfe",
+    b"m.yaml\0",
+    TEMP_PREFIX.encode() + b"x",
+    b"sub/" + TEMP_PREFIX.encode(),
+    b"//",
+    b"x" * 239,
+    b"d" * 100 + b"/y",
+]
+OFFSETS = [
+    0,
+    1,
+    MAX_DATA - 1,
+    MAX_DATA,
+    MAX_DATA + 1,
+    MAX_FILE - 1,
+    MAX_FILE,
+    MAX_FILE + 1,
+    2**31 - 1,
+    2**31,
+    2**32 - 1,
+]
 
 #: Requests that move state (create, write, terminate) weigh more, so uploads get committed.
-LIKELY = [Opcode.CREATE_FILE, Opcode.OPEN_FILE_WO, Opcode.WRITE_FILE, Opcode.WRITE_FILE, Opcode.WRITE_FILE,
-          Opcode.TERMINATE_SESSION, Opcode.TERMINATE_SESSION, Opcode.OPEN_FILE_RO, Opcode.READ_FILE,
-          Opcode.BURST_READ_FILE]
+LIKELY = [
+    Opcode.CREATE_FILE,
+    Opcode.OPEN_FILE_WO,
+    Opcode.WRITE_FILE,
+    Opcode.WRITE_FILE,
+    Opcode.WRITE_FILE,
+    Opcode.TERMINATE_SESSION,
+    Opcode.TERMINATE_SESSION,
+    Opcode.OPEN_FILE_RO,
+    Opcode.READ_FILE,
+    Opcode.BURST_READ_FILE,
+]
 opcodes = st.one_of(st.sampled_from(LIKELY), st.sampled_from(list(Opcode)), st.integers(0, 255))
 VALID_NAMES = [b"new.yaml", b"/sub/a.yaml", b"m.yaml", b"sub"]
 names = st.one_of(st.sampled_from(VALID_NAMES), st.sampled_from(NAMES), st.binary(max_size=MAX_DATA))
 data = st.one_of(
-    names, names,
+    names,
+    names,
     st.tuples(st.sampled_from(NAMES), st.sampled_from(NAMES)).map(lambda ab: ab[0] + b"\0" + ab[1]),  # Rename
-    st.binary(min_size=MAX_DATA - 3, max_size=MAX_DATA))
+    st.binary(min_size=MAX_DATA - 3, max_size=MAX_DATA),
+)
 
 
 @st.composite
 def requests(draw) -> bytes:
     """A well-formed header with any field values; size may disagree with the data."""
     body = draw(data)
-    raw = bytearray(FtpPayload(draw(st.integers(0, 0xFFFF)),
-                               draw(st.one_of(st.integers(0, 2), st.integers(0, 255))),
-                               draw(opcodes), 0, draw(st.integers(0, 255)), draw(st.integers(0, 1)),
-                               draw(st.one_of(st.sampled_from(OFFSETS), st.integers(0, 2 ** 32 - 1))),
-                               body[:MAX_DATA]).pack())
-    raw[4] = draw(st.one_of(st.just(min(len(body), 255)), st.just(min(len(body), 255)),
-                            st.integers(0, 255)))  # size, sometimes not the data's
+    raw = bytearray(
+        FtpPayload(
+            draw(st.integers(0, 0xFFFF)),
+            draw(st.one_of(st.integers(0, 2), st.integers(0, 255))),
+            draw(opcodes),
+            0,
+            draw(st.integers(0, 255)),
+            draw(st.integers(0, 1)),
+            draw(st.one_of(st.sampled_from(OFFSETS), st.integers(0, 2**32 - 1))),
+            body[:MAX_DATA],
+        ).pack()
+    )
+    raw[4] = draw(
+        st.one_of(st.just(min(len(body), 255)), st.just(min(len(body), 255)), st.integers(0, 255))
+    )  # size, sometimes not the data's
     if draw(st.integers(0, 3)) == 0:  # cut (MAVLink 2 trims trailing zeros; or just broken)
-        return bytes(raw[:draw(st.integers(0, PAYLOAD_LEN))])
+        return bytes(raw[: draw(st.integers(0, PAYLOAD_LEN))])
     return bytes(raw)
 
 
@@ -155,10 +214,11 @@ payloads = st.one_of(requests(), requests(), mutated(), st.binary(max_size=300))
 steps = st.one_of(
     st.tuples(st.just("request"), st.sampled_from(SENDERS), payloads),
     st.tuples(st.just("tick"), st.sampled_from([0.5, 4.0, 11.0]), st.none()),  # 11 s: sessions expire
-    st.tuples(st.just("repeat"), st.none(), st.none()))  # the last request again (a retransmission)
+    st.tuples(st.just("repeat"), st.none(), st.none()),
+)  # the last request again (a retransmission)
 
 
-def _check_reply(request: bytes, reply: Optional[bytes]) -> None:
+def _check_reply(request: bytes, reply: bytes | None) -> None:
     if reply is None:
         return
     assert len(reply) == PAYLOAD_LEN
@@ -188,10 +248,15 @@ def _check_server(server: FtpServer, area: Area) -> None:
 def test_any_request_sequence_is_answered_and_stays_confined(sequence) -> None:
     area = Area()
     clock = FakeClock()
-    server = FtpServer(area.root, max_file_bytes=MAX_FILE, max_write_sessions=MAX_WRITE_SESSIONS,
-                       max_entries=MAX_ENTRIES, clock=clock)
+    server = FtpServer(
+        area.root,
+        max_file_bytes=MAX_FILE,
+        max_write_sessions=MAX_WRITE_SESSIONS,
+        max_entries=MAX_ENTRIES,
+        clock=clock,
+    )
     try:
-        last: Optional[Tuple[Tuple[int, int], bytes]] = None
+        last: tuple[tuple[int, int], bytes] | None = None
         for kind, arg, payload in sequence:
             if kind == "tick":
                 clock.t += arg
@@ -253,12 +318,17 @@ class UploadMachine(RuleBasedStateMachine):
     def setup(self) -> None:
         self.area = Area()
         self.clock = FakeClock()
-        self.server = FtpServer(self.area.root, max_file_bytes=MAX_FILE, max_write_sessions=MAX_WRITE_SESSIONS,
-                                max_entries=MAX_ENTRIES, clock=self.clock)
+        self.server = FtpServer(
+            self.area.root,
+            max_file_bytes=MAX_FILE,
+            max_write_sessions=MAX_WRITE_SESSIONS,
+            max_entries=MAX_ENTRIES,
+            clock=self.clock,
+        )
         self.seq = 0
-        self.uploads: Dict[int, Upload] = {}
-        self.activity: Dict[int, float] = {}  # session -> last request on it (the server's clock)
-        self.disk: Dict[str, Optional[bytes]] = {t: self._read(t) for t in TARGETS}
+        self.uploads: dict[int, Upload] = {}
+        self.activity: dict[int, float] = {}  # session -> last request on it (the server's clock)
+        self.disk: dict[str, bytes | None] = {t: self._read(t) for t in TARGETS}
 
     def teardown(self) -> None:
         if hasattr(self, "server"):
@@ -266,7 +336,7 @@ class UploadMachine(RuleBasedStateMachine):
             assert self.area.temp_files() == []
             self.area.cleanup()
 
-    def _read(self, target: str) -> Optional[bytes]:
+    def _read(self, target: str) -> bytes | None:
         path = self.area.root / target
         return path.read_bytes() if path.is_file() else None
 
@@ -301,8 +371,11 @@ class UploadMachine(RuleBasedStateMachine):
         self.activity[r.session] = self.clock.t
         return r.session
 
-    @rule(session=sessions, offset=st.one_of(st.integers(0, MAX_FILE + 50), st.sampled_from(OFFSETS)),
-          chunk=st.binary(max_size=MAX_DATA))
+    @rule(
+        session=sessions,
+        offset=st.one_of(st.integers(0, MAX_FILE + 50), st.sampled_from(OFFSETS)),
+        chunk=st.binary(max_size=MAX_DATA),
+    )
     def write(self, session: int, offset: int, chunk: bytes) -> None:
         r = self._send(Opcode.WRITE_FILE, chunk, session, offset)
         upload = self.uploads.get(session)
@@ -350,8 +423,12 @@ class UploadMachine(RuleBasedStateMachine):
         self.server.service()
         self._expire()
 
-    @rule(opcode=opcodes, session=st.integers(0, 3), offset=st.sampled_from(OFFSETS),
-          body=st.one_of(st.sampled_from(JUNK_NAMES), st.binary(max_size=MAX_DATA)))
+    @rule(
+        opcode=opcodes,
+        session=st.integers(0, 3),
+        offset=st.sampled_from(OFFSETS),
+        body=st.one_of(st.sampled_from(JUNK_NAMES), st.binary(max_size=MAX_DATA)),
+    )
     def junk(self, opcode: int, session: int, offset: int, body: bytes) -> None:
         self._expire()
         request = FtpPayload(self.seq, session, opcode, len(body), 0, 0, offset, body).pack()

@@ -11,7 +11,6 @@ import os
 import random
 import struct
 from pathlib import Path
-from typing import List, Optional
 
 import pytest
 
@@ -40,8 +39,15 @@ class FakeClock:
         return self.t
 
 
-def request(opcode: int, data: bytes = b"", *, seq: int = 0, session: int = 0, offset: int = 0,
-            size: Optional[int] = None) -> bytes:
+def request(
+    opcode: int,
+    data: bytes = b"",
+    *,
+    seq: int = 0,
+    session: int = 0,
+    offset: int = 0,
+    size: int | None = None,
+) -> bytes:
     return FtpPayload(seq, session, opcode, len(data) if size is None else size, 0, 0, offset, data).pack()
 
 
@@ -68,7 +74,7 @@ class Client:
         assert r.opcode == Opcode.ACK, nak(r)
         self.session = r.session
         for ofs in range(0, len(content), chunk):
-            w = self(Opcode.WRITE_FILE, content[ofs:ofs + chunk], offset=ofs)
+            w = self(Opcode.WRITE_FILE, content[ofs : ofs + chunk], offset=ofs)
             if w.opcode != Opcode.ACK:
                 return w
         return self(Opcode.TERMINATE_SESSION) if terminate else r
@@ -100,14 +106,22 @@ def server(area, written):
     return FtpServer(area / "root", on_file_written=written.append, clock=FakeClock())
 
 
-def files_in(path: Path) -> List[str]:
+def files_in(path: Path) -> list[str]:
     return sorted(str(p.relative_to(path)) for p in path.rglob("*"))
 
 
 # ---------------------------------------------------------------------------- wire format
 def test_header_layout_is_px4_payload_header():
-    p = FtpPayload(seq_number=0x1234, session=5, opcode=7, size=3, req_opcode=6, burst_complete=1,
-                   offset=0xA1B2C3D4, data=b"xyz").pack()
+    p = FtpPayload(
+        seq_number=0x1234,
+        session=5,
+        opcode=7,
+        size=3,
+        req_opcode=6,
+        burst_complete=1,
+        offset=0xA1B2C3D4,
+        data=b"xyz",
+    ).pack()
     assert len(p) == PAYLOAD_LEN == 251 and HEADER_LEN == 12 and MAX_DATA == 239
     assert p[0:2] == b"\x34\x12" and p[2] == 5 and p[3] == 7 and p[4] == 3 and p[5] == 6
     assert p[6] == 1 and p[7] == 0 and p[8:12] == b"\xd4\xc3\xb2\xa1" and p[12:15] == b"xyz"
@@ -128,7 +142,7 @@ def test_crc32_is_px4_crc32part():
     for n in (0, 1, 9, 255, 1000):
         data = bytes(rng.randrange(256) for _ in range(n))
         assert crc32(data) == _crc32part(data)
-        assert crc32(data[n // 2:], crc32(data[:n // 2])) == _crc32part(data)  # continues
+        assert crc32(data[n // 2 :], crc32(data[: n // 2])) == _crc32part(data)  # continues
     assert crc32(b"123456789") == 0x2DFD2D88  # differs from zlib's 0xCBF43926: no inversions
 
 
@@ -164,7 +178,7 @@ def test_upload_appears_only_after_terminate(server, area, written):
     w = c(Opcode.WRITE_FILE, MISSION[:MAX_DATA], offset=0)
     assert w.opcode == Opcode.ACK and w.offset == 0 and struct.unpack("<I", w.body) == (MAX_DATA,)
     for ofs in range(MAX_DATA, len(MISSION), MAX_DATA):
-        w = c(Opcode.WRITE_FILE, MISSION[ofs:ofs + MAX_DATA], offset=ofs)
+        w = c(Opcode.WRITE_FILE, MISSION[ofs : ofs + MAX_DATA], offset=ofs)
         assert w.opcode == Opcode.ACK and w.offset == ofs  # echoed: pymavlink maps the ACK by it
     root = area / "root"
     assert not (root / "m.yaml").exists() and written == []
@@ -189,7 +203,7 @@ def test_out_of_order_and_repeated_writes(server, area):
     """pymavlink keeps five writes in flight and repeats lost ones."""
     c = Client(server)
     c.session = c(Opcode.CREATE_FILE, b"m.yaml").session
-    blocks = [(ofs, MISSION[ofs:ofs + 80]) for ofs in range(0, len(MISSION), 80)]
+    blocks = [(ofs, MISSION[ofs : ofs + 80]) for ofs in range(0, len(MISSION), 80)]
     for ofs, data in reversed(blocks):
         assert c(Opcode.WRITE_FILE, data, offset=ofs).opcode == Opcode.ACK
     ofs, data = blocks[1]
@@ -236,12 +250,20 @@ def test_open_file_wo_keeps_content(server, area):
 
 
 # ---------------------------------------------------------------------------- confinement
-@pytest.mark.parametrize("name", [b"../x", b"/../x", b"a/../../x", b"../outside/x", b"/../../../etc/x",
-                                  b"sub/../x", b".."])
+@pytest.mark.parametrize(
+    "name", [b"../x", b"/../x", b"a/../../x", b"../outside/x", b"/../../../etc/x", b"sub/../x", b".."]
+)
 def test_dotdot_refused(server, area, name):
     c = Client(server)
-    for opcode in (Opcode.CREATE_FILE, Opcode.OPEN_FILE_WO, Opcode.OPEN_FILE_RO, Opcode.REMOVE_FILE,
-                   Opcode.CREATE_DIRECTORY, Opcode.CALC_FILE_CRC32, Opcode.LIST_DIRECTORY):
+    for opcode in (
+        Opcode.CREATE_FILE,
+        Opcode.OPEN_FILE_WO,
+        Opcode.OPEN_FILE_RO,
+        Opcode.REMOVE_FILE,
+        Opcode.CREATE_DIRECTORY,
+        Opcode.CALC_FILE_CRC32,
+        Opcode.LIST_DIRECTORY,
+    ):
         assert nak(c(opcode, name)) == (ErrorCode.FILE_PROTECTED, None), opcode
     assert nak(c(Opcode.RENAME, b"a\0" + name)) == (ErrorCode.FILE_PROTECTED, None)
     assert files_in(area) == ["outside", "root"]
@@ -336,10 +358,15 @@ def test_write_allowed_refusal(area, written):
     server = FtpServer(area / "root", write_allowed=lambda: refusal["why"], on_file_written=written.append)
     (area / "root" / "keep.yaml").write_bytes(b"keep")
     c = Client(server)
-    for opcode, data in ((Opcode.CREATE_FILE, b"m.yaml"), (Opcode.OPEN_FILE_WO, b"keep.yaml"),
-                         (Opcode.REMOVE_FILE, b"keep.yaml"), (Opcode.CREATE_DIRECTORY, b"d"),
-                         (Opcode.REMOVE_DIRECTORY, b"d"), (Opcode.TRUNCATE_FILE, b"keep.yaml"),
-                         (Opcode.RENAME, b"keep.yaml\0x.yaml")):
+    for opcode, data in (
+        (Opcode.CREATE_FILE, b"m.yaml"),
+        (Opcode.OPEN_FILE_WO, b"keep.yaml"),
+        (Opcode.REMOVE_FILE, b"keep.yaml"),
+        (Opcode.CREATE_DIRECTORY, b"d"),
+        (Opcode.REMOVE_DIRECTORY, b"d"),
+        (Opcode.TRUNCATE_FILE, b"keep.yaml"),
+        (Opcode.RENAME, b"keep.yaml\0x.yaml"),
+    ):
         assert nak(c(opcode, data)) == (ErrorCode.FILE_PROTECTED, None), opcode
     # reading is still fine while a mission flies
     assert c(Opcode.CALC_FILE_CRC32, b"keep.yaml").opcode == Opcode.ACK
@@ -476,7 +503,7 @@ def test_open_read_burst_terminate(server, area):
     r = c(Opcode.READ_FILE, offset=0, size=80)
     assert r.body == MISSION[:80] and r.offset == 0  # the requested size is honoured
     r = c(Opcode.READ_FILE, offset=10, size=0)
-    assert r.body == MISSION[10:10 + MAX_DATA]
+    assert r.body == MISSION[10 : 10 + MAX_DATA]
     got, ofs = b"", 0
     while True:
         r = c(Opcode.BURST_READ_FILE, offset=ofs, size=MAX_DATA)
@@ -591,7 +618,9 @@ def test_crc(server, area):
     (area / "root" / "m.yaml").write_bytes(MISSION * 100)  # several read chunks
     c = Client(server)
     r = c(Opcode.CALC_FILE_CRC32, b"/m.yaml")
-    assert r.opcode == Opcode.ACK and r.size == 4 and struct.unpack("<I", r.body) == (_crc32part(MISSION * 100),)
+    assert (
+        r.opcode == Opcode.ACK and r.size == 4 and struct.unpack("<I", r.body) == (_crc32part(MISSION * 100),)
+    )
     assert nak(c(Opcode.CALC_FILE_CRC32, b"missing")) == (ErrorCode.FILE_NOT_FOUND, None)
     assert nak(c(Opcode.CALC_FILE_CRC32, b"/")) == (ErrorCode.FAIL_ERRNO, errno.EINVAL)
 
@@ -606,21 +635,41 @@ def test_on_file_written_errors_do_not_break_the_server(area):
 
 
 # ---------------------------------------------------------------------------- fuzz
-_NAMES = [b"", b"/", b"m.yaml", b"/m.yaml", b"../x", b"..", b"/../outside/x", b"sub", b"sub/m.yaml",
-          b"\0", b"a\0b", b"\xff", b"./.", TEMP_PREFIX.encode() + b"x", b"//", b"x" * 239]
+_NAMES = [
+    b"",
+    b"/",
+    b"m.yaml",
+    b"/m.yaml",
+    b"../x",
+    b"..",
+    b"/../outside/x",
+    b"sub",
+    b"sub/m.yaml",
+    b"\0",
+    b"a\0b",
+    b"\xff",
+    b"./.",
+    TEMP_PREFIX.encode() + b"x",
+    b"//",
+    b"x" * 239,
+]
 
 
 def _structured(rng: random.Random) -> bytes:
     opcode = rng.choice([rng.randrange(0, 20), rng.randrange(256)])
-    data = rng.choice(_NAMES) if rng.random() < 0.6 else bytes(rng.randrange(256) for _ in range(rng.randrange(40)))
+    data = (
+        rng.choice(_NAMES)
+        if rng.random() < 0.6
+        else bytes(rng.randrange(256) for _ in range(rng.randrange(40)))
+    )
     if opcode == Opcode.RENAME and rng.random() < 0.5:
         data = rng.choice(_NAMES) + b"\0" + rng.choice(_NAMES)
     size = rng.choice([min(len(data), 255), rng.randrange(256)])
-    offset = rng.choice([0, rng.randrange(2000), rng.randrange(2 ** 32)])
+    offset = rng.choice([0, rng.randrange(2000), rng.randrange(2**32)])
     payload = FtpPayload(rng.randrange(65536), rng.randrange(4), opcode, 0, 0, 0, offset, data[:239]).pack()
     payload = bytearray(payload)
     payload[4] = size  # may exceed data or 239
-    return bytes(payload[:rng.choice([PAYLOAD_LEN, rng.randrange(PAYLOAD_LEN + 1)])])
+    return bytes(payload[: rng.choice([PAYLOAD_LEN, rng.randrange(PAYLOAD_LEN + 1)])])
 
 
 def test_fuzz_never_raises_never_escapes(area):
@@ -667,19 +716,33 @@ def test_fuzz_stateful_sessions(area):
     senders = [(245, 190), (246, 190), (1, 1)]
     sessions = {s: [] for s in senders}
     seqs = {s: 0 for s in senders}
-    ops = [Opcode.CREATE_FILE, Opcode.OPEN_FILE_WO, Opcode.OPEN_FILE_RO, Opcode.WRITE_FILE, Opcode.WRITE_FILE,
-           Opcode.WRITE_FILE, Opcode.READ_FILE, Opcode.BURST_READ_FILE, Opcode.TERMINATE_SESSION,
-           Opcode.RESET_SESSIONS, Opcode.CALC_FILE_CRC32, Opcode.LIST_DIRECTORY, Opcode.TRUNCATE_FILE]
+    ops = [
+        Opcode.CREATE_FILE,
+        Opcode.OPEN_FILE_WO,
+        Opcode.OPEN_FILE_RO,
+        Opcode.WRITE_FILE,
+        Opcode.WRITE_FILE,
+        Opcode.WRITE_FILE,
+        Opcode.READ_FILE,
+        Opcode.BURST_READ_FILE,
+        Opcode.TERMINATE_SESSION,
+        Opcode.RESET_SESSIONS,
+        Opcode.CALC_FILE_CRC32,
+        Opcode.LIST_DIRECTORY,
+        Opcode.TRUNCATE_FILE,
+    ]
     acks = 0
     for _ in range(6000):
         sender = rng.choice(senders)
         opcode = rng.choice(ops)
-        session = rng.choice(sessions[sender] + [rng.randrange(256)]) if sessions[sender] else rng.randrange(4)
+        session = (
+            rng.choice(sessions[sender] + [rng.randrange(256)]) if sessions[sender] else rng.randrange(4)
+        )
         if opcode in (Opcode.WRITE_FILE,):
             data = bytes(rng.randrange(256) for _ in range(rng.randrange(MAX_DATA + 1)))
         else:
             data = rng.choice(_NAMES[:9])
-        offset = rng.choice([0, rng.randrange(3200), rng.randrange(2 ** 32), 2 ** 32 - 1])
+        offset = rng.choice([0, rng.randrange(3200), rng.randrange(2**32), 2**32 - 1])
         payload = bytearray(FtpPayload(seqs[sender], session, opcode, 0, 0, 0, offset, data).pack())
         payload[4] = rng.choice([len(data)] * 4 + [rng.randrange(256)])
         seqs[sender] = (seqs[sender] + rng.choice([1, 1, 1, 0])) & 0xFFFF

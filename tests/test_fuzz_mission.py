@@ -28,7 +28,7 @@ import tempfile
 import time
 import tracemalloc
 from pathlib import Path
-from typing import Any, List, Tuple
+from typing import Any
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -42,14 +42,19 @@ WORK = Path(_WORK_DIR.name)
 
 #: Bounds per example (generous for a loaded 2-core machine; a regression is orders beyond).
 VALIDATE_SECONDS, PLAN_SECONDS = 3.0, 45.0
-VALIDATE_BYTES = 64 * 2 ** 20  # traced allocations while validating one file
+VALIDATE_BYTES = 64 * 2**20  # traced allocations while validating one file
 PLAN_RSS_GROWTH_KIB = 1536 * 1024  # growth of the process's peak RSS during one plan
 
-SETTINGS = dict(derandomize=True, database=None, deadline=None, print_blob=True,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
-                                       HealthCheck.filter_too_much])
+SETTINGS = dict(
+    derandomize=True,
+    database=None,
+    deadline=None,
+    print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much],
+)
 
-def run_cli(argv: List[str]) -> Tuple[int, str, str]:
+
+def run_cli(argv: list[str]) -> tuple[int, str, str]:
     """``companion.cli.main(argv)`` in-process: (exit code, stdout, stderr)."""
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
@@ -60,7 +65,7 @@ def run_cli(argv: List[str]) -> Tuple[int, str, str]:
     return code, out.getvalue(), err.getvalue()
 
 
-def check_run(command: str, path: Path) -> Tuple[int, str, str]:
+def check_run(command: str, path: Path) -> tuple[int, str, str]:
     """Run one command on one file and assert the contract; returns what it printed."""
     traced = command == "validate"
     if traced:
@@ -68,8 +73,9 @@ def check_run(command: str, path: Path) -> Tuple[int, str, str]:
     peak_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
     t0 = time.perf_counter()
     try:
-        code, out, err = run_cli([command, str(path), "--quiet"] if command == "plan"
-                                 else [command, str(path)])
+        code, out, err = run_cli(
+            [command, str(path), "--quiet"] if command == "plan" else [command, str(path)]
+        )
     finally:
         elapsed = time.perf_counter() - t0
         peak = tracemalloc.get_traced_memory()[1] if traced else 0
@@ -116,15 +122,84 @@ BASE: dict = {
 }
 
 ODDITIES = [
-    "010", "0o10", "0x1F", "-0x1F", "1:30", "190:20:30", "1_000", "0b101", "yes", "no", "on",
-    "off", "y", "~", "null", "", "!!int abc", "!!float 1:30", "!!bool yes", "!!str 5", "'5'",
-    "\"5\"", ".nan", ".NaN", ".inf", "-.inf", "1e999", "-1e999", "-0", "+5", "5.", ".5", "1e-300",
-    "1e300", "9.80665", "9.806650000000001", "free", "auto", "[]", "{}", "[1, 2]", "{a: 1}",
-    "<<", "&a 1", "*a", "!!python/object:os.system x", "2001-12-14", "=", "?", "|", ">",
-    "99999999999999999999999999999999999999", "0" * 500 + "1", "9" * 5000, "-", "- x",
+    "010",
+    "0o10",
+    "0x1F",
+    "-0x1F",
+    "1:30",
+    "190:20:30",
+    "1_000",
+    "0b101",
+    "yes",
+    "no",
+    "on",
+    "off",
+    "y",
+    "~",
+    "null",
+    "",
+    "!!int abc",
+    "!!float 1:30",
+    "!!bool yes",
+    "!!str 5",
+    "'5'",
+    '"5"',
+    ".nan",
+    ".NaN",
+    ".inf",
+    "-.inf",
+    "1e999",
+    "-1e999",
+    "-0",
+    "+5",
+    "5.",
+    ".5",
+    "1e-300",
+    "1e300",
+    "9.80665",
+    "9.806650000000001",
+    "free",
+    "auto",
+    "[]",
+    "{}",
+    "[1, 2]",
+    "{a: 1}",
+    "<<",
+    "&a 1",
+    "*a",
+    "!!python/object:os.system x",
+    "2001-12-14",
+    "=",
+    "?",
+    "|",
+    ">",
+    "99999999999999999999999999999999999999",
+    "0" * 500 + "1",
+    "9" * 5000,
+    "-",
+    "- x",
 ]
-_EXTREME = st.sampled_from([0.0, -0.0, 1e-300, -1e-300, 5e-324, 1e300, -1e300, 1.7976931348623157e308,
-                            9.80665, 0.01, 0.00999, 100.0, 100.00001, 3600.0, 3600.1, 10_000.0, 10_000.1])
+_EXTREME = st.sampled_from(
+    [
+        0.0,
+        -0.0,
+        1e-300,
+        -1e-300,
+        5e-324,
+        1e300,
+        -1e300,
+        1.7976931348623157e308,
+        9.80665,
+        0.01,
+        0.00999,
+        100.0,
+        100.00001,
+        3600.0,
+        3600.1,
+        10_000.0,
+        10_000.1,
+    ]
+)
 
 
 def yaml_of(value: Any) -> str:
@@ -145,26 +220,33 @@ def document(mission: dict) -> str:
 
 
 control_text = st.text(st.characters(codec="utf-8", exclude_categories=("Cs",)), max_size=12).map(
-    json.dumps)  # JSON escapes (\u001b, \n, ...) are YAML double-quoted escapes
+    json.dumps
+)  # JSON escapes (\u001b, \n, ...) are YAML double-quoted escapes
 leaf = st.one_of(
     st.integers(-20, 20),  # plausible values, so that some mutants still validate
     st.floats(-20, 20),
     st.floats(allow_nan=True, allow_infinity=True),
     _EXTREME,
     st.integers(),
-    st.integers(min_value=-(10 ** 400), max_value=10 ** 400),
+    st.integers(min_value=-(10**400), max_value=10**400),
     st.sampled_from(ODDITIES),
     control_text,
     st.booleans(),
 )
-values = st.recursive(leaf, lambda inner: st.one_of(
-    st.lists(inner, max_size=4), st.dictionaries(st.sampled_from(["a", "type", "name", "x"]), inner,
-                                                  max_size=3)), max_leaves=6)
-extra_keys = st.one_of(st.sampled_from(["nodez", "<<", "colour", "max_speed", "position", "name"]),
-                       control_text)
+values = st.recursive(
+    leaf,
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=4),
+        st.dictionaries(st.sampled_from(["a", "type", "name", "x"]), inner, max_size=3),
+    ),
+    max_leaves=6,
+)
+extra_keys = st.one_of(
+    st.sampled_from(["nodez", "<<", "colour", "max_speed", "position", "name"]), control_text
+)
 
 
-def _containers(node: Any, path: tuple = ()) -> List[tuple]:
+def _containers(node: Any, path: tuple = ()) -> list[tuple]:
     """Paths of every dict and list in the mission, for choosing what to mutate."""
     found = [path]
     items = node.items() if isinstance(node, dict) else enumerate(node)
@@ -184,8 +266,9 @@ def _at(node: Any, path: tuple) -> Any:
 def mutated_missions(draw) -> str:
     mission = copy.deepcopy(BASE)
     if draw(st.booleans()):  # sometimes a second vehicle, links, obstacles, separation
-        mission["vehicles"].append({"name": "bravo", "start": {"position": [0, 3, -2]},
-                                    "goal": {"position": [6, 5, -3]}})
+        mission["vehicles"].append(
+            {"name": "bravo", "start": {"position": [0, 3, -2]}, "goal": {"position": [6, 5, -3]}}
+        )
         if draw(st.booleans()):
             mission["separation"] = 1.0
         if draw(st.booleans()):
@@ -221,22 +304,58 @@ def test_structured_missions_validate_and_plan_cleanly(text: str, dice: int) -> 
 # --- valid-ish small missions that actually plan -----------------------------------------------
 
 #: Values at and beyond the edges of every range; one parameter of a mission gets one of them.
-EDGES = [0.0, -1.0, 1e-300, 1e300, -1e300, 0.00999, 100.00001, 3600.1, 10_000.1, 9.8, 90.0, 1e999,
-         "010", "1:30", "yes", ".nan", "'3'", "\"\\e[31m\""]
+EDGES = [
+    0.0,
+    -1.0,
+    1e-300,
+    1e300,
+    -1e300,
+    0.00999,
+    100.00001,
+    3600.1,
+    10_000.1,
+    9.8,
+    90.0,
+    1e999,
+    "010",
+    "1:30",
+    "yes",
+    ".nan",
+    "'3'",
+    '"\\e[31m"',
+]
 
 
 @st.composite
 def small_missions(draw) -> str:
     """At most 2 vehicles and 16 nodes, every value in range except (sometimes) one."""
-    broken = draw(st.sampled_from([None, None, None, "max_speed", "max_thrust_accel", "max_tilt_deg",
-                                   "final_time", "trust_region", "alt", "radius", "separation",
-                                   "position", "name"]))
+    broken = draw(
+        st.sampled_from(
+            [
+                None,
+                None,
+                None,
+                "max_speed",
+                "max_thrust_accel",
+                "max_tilt_deg",
+                "final_time",
+                "trust_region",
+                "alt",
+                "radius",
+                "separation",
+                "position",
+                "name",
+            ]
+        )
+    )
 
     def pick(key: str, choices: list) -> Any:
         return draw(st.sampled_from(EDGES)) if key == broken else draw(st.sampled_from(choices))
 
-    limits: dict = {"max_speed": pick("max_speed", [0.5, 3.0, 5.0, 0.01, 100.0]),
-                    "max_thrust_accel": pick("max_thrust_accel", [10.5, 15.0, 100.0, 9.80666])}
+    limits: dict = {
+        "max_speed": pick("max_speed", [0.5, 3.0, 5.0, 0.01, 100.0]),
+        "max_thrust_accel": pick("max_thrust_accel", [10.5, 15.0, 100.0, 9.80666]),
+    }
     if broken == "max_tilt_deg" or draw(st.booleans()):
         limits["max_tilt_deg"] = pick("max_tilt_deg", [30.0, 45.0, 1.0, 89.0])
     scvx: dict = {"max_iterations": draw(st.integers(1, 25))}
@@ -246,22 +365,29 @@ def small_missions(draw) -> str:
         "name": pick("name", ["small", "Zürich-✓"]),
         "origin": {"lat": 47.4, "lon": 8.5, "alt": pick("alt", [0.0, 488.0, -1000.0])},
         "defaults": {"limits": limits},
-        "planner": {"final_time": pick("final_time", ["free", "free", 5.0, 20.0, 3600.0]),
-                    "nodes": draw(st.integers(3, 16)), "scvx": scvx},
+        "planner": {
+            "final_time": pick("final_time", ["free", "free", 5.0, 20.0, 3600.0]),
+            "nodes": draw(st.integers(3, 16)),
+            "scvx": scvx,
+        },
         "vehicles": [],
     }
     for k in range(draw(st.integers(1, 2))):
         start = [draw(st.integers(-30, 30)), draw(st.integers(-30, 30)) + 70 * k, draw(st.integers(-30, 0))]
-        goal = draw(st.one_of(st.just(list(start)), st.lists(st.integers(-30, 30), min_size=3,
-                                                             max_size=3)))
+        goal = draw(st.one_of(st.just(list(start)), st.lists(st.integers(-30, 30), min_size=3, max_size=3)))
         if broken == "position" and k == 0:
             goal[draw(st.integers(0, 2))] = draw(st.sampled_from(EDGES))
-        mission["vehicles"].append({"name": f"v{k}", "start": {"position": start},
-                                    "goal": {"position": goal}})
+        mission["vehicles"].append(
+            {"name": f"v{k}", "start": {"position": start}, "goal": {"position": goal}}
+        )
     if broken == "radius" or draw(st.booleans()):
-        mission["obstacles"] = [{"type": "cylinder",
-                                 "center": [draw(st.integers(-30, 30)), draw(st.integers(-30, 30))],
-                                 "radius": pick("radius", [0.5, 1.0, 0.01])}]
+        mission["obstacles"] = [
+            {
+                "type": "cylinder",
+                "center": [draw(st.integers(-30, 30)), draw(st.integers(-30, 30))],
+                "radius": pick("radius", [0.5, 1.0, 0.01]),
+            }
+        ]
     if len(mission["vehicles"]) == 2 and (broken == "separation" or draw(st.booleans())):
         mission["separation"] = pick("separation", [0.5, 1.0])
     return document(mission)
@@ -286,13 +412,47 @@ def test_small_missions_validate_and_plan_cleanly(text: str) -> None:
 
 # --- mutations of the repo's real missions -----------------------------------------------------
 
-_JUNK = [b"\x00", b"\x1b[2J", b"\x07", b"\xff", b"\xc3", b"\xe2\x80\xae", b"\r", b"\t", b":", b"-",
-         b"[", b"]", b"{", b"}", b",", b"&a", b"*a", b"!!", b"'", b'"', b"#", b"0", b"9", b"e", b".",
-         b"~", b"<<: ", b"\n", b"  ", b"1:30", b"010", b"yes", b"1e300", b"-1e300", b"1e-300"]
+_JUNK = [
+    b"\x00",
+    b"\x1b[2J",
+    b"\x07",
+    b"\xff",
+    b"\xc3",
+    b"\xe2\x80\xae",
+    b"\r",
+    b"\t",
+    b":",
+    b"-",
+    b"[",
+    b"]",
+    b"{",
+    b"}",
+    b",",
+    b"&a",
+    b"*a",
+    b"!!",
+    b"'",
+    b'"',
+    b"#",
+    b"0",
+    b"9",
+    b"e",
+    b".",
+    b"~",
+    b"<<: ",
+    b"\n",
+    b"  ",
+    b"1:30",
+    b"010",
+    b"yes",
+    b"1e300",
+    b"-1e300",
+    b"1e-300",
+]
 
 
 @st.composite
-def mutated_real_missions(draw) -> Tuple[str, bytes]:
+def mutated_real_missions(draw) -> tuple[str, bytes]:
     name = draw(st.sampled_from(sorted(REAL)))
     # Fewer nodes, so a mutant that still validates plans in well under a second.
     data = bytearray(REAL[name].replace(b"nodes: 40", b"nodes: 12"))
@@ -302,20 +462,20 @@ def mutated_real_missions(draw) -> Tuple[str, bytes]:
         if op == "insert":
             data[i:i] = draw(st.one_of(st.sampled_from(_JUNK), st.binary(min_size=1, max_size=4)))
         elif op == "delete":
-            del data[i:i + draw(st.integers(1, 12))]
+            del data[i : i + draw(st.integers(1, 12))]
         elif op == "replace":
-            data[i:i + 1] = draw(st.sampled_from(_JUNK))
+            data[i : i + 1] = draw(st.sampled_from(_JUNK))
         else:  # delete or duplicate a whole line
             lines = bytes(data).split(b"\n")
             j = draw(st.integers(0, len(lines) - 1))
-            lines[j:j + 1] = [] if draw(st.booleans()) else [lines[j], lines[j]]
+            lines[j : j + 1] = [] if draw(st.booleans()) else [lines[j], lines[j]]
             data = bytearray(b"\n".join(lines))
     return name, bytes(data)
 
 
 @settings(max_examples=120, **SETTINGS)
 @given(mutated_real_missions(), st.integers(0, 4))
-def test_mutated_real_missions_validate_and_plan_cleanly(mutant: Tuple[str, bytes], dice: int) -> None:
+def test_mutated_real_missions_validate_and_plan_cleanly(mutant: tuple[str, bytes], dice: int) -> None:
     name, data = mutant
     path = write(data, name)
     code, _, _ = check_run("validate", path)

@@ -65,8 +65,16 @@ def test_reorder_lets_later_items_overtake():
     assert overtaken >= 0.8 * line.reordered
 
 
-@pytest.mark.parametrize("kwargs", [dict(loss=1.5), dict(duplicate=-0.1), dict(reorder=float("nan")),
-                                    dict(latency=-1.0), dict(jitter=float("inf"))])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(loss=1.5),
+        dict(duplicate=-0.1),
+        dict(reorder=float("nan")),
+        dict(latency=-1.0),
+        dict(jitter=float("inf")),
+    ],
+)
 def test_out_of_range_refused(kwargs):
     with pytest.raises(ValueError):
         Impairment(**kwargs)

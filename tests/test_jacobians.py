@@ -28,13 +28,22 @@ def _fd(fn, z, eps=1e-7):
 PROBLEMS = {
     "free_time_single": mission([vehicle("a", (0, 0, -2), (20, 8, -6), v0=(1, 0, 0))], nodes=8),
     "rod_pillar_separation": mission(
-        [vehicle("a", (0, -1, -3), (20, -1, -3)), vehicle("b", (0, 1, -3), (20, 1, -3)),
-         vehicle("c", (0, 5, -3), (20, 5, -3))],
-        nodes=8, links=[Link(("a", "b"), 2.0, 15.0)],
+        [
+            vehicle("a", (0, -1, -3), (20, -1, -3)),
+            vehicle("b", (0, 1, -3), (20, 1, -3)),
+            vehicle("c", (0, 5, -3), (20, 5, -3)),
+        ],
+        nodes=8,
+        links=[Link(("a", "b"), 2.0, 15.0)],
         obstacles=[Cylinder((10.0, 0.0), 1.5, 0.3), Cylinder((6.0, 4.0), 1.0, 0.2, (-5.0, 0.0))],
-        separation=1.0),
-    "fixed_time_rod": mission([vehicle("a", (0, -1, -3), (10, -1, -3)), vehicle("b", (0, 1, -3), (10, 1, -3))],
-                              nodes=8, final_time=6.0, links=[Link(("a", "b"), 2.0, None)]),
+        separation=1.0,
+    ),
+    "fixed_time_rod": mission(
+        [vehicle("a", (0, -1, -3), (10, -1, -3)), vehicle("b", (0, 1, -3), (10, 1, -3))],
+        nodes=8,
+        final_time=6.0,
+        links=[Link(("a", "b"), 2.0, None)],
+    ),
 }
 
 
@@ -44,8 +53,10 @@ def test_constraint_jacobians_match_finite_differences(name):
     problem = build_problem(m, m.vehicles)
     rng = np.random.default_rng(7)
     z = problem.initial_guess() + 0.05 * rng.standard_normal(problem.n)
-    for fn, pattern in ((problem.equalities, problem.equality_pattern),
-                        (problem.inequalities, problem.inequality_pattern)):
+    for fn, pattern in (
+        (problem.equalities, problem.equality_pattern),
+        (problem.inequalities, problem.inequality_pattern),
+    ):
         if pattern.n_rows == 0:
             continue
         ev = fn(z)
@@ -84,8 +95,10 @@ def test_rod_clearance_gradient_matches_finite_differences():
                 e[k] = 1e-7
                 args_p = [p1 + e, p2] if which == 0 else [p1, p2 + e]
                 args_m = [p1 - e, p2] if which == 0 else [p1, p2 - e]
-                fd[k] = (geometry.rod_clearance(args_p[0][None], args_p[1][None], c, 1.3)[0][0]
-                         - geometry.rod_clearance(args_m[0][None], args_m[1][None], c, 1.3)[0][0]) / 2e-7
+                fd[k] = (
+                    geometry.rod_clearance(args_p[0][None], args_p[1][None], c, 1.3)[0][0]
+                    - geometry.rod_clearance(args_m[0][None], args_m[1][None], c, 1.3)[0][0]
+                ) / 2e-7
             assert np.allclose(grad, fd, rtol=1e-5, atol=1e-6)
 
 
@@ -97,5 +110,6 @@ def test_window_is_one_inside_gaussian_outside_and_smooth():
     assert w[0] == pytest.approx(np.exp(-2.0)) and w[6] == pytest.approx(np.exp(-2.0))
     h = 1e-7
     for xi in (-0.3, 0.0, 1.0, 1.3):  # derivative continuous across the plateau edges
-        assert geometry.window(np.array([xi + h]))[0][0] - geometry.window(np.array([xi - h]))[0][0] == pytest.approx(
-            2 * h * geometry.window(np.array([xi]))[1][0], abs=1e-12)
+        assert geometry.window(np.array([xi + h]))[0][0] - geometry.window(np.array([xi - h]))[0][
+            0
+        ] == pytest.approx(2 * h * geometry.window(np.array([xi]))[1][0], abs=1e-12)

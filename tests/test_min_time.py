@@ -11,8 +11,14 @@ from tests.helpers import bisect_min_time, mission, vehicle
 
 rng = np.random.default_rng(20261213)
 RANDOM = [
-    vehicle(f"r{i}", rng.uniform(-10, 10, 3), rng.uniform(-10, 10, 3), v0=rng.uniform(-2, 2, 3),
-            vmax=float(rng.uniform(3, 8)), amax=float(rng.uniform(11, 20)))
+    vehicle(
+        f"r{i}",
+        rng.uniform(-10, 10, 3),
+        rng.uniform(-10, 10, 3),
+        v0=rng.uniform(-2, 2, 3),
+        vmax=float(rng.uniform(3, 8)),
+        amax=float(rng.uniform(11, 20)),
+    )
     for i in range(4)
 ]
 CASES = {
@@ -55,8 +61,12 @@ def test_returned_plan_satisfies_the_true_constraints(plans, name):
     tr = plan.trajectories[v.name]
     assert np.linalg.norm(tr.velocity, axis=1).max() <= v.limits.max_speed * (1 + 1e-6)
     assert np.linalg.norm(tr.thrust_accel, axis=1).max() <= v.limits.max_thrust_accel * (1 + 1e-6)
-    assert np.array_equal(tr.position[0], v.start.position) and np.array_equal(tr.position[-1], v.goal.position)
-    assert np.array_equal(tr.velocity[0], v.start.velocity) and np.array_equal(tr.velocity[-1], v.goal.velocity)
+    assert np.array_equal(tr.position[0], v.start.position) and np.array_equal(
+        tr.position[-1], v.goal.position
+    )
+    assert np.array_equal(tr.velocity[0], v.start.velocity) and np.array_equal(
+        tr.velocity[-1], v.goal.velocity
+    )
     # the dynamics re-integrated independently from the controls land on the goal
     p, vel = np.array(v.start.position), np.array(v.start.velocity)
     g = np.array([0, 0, GRAVITY])

@@ -38,8 +38,11 @@ vehicles:
 def _fleet(count: int, nodes: int = 40, extra: str = "") -> str:
     """``count`` vehicles in a row 3 m apart, each flying 20 m north."""
     head = BASE.split("vehicles:")[0].replace("nodes: 20", f"nodes: {nodes}")
-    rows = "".join(f"  - name: v{i}\n    start: {{position: [0, {3 * i}, -3]}}\n"
-                   f"    goal: {{position: [20, {3 * i}, -3]}}\n" for i in range(count))
+    rows = "".join(
+        f"  - name: v{i}\n    start: {{position: [0, {3 * i}, -3]}}\n"
+        f"    goal: {{position: [20, {3 * i}, -3]}}\n"
+        for i in range(count)
+    )
     return head + "vehicles:\n" + rows + extra
 
 
@@ -58,8 +61,9 @@ def _refused(text: str, line, field: str, *fragments: str) -> str:
     """``text`` is refused with a problem at ``line`` on ``field`` whose reason has all
     ``fragments``; returns the whole message (one line per problem)."""
     problems = _problems(text)
-    hits = [p for p in problems if p.line == line and p.field == field
-            and all(f in p.reason for f in fragments)]
+    hits = [
+        p for p in problems if p.line == line and p.field == field and all(f in p.reason for f in fragments)
+    ]
     assert hits, "\n".join(str(p) for p in problems)
     return "\n".join(str(p) for p in problems)
 
@@ -76,16 +80,20 @@ def test_nodes_100000_is_refused_not_allocated() -> None:
 
 
 def test_final_time_1e9_is_refused() -> None:
-    _refused(_edit(BASE, "final_time: free", "final_time: 1e9"), 5, "planner.final_time",
-             "in [0.01, 3600] s")
-    _refused(_edit(BASE, "final_time: free", "nodes: 20, time_guess: 1e9, final_time: free"), 5,
-             "planner.time_guess", "in [0.01, 3600] s")
+    _refused(_edit(BASE, "final_time: free", "final_time: 1e9"), 5, "planner.final_time", "in [0.01, 3600] s")
+    _refused(
+        _edit(BASE, "final_time: free", "nodes: 20, time_guess: 1e9, final_time: free"),
+        5,
+        "planner.time_guess",
+        "in [0.01, 3600] s",
+    )
 
 
 def test_50_vehicles_with_separation_is_refused() -> None:
     text = _fleet(50, extra="separation: 1.0\n")
-    message = _refused(text, text.count("\n"), "separation", "1225 pairs x 40 nodes = 49000",
-                       "more than the limit of 4000")
+    message = _refused(
+        text, text.count("\n"), "separation", "1225 pairs x 40 nodes = 49000", "more than the limit of 4000"
+    )
     assert len(message.splitlines()) == 1  # the one clear reason, not a cascade
     parse_mission(_fleet(50))  # without separation they are planned one by one: fine
 
@@ -94,36 +102,58 @@ def test_50_vehicles_with_separation_is_refused() -> None:
 def test_positions_1e300_are_refused(where: str) -> None:
     line = 9 if where == "[8, 3, -4]" else 8
     end = "goal" if line == 9 else "start"
-    _refused(_edit(BASE, where, "[1e300, 3, -4]"), line, f"vehicles[0].{end}.position",
-             "1e+300 m is more than 10000 m")
-    _refused(_edit(BASE, "velocity: [0, 0, 0]}\n    goal", "velocity: [1e300, 0, 0]}\n    goal"), 8,
-             "vehicles[0].start.velocity", "speed 1e+300 m/s is more than 100 m/s")
+    _refused(
+        _edit(BASE, where, "[1e300, 3, -4]"),
+        line,
+        f"vehicles[0].{end}.position",
+        "1e+300 m is more than 10000 m",
+    )
+    _refused(
+        _edit(BASE, "velocity: [0, 0, 0]}\n    goal", "velocity: [1e300, 0, 0]}\n    goal"),
+        8,
+        "vehicles[0].start.velocity",
+        "speed 1e+300 m/s is more than 100 m/s",
+    )
 
 
 def test_max_speed_1e_300_is_refused() -> None:
-    _refused(_edit(BASE, "max_speed: 5.0", "max_speed: 1e-300"), 4, "defaults.limits.max_speed",
-             "1e-300 must be in [0.01, 100] m/s")
+    _refused(
+        _edit(BASE, "max_speed: 5.0", "max_speed: 1e-300"),
+        4,
+        "defaults.limits.max_speed",
+        "1e-300 must be in [0.01, 100] m/s",
+    )
 
 
 def test_max_thrust_accel_1e300_is_refused() -> None:
-    _refused(_edit(BASE, "max_thrust_accel: 15.0", "max_thrust_accel: 1e300"), 4,
-             "defaults.limits.max_thrust_accel", "must be <= 100 m/s^2")
-    _refused(_edit(BASE, "max_thrust_accel: 15.0", "max_thrust_accel: 9.8"), 4,
-             "defaults.limits.max_thrust_accel", "must exceed g")
+    _refused(
+        _edit(BASE, "max_thrust_accel: 15.0", "max_thrust_accel: 1e300"),
+        4,
+        "defaults.limits.max_thrust_accel",
+        "must be <= 100 m/s^2",
+    )
+    _refused(
+        _edit(BASE, "max_thrust_accel: 15.0", "max_thrust_accel: 9.8"),
+        4,
+        "defaults.limits.max_thrust_accel",
+        "must exceed g",
+    )
 
 
 def test_an_18_mb_file_is_refused_in_under_a_second(tmp_path: Path, capsys) -> None:
     path = tmp_path / "huge.yaml"
     with open(path, "w") as f:
         f.write(BASE)
-        f.write(("# padding " + "x" * 90 + "\n") * (18 * 10 ** 4))
-    assert path.stat().st_size > 18 * 10 ** 6
+        f.write(("# padding " + "x" * 90 + "\n") * (18 * 10**4))
+    assert path.stat().st_size > 18 * 10**6
     t0 = time.perf_counter()
     with pytest.raises(MissionError) as info:
         load_mission(path)
     assert time.perf_counter() - t0 < 1.0
-    assert str(info.value) == (f"{path}: <file>: {path.stat().st_size} bytes, more than the limit "
-                               "of 256 KiB on a mission file (real missions are a few KiB)")
+    assert str(info.value) == (
+        f"{path}: <file>: {path.stat().st_size} bytes, more than the limit "
+        "of 256 KiB on a mission file (real missions are a few KiB)"
+    )
     t0 = time.perf_counter()
     assert main(["plan", str(path)]) == 2
     assert time.perf_counter() - t0 < 1.0
@@ -143,52 +173,94 @@ def test_an_endless_file_is_read_no_further_than_the_limit() -> None:
 
 
 def test_nodes_010_is_refused_as_ambiguous() -> None:
-    _refused(_edit(BASE, "nodes: 20", "nodes: 010"), 5, "planner.nodes", "leading zero",
-             "YAML 1.1 reads it as octal")
-    _refused(_edit(BASE, "max_speed: 5.0", "max_speed: 05"), 4, "defaults.limits.max_speed",
-             "leading zero")
+    _refused(
+        _edit(BASE, "nodes: 20", "nodes: 010"),
+        5,
+        "planner.nodes",
+        "leading zero",
+        "YAML 1.1 reads it as octal",
+    )
+    _refused(_edit(BASE, "max_speed: 5.0", "max_speed: 05"), 4, "defaults.limits.max_speed", "leading zero")
 
 
-@pytest.mark.parametrize("text, nodes", [("10", 10), ("0o10", 8), ("0x14", 20), ("+12", 12),
-                                         ("!!int 0o17", 15)])
+@pytest.mark.parametrize(
+    "text, nodes", [("10", 10), ("0o10", 8), ("0x14", 20), ("+12", 12), ("!!int 0o17", 15)]
+)
 def test_yaml_1_2_integers(text: str, nodes: int) -> None:
     assert parse_mission(_edit(BASE, "nodes: 20", f"nodes: {text}")).planner.nodes == nodes
 
 
-@pytest.mark.parametrize("text, value", [("1e-2", 0.01), ("1.0e1", 10.0), (".5", 0.5), ("5.", 5.0),
-                                         ("01.5", 1.5), ("0x3", 3.0), ("-0", 0.0), ("+3", 3.0)])
+@pytest.mark.parametrize(
+    "text, value",
+    [
+        ("1e-2", 0.01),
+        ("1.0e1", 10.0),
+        (".5", 0.5),
+        ("5.", 5.0),
+        ("01.5", 1.5),
+        ("0x3", 3.0),
+        ("-0", 0.0),
+        ("+3", 3.0),
+    ],
+)
 def test_yaml_1_2_floats(text: str, value: float) -> None:
     m = parse_mission(_edit(BASE, "position: [0, 0, -2]", f"position: [{text}, 0, -2]"))
     assert m.vehicles[0].start.position[0] == value
 
 
 def test_sexagesimal_1_30_is_text_not_90() -> None:
-    _refused(_edit(BASE, "final_time: free", "final_time: 1:30"), 5, "planner.final_time",
-             "got the string '1:30'", "YAML 1.1 number form", "YAML 1.2")
+    _refused(
+        _edit(BASE, "final_time: free", "final_time: 1:30"),
+        5,
+        "planner.final_time",
+        "got the string '1:30'",
+        "YAML 1.1 number form",
+        "YAML 1.2",
+    )
     for form in ("1_000", "0b11", "190:20:30.15"):
-        _refused(_edit(BASE, "max_speed: 5.0", f"max_speed: {form}"), 4, "defaults.limits.max_speed",
-                 f"got the string '{form}'", "YAML 1.1 number form")
+        _refused(
+            _edit(BASE, "max_speed: 5.0", f"max_speed: {form}"),
+            4,
+            "defaults.limits.max_speed",
+            f"got the string '{form}'",
+            "YAML 1.1 number form",
+        )
 
 
 @pytest.mark.parametrize("word", ["yes", "no", "on", "off", "Yes", "OFF"])
 def test_yaml_1_1_booleans_are_text(word: str) -> None:
-    _refused(_edit(BASE, "max_speed: 5.0", f"max_speed: {word}"), 4, "defaults.limits.max_speed",
-             f"got the string '{word}'", "YAML 1.1 boolean")
+    _refused(
+        _edit(BASE, "max_speed: 5.0", f"max_speed: {word}"),
+        4,
+        "defaults.limits.max_speed",
+        f"got the string '{word}'",
+        "YAML 1.1 boolean",
+    )
     assert parse_mission(_edit(BASE, "name: hop", f"name: {word}")).name == word
 
 
 def test_booleans_are_true_and_false_only_and_never_numbers() -> None:
-    _refused(_edit(BASE, "max_speed: 5.0", "max_speed: true"), 4, "defaults.limits.max_speed",
-             "got the boolean true")
+    _refused(
+        _edit(BASE, "max_speed: 5.0", "max_speed: true"),
+        4,
+        "defaults.limits.max_speed",
+        "got the boolean true",
+    )
 
 
 def test_control_characters_in_a_name_are_refused_and_shown_escaped() -> None:
-    message = _refused(_edit(BASE, "name: alpha", 'name: "al\\e[31mpha"'), 7, "vehicles[0].name",
-                       "'al\\x1b[31mpha'", "non-printable character '\\x1b'")
+    message = _refused(
+        _edit(BASE, "name: alpha", 'name: "al\\e[31mpha"'),
+        7,
+        "vehicles[0].name",
+        "'al\\x1b[31mpha'",
+        "non-printable character '\\x1b'",
+    )
     _no_raw_controls(message)
     for escape in ("\\e[2J", "\\u202e", "\\x85", "\\u200b", "\\0", "\\n", "\\t"):
-        message = _refused(_edit(BASE, "name: hop", f'name: "hop{escape}"'), 1, "name",
-                           "non-printable character")
+        message = _refused(
+            _edit(BASE, "name: hop", f'name: "hop{escape}"'), 1, "name", "non-printable character"
+        )
         _no_raw_controls(message)
     parse_mission(_edit(BASE, "name: hop", 'name: "Zürich hop ✓"'))  # printable Unicode is fine
 
@@ -196,12 +268,17 @@ def test_control_characters_in_a_name_are_refused_and_shown_escaped() -> None:
 def test_raw_control_characters_and_escaped_keys_never_reach_the_message() -> None:
     message = _refused(BASE + "colour: \x1b[31mred\n", 10, "<document>", "'\\x1b' (U+001B)")
     _no_raw_controls(message)
-    message = _refused(_edit(BASE, "planner:", '"pl\\e[2Janner": 1\nplanner:'), 5,
-                       "'pl\\x1b[2Janner'", "unknown key 'pl\\x1b[2Janner'")
+    message = _refused(
+        _edit(BASE, "planner:", '"pl\\e[2Janner": 1\nplanner:'),
+        5,
+        "'pl\\x1b[2Janner'",
+        "unknown key 'pl\\x1b[2Janner'",
+    )
     _no_raw_controls(message)
     long_key = "k" * 5000
-    message = _refused(BASE + f"? {long_key}\n: 1\n", 10, repr("k" * 60) + "... (5000 characters)",
-                       "unknown key")
+    message = _refused(
+        BASE + f"? {long_key}\n: 1\n", 10, repr("k" * 60) + "... (5000 characters)", "unknown key"
+    )
     assert len(message) < 400
     assert str(Problem("a\x1b.yaml", 1, "f\n", "r\x07")) == "a\\x1b.yaml:1: f\\n: r\\x07"
     assert printable("ok ✓") == "ok ✓"
@@ -219,7 +296,8 @@ def test_list_limits_are_checked_before_reading_the_entries() -> None:
     _refused(bomb, 11, "links", "50000 links, more than the limit of 64")
     assert time.perf_counter() - t0 < 5.0
     obstacles = "obstacles:\n" + "".join(
-        f"  - {{type: cylinder, center: [{i}, 100], radius: 0.5}}\n" for i in range(65))
+        f"  - {{type: cylinder, center: [{i}, 100], radius: 0.5}}\n" for i in range(65)
+    )
     _refused(BASE + obstacles, 11, "obstacles", "65 obstacles, more than the limit of 64")
 
 
@@ -245,13 +323,20 @@ def test_dense_verification_samples() -> None:
 
 def test_subproblem_estimate_bounds_the_combination() -> None:
     sep = "separation: 1.0\n"
-    message = _refused(_fleet(8, nodes=40, extra=sep), 5, "planner.nodes",
-                       "8 coupled vehicle(s)", "28 separation pair(s)", "3073 MiB",
-                       "limit of 1536 MiB")
+    message = _refused(
+        _fleet(8, nodes=40, extra=sep),
+        5,
+        "planner.nodes",
+        "8 coupled vehicle(s)",
+        "28 separation pair(s)",
+        "3073 MiB",
+        "limit of 1536 MiB",
+    )
     assert len(message.splitlines()) == 1
     parse_mission(_fleet(8, nodes=28, extra=sep))
     pillars = "obstacles:\n" + "".join(
-        f"  - {{type: cylinder, center: [{2 * i}, 50], radius: 0.5}}\n" for i in range(16))
+        f"  - {{type: cylinder, center: [{2 * i}, 50], radius: 0.5}}\n" for i in range(16)
+    )
     _refused(_edit(BASE, "nodes: 20", "nodes: 100") + pillars, 5, "planner.nodes", "16 obstacle(s)")
     parse_mission(_edit(BASE, "nodes: 20", "nodes: 400"))  # alone, 400 nodes fit
 
@@ -259,27 +344,47 @@ def test_subproblem_estimate_bounds_the_combination() -> None:
 def test_iterations_and_scvx_settings_are_bounded() -> None:
     scvx = _edit(BASE, "nodes: 20}", "nodes: 20, scvx: {max_iterations: 100000}}")
     _refused(scvx, 5, "planner.scvx.max_iterations", "in [1, 200]")
-    for key, value in (("trust_region", "1e300"), ("tolerance", "1e-300"), ("grow", "1e300"),
-                       ("virtual_control_weight", "1e300"), ("min_trust_region", "1e-300")):
-        _refused(_edit(BASE, "nodes: 20}", f"nodes: 20, scvx: {{{key}: {value}}}}}"), 5,
-                 f"planner.scvx.{key}", "must be in")
+    for key, value in (
+        ("trust_region", "1e300"),
+        ("tolerance", "1e-300"),
+        ("grow", "1e300"),
+        ("virtual_control_weight", "1e300"),
+        ("min_trust_region", "1e-300"),
+    ):
+        _refused(
+            _edit(BASE, "nodes: 20}", f"nodes: 20, scvx: {{{key}: {value}}}}}"),
+            5,
+            f"planner.scvx.{key}",
+            "must be in",
+        )
 
 
-@pytest.mark.parametrize("old, new, line, field, fragment", [
-    ("alt: 488.0", "alt: 1e300", 2, "origin.alt", "in [-1000, 10000] m"),
-    ("max_thrust_accel: 15.0}", "max_thrust_accel: 15.0, max_tilt_deg: 1e-300}", 4,
-     "defaults.limits.max_tilt_deg", "in [1, 89] deg"),
-])
+@pytest.mark.parametrize(
+    "old, new, line, field, fragment",
+    [
+        ("alt: 488.0", "alt: 1e300", 2, "origin.alt", "in [-1000, 10000] m"),
+        (
+            "max_thrust_accel: 15.0}",
+            "max_thrust_accel: 15.0, max_tilt_deg: 1e-300}",
+            4,
+            "defaults.limits.max_tilt_deg",
+            "in [1, 89] deg",
+        ),
+    ],
+)
 def test_physical_ranges(old: str, new: str, line: int, field: str, fragment: str) -> None:
     _refused(_edit(BASE, old, new), line, field, fragment)
 
 
-@pytest.mark.parametrize("obstacle, fragment", [
-    ("{type: cylinder, center: [1e300, 0], radius: 1}", "more than 10000 m"),
-    ("{type: cylinder, center: [50, 0], radius: 1e-300}", "in [0.01, 10000] m"),
-    ("{type: cylinder, center: [50, 0], radius: 1, margin: 1e300}", "in [0, 10000] m"),
-    ("{type: cylinder, center: [50, 0], radius: 1, z_range: [-1e300, 0]}", "heights must be in"),
-])
+@pytest.mark.parametrize(
+    "obstacle, fragment",
+    [
+        ("{type: cylinder, center: [1e300, 0], radius: 1}", "more than 10000 m"),
+        ("{type: cylinder, center: [50, 0], radius: 1e-300}", "in [0.01, 10000] m"),
+        ("{type: cylinder, center: [50, 0], radius: 1, margin: 1e300}", "in [0, 10000] m"),
+        ("{type: cylinder, center: [50, 0], radius: 1, z_range: [-1e300, 0]}", "heights must be in"),
+    ],
+)
 def test_obstacle_ranges(obstacle: str, fragment: str) -> None:
     text = BASE + f"obstacles:\n  - {obstacle}\n"
     assert fragment in "\n".join(str(p) for p in _problems(text))
@@ -287,8 +392,7 @@ def test_obstacle_ranges(obstacle: str, fragment: str) -> None:
 
 def test_rod_length_and_separation_ranges() -> None:
     pair = _fleet(2, nodes=10)
-    _refused(pair + "links: [{between: [v0, v1], length: 1e300}]\n", 13, "links[0].length",
-             "in [0.1, 100] m")
+    _refused(pair + "links: [{between: [v0, v1], length: 1e300}]\n", 13, "links[0].length", "in [0.1, 100] m")
     _refused(pair + "separation: 1e-300\n", 13, "separation", "in [0.01, 1000] m")
 
 
@@ -322,13 +426,16 @@ def test_subproblem_estimate_counts_match_cvxpy() -> None:
     for k, n, sep, obstacles, rods in cases:
         text = _fleet(k, nodes=n)
         if rods:
-            text += "links:\n" + "".join(f"  - {{between: [v{r}, v{r + 1}], length: 3.0}}\n"
-                                         for r in range(rods))
+            text += "links:\n" + "".join(
+                f"  - {{between: [v{r}, v{r + 1}], length: 3.0}}\n" for r in range(rods)
+            )
         if sep:
             text += "separation: 1.0\n"
         if obstacles:
-            text += "obstacles:\n" + "".join(f"  - {{type: cylinder, center: [{10 + 2 * j}, -50], "
-                                             f"radius: 0.5}}\n" for j in range(obstacles))
+            text += "obstacles:\n" + "".join(
+                f"  - {{type: cylinder, center: [{10 + 2 * j}, -50], radius: 0.5}}\n"
+                for j in range(obstacles)
+            )
         mission = parse_mission(text)
         group = max(coupled_groups(mission), key=len)
         sub = ConvexSubproblem(build_problem(mission, group), norm="inf")
@@ -366,8 +473,12 @@ def test_unreadable_files_are_exit_2_with_name_and_reason(tmp_path: Path, capsys
     binary.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00\xff\xfe")
     nul = tmp_path / "nul.yaml"
     nul.write_bytes(BASE.encode() + b"x: \x00\n")
-    cases = [(tmp_path, "is a directory"), (binary, "not UTF-8 text"), (nul, "'\\x00' (U+0000)"),
-             (tmp_path / "gone.yaml", "no such file")]
+    cases = [
+        (tmp_path, "is a directory"),
+        (binary, "not UTF-8 text"),
+        (nul, "'\\x00' (U+0000)"),
+        (tmp_path / "gone.yaml", "no such file"),
+    ]
     if hasattr(os, "geteuid") and os.geteuid() != 0:  # root reads anything
         locked = tmp_path / "locked.yaml"
         locked.write_text(BASE)
@@ -383,6 +494,7 @@ def test_unreadable_files_are_exit_2_with_name_and_reason(tmp_path: Path, capsys
 
 def test_a_permission_error_is_exit_2(tmp_path: Path, capsys, monkeypatch) -> None:
     """Also when the tests run as root (who reads anything): the loader's open() refuses."""
+
     def denied(*args, **kwargs):
         raise PermissionError(13, "Permission denied")
 
@@ -393,8 +505,7 @@ def test_a_permission_error_is_exit_2(tmp_path: Path, capsys, monkeypatch) -> No
     assert code == 2 and err.strip() == f"{path}: <file>: cannot read: permission denied"
 
 
-def test_an_internal_error_in_the_planner_is_one_line_and_exit_1(tmp_path: Path, capsys,
-                                                                 monkeypatch) -> None:
+def test_an_internal_error_in_the_planner_is_one_line_and_exit_1(tmp_path: Path, capsys, monkeypatch) -> None:
     from companion.plan import planner
 
     def boom(*args, **kwargs):
@@ -408,7 +519,8 @@ def test_an_internal_error_in_the_planner_is_one_line_and_exit_1(tmp_path: Path,
     assert code == 1
     assert err.strip().splitlines() == [
         "internal error: planning: ZeroDivisionError: float division by zero "
-        "(set COMPANION_DEBUG=1 for the traceback)"]
+        "(set COMPANION_DEBUG=1 for the traceback)"
+    ]
     monkeypatch.setenv("COMPANION_DEBUG", "1")
     with pytest.raises(ZeroDivisionError):
         main(["plan", str(path)])
@@ -428,7 +540,12 @@ def test_console_script_refuses_the_probe_missions(tmp_path: Path) -> None:
 
     path = tmp_path / "m.yaml"
     path.write_text(_edit(BASE, "nodes: 20", "nodes: 100000"))
-    result = subprocess.run([sys.executable, "-m", "companion.cli", "plan", str(path)],
-                            capture_output=True, text=True, timeout=120, cwd=ROOT)
+    result = subprocess.run(
+        [sys.executable, "-m", "companion.cli", "plan", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert re.match(rf"{re.escape(str(path))}:5: planner\.nodes: ", result.stderr)

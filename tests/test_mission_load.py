@@ -149,7 +149,9 @@ def test_defaults_applied() -> None:
     assert m.vehicles[0].start.velocity == (0.0, 0.0, 0.0)
     assert m.vehicles[0].limits == Limits(3.0, 12.0)
     assert m.links == () and m.obstacles == () and m.separation is None
-    obstacle = _edit(MINIMAL, "vehicles:", "obstacles: [{type: cylinder, center: [50, 50], radius: 1}]\nvehicles:")
+    obstacle = _edit(
+        MINIMAL, "vehicles:", "obstacles: [{type: cylinder, center: [50, 50], radius: 1}]\nvehicles:"
+    )
     cyl = parse_mission(obstacle).obstacles[0]
     assert cyl.margin == 0.0 and cyl.z_range is None and cyl.keep_out == 1.0
 
@@ -166,12 +168,25 @@ def test_auto_and_free() -> None:
     assert parse_mission(text).planner.scvx.virtual_control_weight is None
     fixed = parse_mission(_edit(EXAMPLE, "final_time: free", "final_time: 12"))
     assert fixed.planner.final_time == 12.0 and type(fixed.planner.final_time) is float
-    _assert_problem(_edit(EXAMPLE, "final_time: free", "final_time: 0"), 6,
-                    "planner.final_time", "must be in [0.01, 3600] s")
-    _assert_problem(_edit(EXAMPLE, "final_time: free", "final_time: fast"), 6,
-                    "planner.final_time", "expected a number or 'free'", "'fast'")
-    _assert_problem(_edit(EXAMPLE, "virtual_control_weight: 1.0e4", "virtual_control_weight: -1"),
-                    9, "planner.scvx.virtual_control_weight", "must be in [1e-06, 1e+08]")
+    _assert_problem(
+        _edit(EXAMPLE, "final_time: free", "final_time: 0"),
+        6,
+        "planner.final_time",
+        "must be in [0.01, 3600] s",
+    )
+    _assert_problem(
+        _edit(EXAMPLE, "final_time: free", "final_time: fast"),
+        6,
+        "planner.final_time",
+        "expected a number or 'free'",
+        "'fast'",
+    )
+    _assert_problem(
+        _edit(EXAMPLE, "virtual_control_weight: 1.0e4", "virtual_control_weight: -1"),
+        9,
+        "planner.scvx.virtual_control_weight",
+        "must be in [1e-06, 1e+08]",
+    )
 
 
 @pytest.mark.parametrize("value, expected", [("1", "1"), ("2", "2"), ("'2'", "2"), ("inf", "inf")])
@@ -182,7 +197,8 @@ def test_trust_region_norm_accepts_ints_and_inf(value: str, expected: str) -> No
 
 def test_all_scvx_settings_are_read() -> None:
     text = _edit(
-        EXAMPLE, "max_iterations: 50}",
+        EXAMPLE,
+        "max_iterations: 50}",
         "max_iterations: 7, rho0: 0.1, rho1: 0.3, rho2: 0.9, shrink: 3, grow: 1.5,\n"
         "         min_trust_region: 0.01, max_trust_region: 0.01, trust_region_norm: 2}",
     )
@@ -213,14 +229,22 @@ def test_thrust_at_or_below_gravity() -> None:
         f"{SRC}:15: vehicles[1].limits.max_thrust_accel: 9.5 must exceed g = 9.80665 m/s^2 "
         "(specific thrust must be able to hover)"
     )
-    _assert_problem(_edit(EXAMPLE, "max_thrust_accel: 15.0", f"max_thrust_accel: {GRAVITY}"), 4,
-                    "defaults.limits.max_thrust_accel", "must exceed g")
+    _assert_problem(
+        _edit(EXAMPLE, "max_thrust_accel: 15.0", f"max_thrust_accel: {GRAVITY}"),
+        4,
+        "defaults.limits.max_thrust_accel",
+        "must exceed g",
+    )
 
 
 @pytest.mark.parametrize("value", ["0", "-1.0"])
 def test_non_positive_speed_limit(value: str) -> None:
-    _assert_problem(_edit(EXAMPLE, "max_speed: 5.0", f"max_speed: {value}"), 4,
-                    "defaults.limits.max_speed", "must be in [0.01, 100] m/s")
+    _assert_problem(
+        _edit(EXAMPLE, "max_speed: 5.0", f"max_speed: {value}"),
+        4,
+        "defaults.limits.max_speed",
+        "must be in [0.01, 100] m/s",
+    )
 
 
 def test_missing_limits_name_the_vehicle_field() -> None:
@@ -231,7 +255,9 @@ def test_missing_limits_name_the_vehicle_field() -> None:
     no_defaults = MINIMAL.replace("    limits: {max_speed: 3, max_thrust_accel: 12}\n", "")
     err = _error(no_defaults)
     assert {p.field for p in err.problems} == {
-        "vehicles[0].limits.max_speed", "vehicles[0].limits.max_thrust_accel"}
+        "vehicles[0].limits.max_speed",
+        "vehicles[0].limits.max_thrust_accel",
+    }
 
 
 def test_unknown_keys_suggest_the_closest() -> None:
@@ -239,13 +265,23 @@ def test_unknown_keys_suggest_the_closest() -> None:
     _assert_problem(text, 7, "planner.nods", "unknown key 'nods'", "did you mean 'nodes'?")
     text = _edit(EXAMPLE, "goal:  {position: [20, 1, -3]", "goal:  {positon: [20, 1, -3]")
     _assert_problem(text, 16, "vehicles[1].goal.positon", "did you mean 'position'?")
-    _assert_problem(_edit(EXAMPLE, "separation:", "colour: red\nseparation:"), 21, "colour",
-                    "unknown key 'colour'", "known keys: name, origin")
+    _assert_problem(
+        _edit(EXAMPLE, "separation:", "colour: red\nseparation:"),
+        21,
+        "colour",
+        "unknown key 'colour'",
+        "known keys: name, origin",
+    )
 
 
 def test_duplicate_key() -> None:
-    _assert_problem(_edit(EXAMPLE, "  nodes: 40\n", "  nodes: 40\n  nodes: 30\n"), 8,
-                    "planner.nodes", "duplicate key", "line 7")
+    _assert_problem(
+        _edit(EXAMPLE, "  nodes: 40\n", "  nodes: 40\n  nodes: 30\n"),
+        8,
+        "planner.nodes",
+        "duplicate key",
+        "line 7",
+    )
 
 
 @pytest.mark.parametrize(
@@ -257,18 +293,37 @@ def test_duplicate_key() -> None:
         ("nodes: 40", "nodes: 40.0", 7, "planner.nodes", "expected an integer"),
         ("nodes: 40", "nodes: many", 7, "planner.nodes", "expected an integer"),
         ("name: alpha", "name: 7", 11, "vehicles[0].name", "expected a string, got the number 7"),
-        ("position: [0, -1, -3], velocity: [0, 0, 0]}", "position: [0, -1], velocity: [0, 0, 0]}",
-         12, "vehicles[0].start.position", "expected 3 values"),
-        ("velocity: [0, 0, 0]}\n    goal:  {position: [20, -1",
-         "velocity: [0, zero, 0]}\n    goal:  {position: [20, -1",
-         12, "vehicles[0].start.velocity[1]", "expected a number"),
-        ("start: {position: [0, 1, -3], velocity: [0, 0, 0]}", "start: [0, 1, -3]",
-         15, "vehicles[1].start", "expected a mapping"),
+        (
+            "position: [0, -1, -3], velocity: [0, 0, 0]}",
+            "position: [0, -1], velocity: [0, 0, 0]}",
+            12,
+            "vehicles[0].start.position",
+            "expected 3 values",
+        ),
+        (
+            "velocity: [0, 0, 0]}\n    goal:  {position: [20, -1",
+            "velocity: [0, zero, 0]}\n    goal:  {position: [20, -1",
+            12,
+            "vehicles[0].start.velocity[1]",
+            "expected a number",
+        ),
+        (
+            "start: {position: [0, 1, -3], velocity: [0, 0, 0]}",
+            "start: [0, 1, -3]",
+            15,
+            "vehicles[1].start",
+            "expected a mapping",
+        ),
         ("center: [10, 0]", "center: 10", 20, "obstacles[0].center", "expected a list"),
         ("links:                      #", "links: {a: 1}\nx:    #", 17, "links", "expected a list"),
         ("type: cylinder", "type: box", 20, "obstacles[0].type", "must be one of cylinder"),
-        ("max_iterations: 50", "max_iterations: 50, trust_region_norm: 3", 9,
-         "planner.scvx.trust_region_norm", "must be one of 1, 2, inf"),
+        (
+            "max_iterations: 50",
+            "max_iterations: 50, trust_region_norm: 3",
+            9,
+            "planner.scvx.trust_region_norm",
+            "must be one of 1, 2, inf",
+        ),
         ("name: rod_around_pillar", "name: [a]", 1, "name", "expected a string"),
         ("name: rod_around_pillar", "name: ''", 1, "name", "must not be empty"),
         ("name: bravo", "name: 'bra vo'", 14, "vehicles[1].name", "not a valid name"),
@@ -283,10 +338,20 @@ def test_duplicate_key() -> None:
         ("max_slope_deg: 15", "max_slope_deg: 0", 18, "links[0].max_slope_deg", "in (0, 90]"),
         ("max_slope_deg: 15", "max_slope_deg: 91", 18, "links[0].max_slope_deg", "in (0, 90]"),
         ("separation: 1.0", "separation: -1", 21, "separation", "in [0.01, 1000] m"),
-        ("margin: 0.3}", "margin: 0.3, z_range: [-1, -5]}", 20, "obstacles[0].z_range",
-         "first value must be below the second"),
-        ("  limits: {max_speed", "  limits: [1, 2]\n  x: {max_speed", 4, "defaults.limits",
-         "expected a mapping"),
+        (
+            "margin: 0.3}",
+            "margin: 0.3, z_range: [-1, -5]}",
+            20,
+            "obstacles[0].z_range",
+            "first value must be below the second",
+        ),
+        (
+            "  limits: {max_speed",
+            "  limits: [1, 2]\n  x: {max_speed",
+            4,
+            "defaults.limits",
+            "expected a mapping",
+        ),
     ],
 )
 def test_wrong_types_and_bounds(old: str, new: str, line: int, field: str, fragment: str) -> None:
@@ -295,19 +360,21 @@ def test_wrong_types_and_bounds(old: str, new: str, line: int, field: str, fragm
 
 @pytest.mark.parametrize("value", [".nan", ".NaN", ".inf", "-.inf", "1e999"])
 def test_nan_and_inf_rejected(value: str) -> None:
-    err = _assert_problem(_edit(EXAMPLE, "time_guess: 12.0", f"time_guess: {value}"), 8,
-                          "planner.time_guess")
+    err = _assert_problem(_edit(EXAMPLE, "time_guess: 12.0", f"time_guess: {value}"), 8, "planner.time_guess")
     assert re.search(r"NaN|not finite", str(err))
 
 
 def test_required_fields_missing() -> None:
-    text = _edit(EXAMPLE, "origin: {lat: 47.397742, lon: 8.545594, alt: 488.0}", "origin: {lat: 47.4, lon: 8.5}")
+    text = _edit(
+        EXAMPLE, "origin: {lat: 47.397742, lon: 8.545594, alt: 488.0}", "origin: {lat: 47.4, lon: 8.5}"
+    )
     _assert_problem(text, 2, "origin.alt", "required field is missing")
     text = _edit(EXAMPLE, "    goal:  {position: [20, -1, -3], velocity: [0, 0, 0]}\n", "")
     _assert_problem(text, 11, "vehicles[0].goal", "required field is missing")
     _assert_problem("name: x\norigin: {lat: 0, lon: 0, alt: 0}\n", 1, "vehicles", "required")
-    _assert_problem("name: x\norigin: {lat: 0, lon: 0, alt: 0}\nvehicles: []\n", 3, "vehicles",
-                    "must not be empty")
+    _assert_problem(
+        "name: x\norigin: {lat: 0, lon: 0, alt: 0}\nvehicles: []\n", 3, "vehicles", "must not be empty"
+    )
 
 
 def test_rho_ordering_and_trust_region_bounds() -> None:
@@ -323,8 +390,11 @@ def test_rho_ordering_and_trust_region_bounds() -> None:
 
 
 def test_boundary_speed_over_max_speed() -> None:
-    text = _edit(EXAMPLE, "goal:  {position: [20, 1, -3], velocity: [0, 0, 0]}",
-                 "goal:  {position: [20, 1, -3], velocity: [4, 4, 0]}")
+    text = _edit(
+        EXAMPLE,
+        "goal:  {position: [20, 1, -3], velocity: [0, 0, 0]}",
+        "goal:  {position: [20, 1, -3], velocity: [4, 4, 0]}",
+    )
     _assert_problem(text, 16, "vehicles[1].goal.velocity", "5.65685 m/s exceeds max_speed = 5.0")
 
 
@@ -361,14 +431,19 @@ def test_duplicate_vehicle_names() -> None:
 def test_start_inside_an_obstacle_is_bad_input_but_a_goal_inside_is_left_to_the_planner() -> None:
     text = _edit(EXAMPLE, "start: {position: [0, -1, -3]", "start: {position: [10.5, -1, -3]")
     text = _edit(text, "start: {position: [0, 1, -3]", "start: {position: [10.5, 1, -3]")
-    _assert_problem(text, 12, "vehicles[0].start.position", "inside the keep-out of obstacles[0]",
-                    "radius + margin = 1.8")
+    _assert_problem(
+        text, 12, "vehicles[0].start.position", "inside the keep-out of obstacles[0]", "radius + margin = 1.8"
+    )
     # An unreachable goal is a well-formed mission that the planner reports infeasible (exit 1).
     goal_inside = _edit(EXAMPLE, "goal:  {position: [20, -1, -3]", "goal:  {position: [10.5, -1, -3]")
     goal_inside = _edit(goal_inside, "goal:  {position: [20, 1, -3]", "goal:  {position: [10.5, 1, -3]")
     assert parse_mission(goal_inside).vehicles[0].goal.position == (10.5, -1.0, -3.0)
     # 1.7 m from the axis: inside radius + margin although outside the radius.
-    text = _edit(MINIMAL, "vehicles:", "obstacles: [{type: cylinder, center: [0, 1.7], radius: 1.5, margin: 0.3}]\nvehicles:")
+    text = _edit(
+        MINIMAL,
+        "vehicles:",
+        "obstacles: [{type: cylinder, center: [0, 1.7], radius: 1.5, margin: 0.3}]\nvehicles:",
+    )
     _assert_problem(text, 6, "vehicles[0].start.position", "1.7 m from its axis")
 
 
@@ -409,13 +484,17 @@ def test_rod_through_an_obstacle() -> None:
 
 
 def test_separation() -> None:
-    two = _edit(MINIMAL, "    limits: {max_speed: 3, max_thrust_accel: 12}\n",
-                "    limits: {max_speed: 3, max_thrust_accel: 12}\n"
-                "  - name: duo\n    start: {position: [0, 0.8, -2]}\n    goal: {position: [5, 3, -2]}\n"
-                "    limits: {max_speed: 3, max_thrust_accel: 12}\n")
+    two = _edit(
+        MINIMAL,
+        "    limits: {max_speed: 3, max_thrust_accel: 12}\n",
+        "    limits: {max_speed: 3, max_thrust_accel: 12}\n"
+        "  - name: duo\n    start: {position: [0, 0.8, -2]}\n    goal: {position: [5, 3, -2]}\n"
+        "    limits: {max_speed: 3, max_thrust_accel: 12}\n",
+    )
     parse_mission(two)  # no separation given
-    err = _assert_problem(two + "separation: 1.0\n", 9, "vehicles[1].start.position",
-                          "0.8 m from 'solo'", "separation = 1.0")
+    err = _assert_problem(
+        two + "separation: 1.0\n", 9, "vehicles[1].start.position", "0.8 m from 'solo'", "separation = 1.0"
+    )
     assert len(err.problems) == 1  # goals are 3 m apart
     # Vehicles joined by a rod are exempt.
     linked = two + "separation: 1.0\nlinks: [{between: [solo, duo], length: 0.8}]\n"
@@ -473,16 +552,25 @@ def test_all_problems_collected_in_one_pass_sorted_by_line() -> None:
     text = _edit(text, "lat: 47.397742", "lat: 147.4")  # line 2
     text = _edit(text, "nodes: 40", "nodez: 40")  # line 7
     text = _edit(text, "name: bravo", "name: alpha")  # line 14
-    text = _edit(text, "goal:  {position: [20, -1, -3], velocity: [0, 0, 0]}",
-                 "goal:  {position: [20, -1, -3], velocity: [9, 0, 0]}")  # line 13
+    text = _edit(
+        text,
+        "goal:  {position: [20, -1, -3], velocity: [0, 0, 0]}",
+        "goal:  {position: [20, -1, -3], velocity: [9, 0, 0]}",
+    )  # line 13
     text = _edit(text, "radius: 1.5", "radius: -1.5")  # line 20
     text = _edit(text, "separation: 1.0", "separation: .nan")  # line 21
     err = _error(text)
     lines = [p.line for p in err.problems]
     assert lines == sorted(lines)
     fields = [p.field for p in err.problems]
-    for expected in ("origin.lat", "planner.nodez", "vehicles[0].goal.velocity",
-                     "vehicles[1].name", "obstacles[0].radius", "separation"):
+    for expected in (
+        "origin.lat",
+        "planner.nodez",
+        "vehicles[0].goal.velocity",
+        "vehicles[1].name",
+        "obstacles[0].radius",
+        "separation",
+    ):
         assert expected in fields, str(err)
     assert len(str(err).splitlines()) == len(err.problems)
     for line in str(err).splitlines():
@@ -506,14 +594,36 @@ def test_problem_format() -> None:
 def test_malformed_input_never_raises_anything_but_mission_error() -> None:
     """Randomly damaged versions of the example: MissionError or a Mission, nothing else."""
     rng = random.Random(1234)
-    junk = ["", ":", "- ", "[", "]", "{", "}", ",", "&a ", "*a", "!!int ", "~", "'", "\t", "\n",
-            "? ", "<<: ", ".nan", "true", "-1", "1e999", "|"]
+    junk = [
+        "",
+        ":",
+        "- ",
+        "[",
+        "]",
+        "{",
+        "}",
+        ",",
+        "&a ",
+        "*a",
+        "!!int ",
+        "~",
+        "'",
+        "\t",
+        "\n",
+        "? ",
+        "<<: ",
+        ".nan",
+        "true",
+        "-1",
+        "1e999",
+        "|",
+    ]
     for _ in range(120):
         chars = list(EXAMPLE)
         for _ in range(rng.randint(1, 4)):
             i = rng.randrange(len(chars))
             if rng.random() < 0.5:
-                del chars[i: i + rng.randint(1, 8)]
+                del chars[i : i + rng.randint(1, 8)]
             else:
                 chars.insert(i, rng.choice(junk))
         try:
@@ -535,8 +645,9 @@ def test_deep_nesting_is_an_error_not_a_crash() -> None:
 
 def test_schema_defaults_agree_with_the_model() -> None:
     def check(record: Record, model: type) -> None:
-        model_defaults = {f.name: f.default for f in dataclasses.fields(model)
-                          if f.default is not dataclasses.MISSING}
+        model_defaults = {
+            f.name: f.default for f in dataclasses.fields(model) if f.default is not dataclasses.MISSING
+        }
         for f in record.fields:
             if f.name in model_defaults and not f.required:
                 assert f.default == model_defaults[f.name], f.name

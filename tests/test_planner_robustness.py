@@ -96,16 +96,21 @@ def test_a_1_mm_leg_is_a_short_feasible_flight():
 def test_a_sub_millimetre_leg_far_from_the_origin_is_flown_not_hovered():
     """A 0.1 mm leg 36 m from the origin passed np.allclose's relative tolerance as 'already at
     the goal' and got a hover plan that ended 0.1 mm off (reported infeasible)."""
-    m, plan = _plan(MIN_TIME.format(name="far", extra="", goal="[20.0001, 30, -2]").replace(
-        "position: [0, 0, -2]", "position: [20, 30, -2]"))
+    m, plan = _plan(
+        MIN_TIME.format(name="far", extra="", goal="[20.0001, 30, -2]").replace(
+            "position: [0, 0, -2]", "position: [20, 30, -2]"
+        )
+    )
     _sound(m, plan)
     assert plan.final_time > 0.0
 
 
 @pytest.fixture(scope="module")
 def unhinted():
-    return {"single": _plan(MIN_TIME.format(name="nohint", extra="", goal="[20, 8, -6]"))[1],
-            "rod": _plan(ROD)[1]}
+    return {
+        "single": _plan(MIN_TIME.format(name="nohint", extra="", goal="[20, 8, -6]"))[1],
+        "rod": _plan(ROD)[1],
+    }
 
 
 @pytest.mark.parametrize("hint", [1e-12, 1e6])
@@ -161,8 +166,13 @@ def _flyby(offset: float) -> tuple:
     v = vehicle("a", (-10, 0, -3), (10, 0, -3), v0=(speed, 0, 0), vf=(speed, 0, 0), vmax=12.0)
     m = mission([v], obstacles=[Cylinder((0.1, keep_out - offset), keep_out, 0.0)])
     t = np.linspace(0.0, 2.0, 3)
-    tr = VehicleTrajectory("a", t, np.array([[-10.0 + speed * s, 0.0, -3.0] for s in t]),
-                           np.tile([speed, 0.0, 0.0], (3, 1)), np.tile(-G_NED, (3, 1)))
+    tr = VehicleTrajectory(
+        "a",
+        t,
+        np.array([[-10.0 + speed * s, 0.0, -3.0] for s in t]),
+        np.tile([speed, 0.0, 0.0], (3, 1)),
+        np.tile(-G_NED, (3, 1)),
+    )
     return m, tr
 
 
@@ -200,7 +210,9 @@ def test_seeded_sweep_has_no_silently_wrong_plan_and_no_crash():
     bad = [(o.name, o.result, o.detail) for o in outcomes if o.result in ("SILENT", "CRASH")]
     assert not bad
     assert {o.result for o in outcomes} <= {"feasible", "infeasible", "not_converged"}
-    assert sum(o.result == "feasible" for o in outcomes) >= 9, [(o.name, o.result, o.detail) for o in outcomes]
+    assert sum(o.result == "feasible" for o in outcomes) >= 9, [
+        (o.name, o.result, o.detail) for o in outcomes
+    ]
 
 
 def test_a_fleet_swap_that_crawled_converges_in_few_iterations():

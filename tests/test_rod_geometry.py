@@ -59,7 +59,7 @@ def test_window_blends_the_line_constraint_into_the_end_constraint():
     p1, p2 = np.array([[3.0, 0.0]]), np.array([[2.0, 0.0]])  # x = 3: two lengths past p2
     s, _, _, x = rod_clearance(p1, p2, c, 1.0)
     assert x[0] == 3.0
-    w = np.exp(-(2.0 ** 2) / (2 * 0.2 ** 2))
+    w = np.exp(-(2.0**2) / (2 * 0.2**2))
     assert np.isclose(s[0], w * 1.0 + (1 - w) * (1.0 - 4.0))  # line: r^2 - 0; end: r^2 - 2^2
     assert s[0] < 0  # the rod is clear and the constraint says so
 

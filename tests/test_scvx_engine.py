@@ -18,8 +18,13 @@ from companion.scvx.settings import ScvxSettings
 from tests.helpers import MISSION_CONFIGS
 from tests.test_scvx_loop import OnUnitCircle
 
-CIRCLE = ScvxSettings(trust_region=0.5, tolerance=1e-7, max_iterations=60, initial_guess_feasible=True,
-                      virtual_control_weight=10.0)
+CIRCLE = ScvxSettings(
+    trust_region=0.5,
+    tolerance=1e-7,
+    max_iterations=60,
+    initial_guess_feasible=True,
+    virtual_control_weight=10.0,
+)
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +36,12 @@ def rod():
 
 def _same(a: solver.ScvxResult, b: solver.ScvxResult) -> None:
     assert np.array_equal(a.z, b.z)
-    assert (a.converged, a.reason, a.iterations, a.feasible) == (b.converged, b.reason, b.iterations, b.feasible)
+    assert (a.converged, a.reason, a.iterations, a.feasible) == (
+        b.converged,
+        b.reason,
+        b.iterations,
+        b.feasible,
+    )
     assert [h.rho for h in a.history] == pytest.approx([h.rho for h in b.history], nan_ok=True)
 
 
@@ -83,7 +93,8 @@ def test_resuming_after_a_deadline_or_an_abort_reaches_the_same_answer(rod):
         first = engine.run(state, deadline=time.monotonic() - 1.0)
         assert not first.converged
         calls = []
-        aborted = engine.run(state, abort=lambda: calls.append(1) or len(calls) > 1)  # one more step
+        # one more step (the lambda runs inside this iteration, so binding the loop variable is right)
+        aborted = engine.run(state, abort=lambda: calls.append(1) or len(calls) > 1)  # noqa: B023
         assert not aborted.converged and "aborted" in aborted.reason and state.iterations == 2
         _same(engine.run(state), whole)
 
@@ -108,8 +119,14 @@ def test_two_engines_of_one_shape_can_be_stepped_in_turn():
     """Missions of one shape share a cached subproblem; stepping their engines alternately
     (the daemon planning two uploads) gives each its own answer."""
     m = load_mission(MISSION_CONFIGS / "min_time_single.yaml")
-    other = dataclasses.replace(m, vehicles=(dataclasses.replace(
-        m.vehicles[0], goal=dataclasses.replace(m.vehicles[0].goal, position=(12.0, -9.0, -3.0))),))
+    other = dataclasses.replace(
+        m,
+        vehicles=(
+            dataclasses.replace(
+                m.vehicles[0], goal=dataclasses.replace(m.vehicles[0].goal, position=(12.0, -9.0, -3.0))
+            ),
+        ),
+    )
     problems = [build_problem(x, coupled_groups(x)[0]) for x in (m, other)]
     alone = [solver.solve(p, m.planner.scvx) for p in problems]
     engines = [solver.ScvxEngine(p, m.planner.scvx) for p in problems]

@@ -47,8 +47,14 @@ class OnUnitCircle(ScvxProblem):
 
 @pytest.mark.parametrize("norm", ["1", "2", "inf"])
 def test_converges_to_the_known_optimum_with_each_trust_region_norm(norm):
-    settings = ScvxSettings(trust_region=0.5, trust_region_norm=norm, tolerance=1e-7, max_iterations=60,
-                            initial_guess_feasible=True, virtual_control_weight=10.0)
+    settings = ScvxSettings(
+        trust_region=0.5,
+        trust_region_norm=norm,
+        tolerance=1e-7,
+        max_iterations=60,
+        initial_guess_feasible=True,
+        virtual_control_weight=10.0,
+    )
     result = solver.solve(OnUnitCircle(), settings)
     assert result.converged
     expected = -np.array([1.0, 0.5]) / np.hypot(1.0, 0.5)
@@ -61,9 +67,19 @@ PLAIN = dict(restoration=False, filter_steps=0, shrink_from_step=False, relative
 
 
 def test_acceptance_and_radius_follow_the_rho_thresholds():
-    settings = ScvxSettings(trust_region=2.0, tolerance=1e-7, max_iterations=60, initial_guess_feasible=True,
-                            virtual_control_weight=10.0, rho0=0.0, rho1=0.25, rho2=0.7, shrink=2.0, grow=3.0,
-                            **PLAIN)
+    settings = ScvxSettings(
+        trust_region=2.0,
+        tolerance=1e-7,
+        max_iterations=60,
+        initial_guess_feasible=True,
+        virtual_control_weight=10.0,
+        rho0=0.0,
+        rho1=0.25,
+        rho2=0.7,
+        shrink=2.0,
+        grow=3.0,
+        **PLAIN,
+    )
     result = solver.solve(OnUnitCircle(start=(0.9, 1.2)), settings)
     history = result.history
     assert any(not h.accepted for h in history)  # a big first step is rejected
@@ -74,7 +90,9 @@ def test_acceptance_and_radius_follow_the_rho_thresholds():
         if now.rho < settings.rho1:
             assert nxt.trust_region == pytest.approx(now.trust_region / settings.shrink)
         elif now.rho >= settings.rho2:
-            assert nxt.trust_region == pytest.approx(min(now.trust_region * settings.grow, settings.max_trust_region))
+            assert nxt.trust_region == pytest.approx(
+                min(now.trust_region * settings.grow, settings.max_trust_region)
+            )
         else:
             assert nxt.trust_region == pytest.approx(now.trust_region)
 
@@ -82,11 +100,20 @@ def test_acceptance_and_radius_follow_the_rho_thresholds():
 def test_a_rejected_step_inside_the_trust_region_cuts_below_its_own_length():
     """Halving a radius the step never reached repeats the same step: the cut starts from the
     step's length (IterationRecord.step, the fraction of the radius it used)."""
-    settings = ScvxSettings(trust_region=8.0, tolerance=1e-7, max_iterations=60, initial_guess_feasible=True,
-                            virtual_control_weight=10.0, **dict(PLAIN, shrink_from_step=True))
+    settings = ScvxSettings(
+        trust_region=8.0,
+        tolerance=1e-7,
+        max_iterations=60,
+        initial_guess_feasible=True,
+        virtual_control_weight=10.0,
+        **dict(PLAIN, shrink_from_step=True),
+    )
     result = solver.solve(OnUnitCircle(start=(0.9, 1.2)), settings)
-    cuts = [(now, nxt) for now, nxt in zip(result.history, result.history[1:])
-            if not now.accepted and now.step < 1.0 and now.kind == "step"]
+    cuts = [
+        (now, nxt)
+        for now, nxt in zip(result.history, result.history[1:])
+        if not now.accepted and now.step < 1.0 and now.kind == "step"
+    ]
     assert cuts  # the first step from the far start stays well inside a radius of 8
     for now, nxt in cuts:
         expected = max(now.step * now.trust_region / settings.shrink, settings.min_trust_region)
@@ -97,10 +124,18 @@ def test_a_rejected_step_inside_the_trust_region_cuts_below_its_own_length():
 def test_a_rejected_step_is_restored_and_judged_against_its_prediction():
     """With restoration on, a rejected step is followed by a restoration solve from its point
     (inside the step's length); the restored point is judged with the step's prediction."""
-    settings = ScvxSettings(trust_region=2.0, tolerance=1e-7, max_iterations=60, initial_guess_feasible=True,
-                            virtual_control_weight=10.0, filter_steps=0)
+    settings = ScvxSettings(
+        trust_region=2.0,
+        tolerance=1e-7,
+        max_iterations=60,
+        initial_guess_feasible=True,
+        virtual_control_weight=10.0,
+        filter_steps=0,
+    )
     result = solver.solve(OnUnitCircle(start=(0.9, 1.2)), settings)
-    pairs = [(a, b) for a, b in zip(result.history, result.history[1:]) if a.kind == "step" and not a.accepted]
+    pairs = [
+        (a, b) for a, b in zip(result.history, result.history[1:]) if a.kind == "step" and not a.accepted
+    ]
     assert pairs
     for step, restoration in pairs:
         assert restoration.kind == "restoration"
@@ -112,7 +147,9 @@ def test_a_rejected_step_is_restored_and_judged_against_its_prediction():
 
 
 def test_no_convergence_is_reported_not_hidden():
-    result = solver.solve(OnUnitCircle(), ScvxSettings(trust_region=0.01, max_iterations=3, virtual_control_weight=10.0))
+    result = solver.solve(
+        OnUnitCircle(), ScvxSettings(trust_region=0.01, max_iterations=3, virtual_control_weight=10.0)
+    )
     assert not result.converged and "no convergence in 3 iterations" in result.reason
     assert len(result.history) == 3
 
@@ -129,8 +166,15 @@ def test_converged_means_within_the_feasibility_tolerance():
     """A loose stopping tolerance stops SCvx while the last full step still carries its
     linearisation error (the circle's cost pulls every step to the trust-region edge): the
     point is then polished with shrinking steps until it meets the feasibility tolerance."""
-    loose = dict(trust_region=0.5, tolerance=1e-3, max_iterations=60, initial_guess_feasible=True,
-                 virtual_control_weight=10.0, feasibility_tolerance=1e-9, **PLAIN)
+    loose = dict(
+        trust_region=0.5,
+        tolerance=1e-3,
+        max_iterations=60,
+        initial_guess_feasible=True,
+        virtual_control_weight=10.0,
+        feasibility_tolerance=1e-9,
+        **PLAIN,
+    )
     unpolished = solver.solve(OnUnitCircle(), ScvxSettings(**loose, max_polish_steps=0))
     assert unpolished.converged and not unpolished.feasible and unpolished.max_violation > 1e-6
     assert "infeasible point" in unpolished.reason
@@ -150,8 +194,13 @@ class OnUnitCircleInABox(OnUnitCircle):
 
 
 def test_an_infeasible_stationary_point_is_named_not_called_a_solution():
-    settings = ScvxSettings(trust_region=0.5, tolerance=1e-7, max_iterations=60, initial_guess_feasible=True,
-                            virtual_control_weight=10.0)
+    settings = ScvxSettings(
+        trust_region=0.5,
+        tolerance=1e-7,
+        max_iterations=60,
+        initial_guess_feasible=True,
+        virtual_control_weight=10.0,
+    )
     result = solver.solve(OnUnitCircleInABox(), settings)
     assert result.converged and not result.feasible
     assert "infeasible point" in result.reason and "virtual control left" in result.reason

@@ -11,11 +11,28 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.constants import GRAVITY as G
 from companion.mavlink.modes import (
-    PX4_HOLD, PX4_LAND, PX4_OFFBOARD, CopterMode, Px4AutoSubMode, Px4MainMode, Px4Mode,
-    copter_mode_name, px4_custom_mode, px4_decode_custom_mode)
+    PX4_HOLD,
+    PX4_LAND,
+    PX4_OFFBOARD,
+    CopterMode,
+    Px4AutoSubMode,
+    Px4MainMode,
+    Px4Mode,
+    copter_mode_name,
+    px4_custom_mode,
+    px4_decode_custom_mode,
+)
 from companion.mavlink.setpoint import (
-    LIMIT_SLACK, MASK_POS_VEL_ACC, MASK_TRAJECTORY, MAX_SETPOINT_DISTANCE_M, LocalSetpoint,
-    PositionTargetTypeMask, SetpointLimits, setpoint_problem, type_mask_for)
+    LIMIT_SLACK,
+    MASK_POS_VEL_ACC,
+    MASK_TRAJECTORY,
+    MAX_SETPOINT_DISTANCE_M,
+    LocalSetpoint,
+    PositionTargetTypeMask,
+    SetpointLimits,
+    setpoint_problem,
+    type_mask_for,
+)
 
 LIMITS = SetpointLimits(max_speed=8.0, max_thrust_accel=15.0, gravity=G)
 ZERO = (0.0, 0.0, 0.0)
@@ -134,23 +151,48 @@ def test_distance_bound():
 # ----------------------------------------------------------------------------- type_mask
 
 
-PYMAVLINK_MASKS = {k[len("POSITION_TARGET_TYPEMASK_"):]: getattr(mav, k) for k in dir(mav)
-                   if k.startswith("POSITION_TARGET_TYPEMASK_") and not k.endswith("ENUM_END")}
+PYMAVLINK_MASKS = {
+    k[len("POSITION_TARGET_TYPEMASK_") :]: getattr(mav, k)
+    for k in dir(mav)
+    if k.startswith("POSITION_TARGET_TYPEMASK_") and not k.endswith("ENUM_END")
+}
 
 
 def test_type_mask_values_equal_pymavlink():
     assert len(PYMAVLINK_MASKS) == 12
     assert {m.name: int(m) for m in PositionTargetTypeMask} == PYMAVLINK_MASKS
-    expected = {"X_IGNORE": 1, "Y_IGNORE": 2, "Z_IGNORE": 4, "VX_IGNORE": 8, "VY_IGNORE": 16,
-                "VZ_IGNORE": 32, "AX_IGNORE": 64, "AY_IGNORE": 128, "AZ_IGNORE": 256,
-                "FORCE_SET": 512, "YAW_IGNORE": 1024, "YAW_RATE_IGNORE": 2048}
+    expected = {
+        "X_IGNORE": 1,
+        "Y_IGNORE": 2,
+        "Z_IGNORE": 4,
+        "VX_IGNORE": 8,
+        "VY_IGNORE": 16,
+        "VZ_IGNORE": 32,
+        "AX_IGNORE": 64,
+        "AY_IGNORE": 128,
+        "AZ_IGNORE": 256,
+        "FORCE_SET": 512,
+        "YAW_IGNORE": 1024,
+        "YAW_RATE_IGNORE": 2048,
+    }
     assert PYMAVLINK_MASKS == expected
 
 
 def test_mask_trajectory_uses_pos_vel_acc_and_yaw_rate_not_yaw():
     M = PositionTargetTypeMask
-    for used in (M.X_IGNORE, M.Y_IGNORE, M.Z_IGNORE, M.VX_IGNORE, M.VY_IGNORE, M.VZ_IGNORE,
-                 M.AX_IGNORE, M.AY_IGNORE, M.AZ_IGNORE, M.FORCE_SET, M.YAW_RATE_IGNORE):
+    for used in (
+        M.X_IGNORE,
+        M.Y_IGNORE,
+        M.Z_IGNORE,
+        M.VX_IGNORE,
+        M.VY_IGNORE,
+        M.VZ_IGNORE,
+        M.AX_IGNORE,
+        M.AY_IGNORE,
+        M.AZ_IGNORE,
+        M.FORCE_SET,
+        M.YAW_RATE_IGNORE,
+    ):
         assert not MASK_TRAJECTORY & used, used
     assert MASK_TRAJECTORY & M.YAW_IGNORE
     assert MASK_TRAJECTORY == 1024
@@ -170,15 +212,21 @@ def test_type_mask_for_ignores_exactly_the_nan_fields():
 
 
 def test_px4_main_modes_equal_pymavlink():
-    expected = {k[len("PX4_CUSTOM_MAIN_MODE_"):]: getattr(mavutil, k) for k in dir(mavutil)
-                if k.startswith("PX4_CUSTOM_MAIN_MODE_")}
+    expected = {
+        k[len("PX4_CUSTOM_MAIN_MODE_") :]: getattr(mavutil, k)
+        for k in dir(mavutil)
+        if k.startswith("PX4_CUSTOM_MAIN_MODE_")
+    }
     assert {m.name: int(m) for m in Px4MainMode} == expected
     assert Px4MainMode.OFFBOARD == 6 and Px4MainMode.AUTO == 4 and Px4MainMode.POSCTL == 3
 
 
 def test_px4_auto_sub_modes_equal_pymavlink():
-    expected = {k[len("PX4_CUSTOM_SUB_MODE_AUTO_"):]: getattr(mavutil, k) for k in dir(mavutil)
-                if k.startswith("PX4_CUSTOM_SUB_MODE_AUTO_")}
+    expected = {
+        k[len("PX4_CUSTOM_SUB_MODE_AUTO_") :]: getattr(mavutil, k)
+        for k in dir(mavutil)
+        if k.startswith("PX4_CUSTOM_SUB_MODE_AUTO_")
+    }
     assert {m.name: int(m) for m in Px4AutoSubMode} == expected
     assert Px4AutoSubMode.LOITER == 3 and Px4AutoSubMode.LAND == 6 and Px4AutoSubMode.TAKEOFF == 2
 
@@ -231,10 +279,18 @@ def test_px4_mode_unknown_names():
 
 
 # ---------------------------------------------------------------------------- limits themselves
-@pytest.mark.parametrize("field,value", [
-    ("max_speed", float("nan")), ("max_speed", float("inf")), ("max_thrust_accel", float("nan")),
-    ("max_thrust_accel", -1.0), ("max_distance", float("inf")), ("gravity", float("nan")), ("max_speed", 0.0),
-])
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("max_speed", float("nan")),
+        ("max_speed", float("inf")),
+        ("max_thrust_accel", float("nan")),
+        ("max_thrust_accel", -1.0),
+        ("max_distance", float("inf")),
+        ("gravity", float("nan")),
+        ("max_speed", 0.0),
+    ],
+)
 def test_limits_that_are_not_finite_positive_numbers_refuse_everything(field, value):
     """A NaN or infinite bound compares false with everything: it would pass any setpoint."""
     limits = dataclasses.replace(LIMITS, **{field: value})

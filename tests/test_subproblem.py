@@ -8,7 +8,6 @@ import pytest
 from companion.mission import load_mission
 from companion.plan.planner import plan_mission
 from companion.scvx import subproblem
-
 from tests.helpers import MISSION_CONFIGS
 
 
@@ -49,12 +48,21 @@ def test_a_reused_subproblem_plans_another_mission_exactly_like_a_fresh_one():
 
     base = load_mission(MISSION_CONFIGS / "rod_around_pillar.yaml")
     a, b = base.vehicles
-    moved = dataclasses.replace(base, vehicles=(
-        dataclasses.replace(a, goal=dataclasses.replace(a.goal, position=(24.0, -1.0, -4.0)),
-                            limits=dataclasses.replace(a.limits, max_speed=4.0, max_thrust_accel=13.0)),
-        dataclasses.replace(b, goal=dataclasses.replace(b.goal, position=(24.0, 1.0, -4.0)),
-                            limits=dataclasses.replace(b.limits, max_speed=4.0, max_thrust_accel=13.0)),
-    ))
+    moved = dataclasses.replace(
+        base,
+        vehicles=(
+            dataclasses.replace(
+                a,
+                goal=dataclasses.replace(a.goal, position=(24.0, -1.0, -4.0)),
+                limits=dataclasses.replace(a.limits, max_speed=4.0, max_thrust_accel=13.0),
+            ),
+            dataclasses.replace(
+                b,
+                goal=dataclasses.replace(b.goal, position=(24.0, 1.0, -4.0)),
+                limits=dataclasses.replace(b.limits, max_speed=4.0, max_thrust_accel=13.0),
+            ),
+        ),
+    )
     subproblem.clear_cache()
     fresh = plan_mission(moved)
     subproblem.clear_cache()

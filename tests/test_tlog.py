@@ -17,14 +17,15 @@ from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 from companion.mavlink.connection import MavConnection  # noqa: E402
 from companion.mavlink.link import UdpLink  # noqa: E402
 from companion.mavlink.tlog import TlogWriter  # noqa: E402
-
 from tests.helpers import free_udp_port, wait_until  # noqa: E402
 
 
 def _messages(enc: mav.MAVLink) -> list:
     """Ten different messages with recognisable values, as a sender would encode them."""
     return [
-        enc.heartbeat_encode(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, 209, 6 << 16, mav.MAV_STATE_ACTIVE),
+        enc.heartbeat_encode(
+            mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, 209, 6 << 16, mav.MAV_STATE_ACTIVE
+        ),
         enc.sys_status_encode(1 << 28, 1 << 28, 1 << 28, 250, 12100, -1, 88, 0, 0, 0, 0, 0, 0),
         enc.local_position_ned_encode(1234, 1.5, -2.25, -3.125, 0.5, 0.25, -0.125),
         enc.global_position_int_encode(1235, 473977420, 85455940, 491250, 3250, 10, -20, 5, 9000),
@@ -33,8 +34,9 @@ def _messages(enc: mav.MAVLink) -> list:
         enc.attitude_encode(1236, 0.01, -0.02, 1.5, 0.001, 0.002, 0.003),
         enc.gps_global_origin_encode(473977420, 85455940, 488000, 0),
         enc.extended_sys_state_encode(mav.MAV_VTOL_STATE_UNDEFINED, mav.MAV_LANDED_STATE_IN_AIR),
-        enc.set_position_target_local_ned_encode(1237, 1, 1, mav.MAV_FRAME_LOCAL_NED, 1024,
-                                                 1, 2, -3, 0.1, 0.2, 0.3, 0.01, 0.02, 0.03, 0, 0),
+        enc.set_position_target_local_ned_encode(
+            1237, 1, 1, mav.MAV_FRAME_LOCAL_NED, 1024, 1, 2, -3, 0.1, 0.2, 0.3, 0.01, 0.02, 0.03, 0, 0
+        ),
     ]
 
 
@@ -58,10 +60,10 @@ def _raw_records(path) -> list:
     data = open(path, "rb").read()
     records, i = [], 0
     while i < len(data):
-        (stamp,) = struct.unpack(">Q", data[i:i + 8])
+        (stamp,) = struct.unpack(">Q", data[i : i + 8])
         assert data[i + 8] == 0xFD, "MAVLink 2 packet expected after each timestamp"
         length = 10 + data[i + 9] + 2 + (13 if data[i + 10] & 1 else 0)
-        records.append((stamp, data[i + 8:i + 8 + length]))
+        records.append((stamp, data[i + 8 : i + 8 + length]))
         i += 8 + length
     assert i == len(data)
     return records
@@ -112,8 +114,15 @@ def test_batched_datagram_is_logged_message_by_message(tmp_path):
     in_log = TlogWriter(tmp_path / "in.tlog")
     out_log = TlogWriter(tmp_path / "out.tlog")
     receiver = UdpLink(("127.0.0.1", 0), source_system=1, source_component=191, tlog=in_log)
-    sender = UdpLink(("127.0.0.1", 0), remote=receiver.local_address, source_system=7,
-                     source_component=1, batch_bytes=1200, tlog=out_log, follow_sender="never")
+    sender = UdpLink(
+        ("127.0.0.1", 0),
+        remote=receiver.local_address,
+        source_system=7,
+        source_component=1,
+        batch_bytes=1200,
+        tlog=out_log,
+        follow_sender="never",
+    )
     try:
         sent = _messages(sender.mav)
         for m in sent:
@@ -141,8 +150,11 @@ def test_batched_datagram_is_logged_message_by_message(tmp_path):
     assert "BAD_DATA" not in [m.get_type() for m in back]
     for a, b in zip(back, sent):  # the same packets, hence the same contents
         assert bytes(a.get_msgbuf()) == bytes(b.get_msgbuf()), a.get_type()
-        assert (a.get_srcSystem(), a.get_srcComponent(), a.get_seq()) == \
-            (b.get_srcSystem(), b.get_srcComponent(), b.get_seq())
+        assert (a.get_srcSystem(), a.get_srcComponent(), a.get_seq()) == (
+            b.get_srcSystem(),
+            b.get_srcComponent(),
+            b.get_seq(),
+        )
     lp = back[2]
     assert (lp.x, lp.y, lp.z) == (1.5, -2.25, -3.125)
     assert back[3].alt == 491250 and back[4].text == "takeoff detected"
@@ -158,8 +170,9 @@ def test_batching_splits_at_the_datagram_size(tmp_path):
     raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     raw.bind(("127.0.0.1", 0))
     raw.settimeout(1.0)
-    sender = UdpLink(("127.0.0.1", 0), remote=raw.getsockname(), source_system=7, source_component=1,
-                     batch_bytes=1200)
+    sender = UdpLink(
+        ("127.0.0.1", 0), remote=raw.getsockname(), source_system=7, source_component=1, batch_bytes=1200
+    )
     try:
         packets = []
         for i in range(100):
@@ -241,10 +254,17 @@ def test_mav_connection_survives_handler_errors_and_logs_both_directions(tmp_pat
     port = free_udp_port()
     log = TlogWriter(tmp_path / "conn.tlog")
     handler = _Recorder()
-    conn = MavConnection(f"udpin:127.0.0.1:{port}", source_system=1, source_component=191,
-                         on_message=handler, tlog=log, name="test").start()
-    peer = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=7, source_component=1,
-                                      dialect="ardupilotmega")
+    conn = MavConnection(
+        f"udpin:127.0.0.1:{port}",
+        source_system=1,
+        source_component=191,
+        on_message=handler,
+        tlog=log,
+        name="test",
+    ).start()
+    peer = mavutil.mavlink_connection(
+        f"udpout:127.0.0.1:{port}", source_system=7, source_component=1, dialect="ardupilotmega"
+    )
     try:
         enc = peer.mav
         msgs = _messages(enc)
@@ -259,8 +279,15 @@ def test_mav_connection_survives_handler_errors_and_logs_both_directions(tmp_pat
         # several packets in one datagram
         peer.write(b"".join(bytes(m.pack(enc)) for m in (msgs[3], msgs[4], msgs[7])))
         peer.mav.send(msgs[8])
-        expected_in = ["HEARTBEAT", "ATTITUDE", "ATTITUDE", "GLOBAL_POSITION_INT", "STATUSTEXT",
-                       "GPS_GLOBAL_ORIGIN", "EXTENDED_SYS_STATE"]
+        expected_in = [
+            "HEARTBEAT",
+            "ATTITUDE",
+            "ATTITUDE",
+            "GLOBAL_POSITION_INT",
+            "STATUSTEXT",
+            "GPS_GLOBAL_ORIGIN",
+            "EXTENDED_SYS_STATE",
+        ]
         assert wait_until(lambda: len(handler.messages) >= len(expected_in))
         assert handler.types() == expected_in  # later messages still delivered, in order
         assert conn.stats.handler_errors == {"ATTITUDE": 2}
@@ -271,12 +298,20 @@ def test_mav_connection_survives_handler_errors_and_logs_both_directions(tmp_pat
         assert handler.messages[3].alt == 491250 and handler.messages[4].text == "takeoff detected"
 
         # outgoing: reaches the peer, counted, logged
-        conn.send(conn.mav.command_long_encode(7, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
-        conn.send(conn.mav.heartbeat_encode(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+        conn.send(
+            conn.mav.command_long_encode(7, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        )
+        conn.send(
+            conn.mav.heartbeat_encode(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        )
         cmd = peer.recv_match(type="COMMAND_LONG", blocking=True, timeout=2.0)
         assert cmd is not None
-        assert (cmd.target_system, cmd.target_component, cmd.command, cmd.param1) == \
-            (7, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        assert (cmd.target_system, cmd.target_component, cmd.command, cmd.param1) == (
+            7,
+            1,
+            mav.MAV_CMD_COMPONENT_ARM_DISARM,
+            1.0,
+        )
         assert (cmd.get_srcSystem(), cmd.get_srcComponent()) == (1, 191)
         assert conn.stats.messages_out == 2
     finally:
@@ -297,11 +332,13 @@ def test_mav_connection_survives_handler_errors_and_logs_both_directions(tmp_pat
 
 def test_mav_connection_send_before_any_peer_does_not_raise(tmp_path):
     port = free_udp_port()
-    conn = MavConnection(f"udpin:127.0.0.1:{port}", source_system=1, source_component=191,
-                         on_message=lambda m: None)
+    conn = MavConnection(
+        f"udpin:127.0.0.1:{port}", source_system=1, source_component=191, on_message=lambda m: None
+    )
     try:
-        conn.send(conn.mav.heartbeat_encode(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+        conn.send(
+            conn.mav.heartbeat_encode(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        )
         assert conn.stats.messages_out == 1
     finally:
         conn.close()  # never started: close still works
-

@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from companion.mission import load_mission
-from companion.mission.frames import (
-    mission_to_vehicle_ned, mission_to_vehicle_rotation, ned_to_geodetic)
+from companion.mission.frames import mission_to_vehicle_ned, mission_to_vehicle_rotation, ned_to_geodetic
 from companion.mission.model import GeoPoint
 from companion.plan.planner import plan_mission
 from companion.plan.trajectory import VehicleTrajectory, in_vehicle_frame
@@ -54,7 +53,9 @@ def _times(tr: VehicleTrajectory) -> np.ndarray:
     between = rng.uniform(tr.t[0], tr.t[-1], size=400)
     mids = 0.5 * (tr.t[1:] + tr.t[:-1])
     # before the start and after the end too (both hold their end, at hover)
-    return np.sort(np.concatenate([between, mids, tr.t, [tr.t[-1] - 1e-9, -2.0, -1e-9, tr.t[-1] + 1e-9, tr.t[-1] + 7.0]]))
+    return np.sort(
+        np.concatenate([between, mids, tr.t, [tr.t[-1] - 1e-9, -2.0, -1e-9, tr.t[-1] + 1e-9, tr.t[-1] + 7.0]])
+    )
 
 
 def _check_transformed(tr: VehicleTrajectory, mission_origin: GeoPoint, vehicle_origin: GeoPoint):
@@ -64,8 +65,9 @@ def _check_transformed(tr: VehicleTrajectory, mission_origin: GeoPoint, vehicle_
     ref = tr.sample(times)
     got = out.sample(times)
     np.testing.assert_array_equal(got.t, ref.t)
-    np.testing.assert_allclose(got.position, mission_to_vehicle_ned(ref.position, mission_origin, vehicle_origin),
-                               rtol=0, atol=TOL)
+    np.testing.assert_allclose(
+        got.position, mission_to_vehicle_ned(ref.position, mission_origin, vehicle_origin), rtol=0, atol=TOL
+    )
     np.testing.assert_allclose(got.velocity, ref.velocity @ R.T, rtol=0, atol=TOL)
     np.testing.assert_allclose(got.accel_setpoint, ref.accel_setpoint @ R.T, rtol=0, atol=TOL)
     np.testing.assert_allclose(got.thrust_accel, ref.accel_setpoint @ R.T - G_NED, rtol=0, atol=TOL)
@@ -76,8 +78,11 @@ def _check_transformed(tr: VehicleTrajectory, mission_origin: GeoPoint, vehicle_
     # outside [0, T] the result holds the ends, like the original
     ends = out.sample([-1.0, tr.final_time + 5.0])
     np.testing.assert_allclose(
-        ends.position, mission_to_vehicle_ned(tr.sample([0.0, tr.final_time]).position,
-                                              mission_origin, vehicle_origin), rtol=0, atol=TOL)
+        ends.position,
+        mission_to_vehicle_ned(tr.sample([0.0, tr.final_time]).position, mission_origin, vehicle_origin),
+        rtol=0,
+        atol=TOL,
+    )
     return R, out
 
 
@@ -91,8 +96,12 @@ def test_planned_trajectory_in_a_distant_vehicle_frame(planned, offset):
     assert np.max(np.abs(R - np.eye(3))) > 1e-6
     assert np.max(np.abs(out.velocity - tr.velocity)) > 1e-6
     # the vehicle origin, written in the mission frame, is the vehicle frame's zero
-    np.testing.assert_allclose(mission_to_vehicle_ned(np.array(offset), mission_origin, vehicle_origin),
-                               np.zeros(3), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(
+        mission_to_vehicle_ned(np.array(offset), mission_origin, vehicle_origin),
+        np.zeros(3),
+        rtol=0,
+        atol=1e-6,
+    )
 
 
 @pytest.mark.parametrize("offset", VEHICLE_OFFSETS)
@@ -105,7 +114,9 @@ def test_hand_built_trajectory_in_a_distant_vehicle_frame(offset):
 def test_planned_trajectory_samples_are_continuous_at_nodes(planned):
     """Sanity of the sampling the transform relies on: exact at the nodes themselves."""
     mission_origin, tr = planned
-    out = in_vehicle_frame(tr, mission_origin, ned_to_geodetic(np.array([300.0, -250.0, 12.0]), mission_origin))
+    out = in_vehicle_frame(
+        tr, mission_origin, ned_to_geodetic(np.array([300.0, -250.0, 12.0]), mission_origin)
+    )
     at_nodes = out.sample(out.t)
     np.testing.assert_allclose(at_nodes.position, out.position, rtol=0, atol=TOL)
     np.testing.assert_allclose(at_nodes.velocity, out.velocity, rtol=0, atol=TOL)
@@ -137,7 +148,9 @@ def test_input_trajectory_is_not_modified(planned):
 def test_round_trip_back_to_the_mission_frame(planned):
     mission_origin, tr = planned
     vehicle_origin = ned_to_geodetic(np.array([-420.0, 180.0, -3.5]), mission_origin)
-    back = in_vehicle_frame(in_vehicle_frame(tr, mission_origin, vehicle_origin), vehicle_origin, mission_origin)
+    back = in_vehicle_frame(
+        in_vehicle_frame(tr, mission_origin, vehicle_origin), vehicle_origin, mission_origin
+    )
     np.testing.assert_allclose(back.position, tr.position, rtol=0, atol=1e-8)
     np.testing.assert_allclose(back.velocity, tr.velocity, rtol=0, atol=1e-9)
     np.testing.assert_allclose(back.thrust_accel, tr.thrust_accel, rtol=0, atol=1e-9)

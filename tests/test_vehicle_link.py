@@ -24,8 +24,12 @@ from companion.mavlink.vehicle import COMMAND_ATTEMPTS, SetpointRefused, Vehicle
 from tests.helpers import free_udp_port, wait_until  # noqa: E402
 
 LIMITS = SetpointLimits(max_speed=8.0, max_thrust_accel=15.0, gravity=G)
-ARMED = (mav.MAV_MODE_FLAG_SAFETY_ARMED | mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-         | mav.MAV_MODE_FLAG_STABILIZE_ENABLED | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)  # 209
+ARMED = (
+    mav.MAV_MODE_FLAG_SAFETY_ARMED
+    | mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    | mav.MAV_MODE_FLAG_STABILIZE_ENABLED
+    | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+)  # 209
 DISARMED = ARMED & ~mav.MAV_MODE_FLAG_SAFETY_ARMED  # 81
 
 
@@ -34,8 +38,9 @@ class Peer:
     ``send_as`` forges messages from other system / component ids on the same socket."""
 
     def __init__(self, port: int) -> None:
-        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=7,
-                                               source_component=1, dialect="ardupilotmega")
+        self.conn = mavutil.mavlink_connection(
+            f"udpout:127.0.0.1:{port}", source_system=7, source_component=1, dialect="ardupilotmega"
+        )
         self.mav = self.conn.mav
 
     def send(self, msg) -> None:
@@ -44,8 +49,13 @@ class Peer:
     def send_as(self, system: int, component: int, msg) -> None:
         self.conn.write(bytes(msg.pack(mav.MAVLink(None, srcSystem=system, srcComponent=component))))
 
-    def heartbeat(self, base_mode: int = DISARMED, custom_mode: int = 6 << 16,
-                  autopilot: int = mav.MAV_AUTOPILOT_PX4, status: int = mav.MAV_STATE_STANDBY):
+    def heartbeat(
+        self,
+        base_mode: int = DISARMED,
+        custom_mode: int = 6 << 16,
+        autopilot: int = mav.MAV_AUTOPILOT_PX4,
+        status: int = mav.MAV_STATE_STANDBY,
+    ):
         return self.mav.heartbeat_encode(mav.MAV_TYPE_QUADROTOR, autopilot, base_mode, custom_mode, status)
 
     def recv(self, mtype: str, timeout: float = 2.0):
@@ -131,8 +141,9 @@ def test_ignores_other_systems_and_components_after_adoption(adopted):
 
 
 def test_configured_system_id_is_kept(port, peer):
-    vl = VehicleLink("alpha", f"udpin:127.0.0.1:{port}", source_system=1, source_component=191,
-                     system_id=7).start()
+    vl = VehicleLink(
+        "alpha", f"udpin:127.0.0.1:{port}", source_system=1, source_component=191, system_id=7
+    ).start()
     try:
         assert vl.system_id == 7
         peer.send_as(3, 1, peer.heartbeat(custom_mode=1 << 16))
@@ -214,13 +225,22 @@ def test_extended_sys_state(adopted):
     assert link.telemetry.landed_state == mav.MAV_LANDED_STATE_UNDEFINED
     peer.send(peer.mav.extended_sys_state_encode(mav.MAV_VTOL_STATE_UNDEFINED, mav.MAV_LANDED_STATE_IN_AIR))
     assert wait_until(lambda: link.telemetry.landed_state == mav.MAV_LANDED_STATE_IN_AIR)
-    peer.send(peer.mav.extended_sys_state_encode(mav.MAV_VTOL_STATE_UNDEFINED, mav.MAV_LANDED_STATE_ON_GROUND))
+    peer.send(
+        peer.mav.extended_sys_state_encode(mav.MAV_VTOL_STATE_UNDEFINED, mav.MAV_LANDED_STATE_ON_GROUND)
+    )
     assert wait_until(lambda: link.telemetry.landed_state == mav.MAV_LANDED_STATE_ON_GROUND)
 
 
-@pytest.mark.parametrize("present,health,ok", [
-    # PX4 sends the bit in health only (present False): that must count as ready
-    (True, True, True), (True, False, False), (False, True, True), (False, False, False)])
+@pytest.mark.parametrize(
+    "present,health,ok",
+    [
+        # PX4 sends the bit in health only (present False): that must count as ready
+        (True, True, True),
+        (True, False, False),
+        (False, True, True),
+        (False, False, False),
+    ],
+)
 def test_sys_status_prearm_bit(adopted, present, health, ok):
     link, peer = adopted
     bit = mav.MAV_SYS_STATUS_PREARM_CHECK
@@ -253,8 +273,15 @@ def test_command_is_sent_to_the_autopilot(adopted):
     assert (cmd.target_system, cmd.target_component) == (7, 1)
     assert cmd.command == mav.MAV_CMD_COMPONENT_ARM_DISARM
     assert cmd.confirmation == 0
-    assert (cmd.param1, cmd.param2, cmd.param3, cmd.param4, cmd.param5, cmd.param6, cmd.param7) == \
-        (1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    assert (cmd.param1, cmd.param2, cmd.param3, cmd.param4, cmd.param5, cmd.param6, cmd.param7) == (
+        1.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+    )
     assert (cmd.get_srcSystem(), cmd.get_srcComponent()) == (1, 191)
     assert pending.params == (1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     assert pending.attempts == 1 and pending.result is None and not pending.done
@@ -303,8 +330,9 @@ def test_ack_fills_result_and_stops_retries(adopted, monkeypatch):
     pending = link.arm()
     cmd = peer.recv("COMMAND_LONG")
     assert cmd.command == mav.MAV_CMD_COMPONENT_ARM_DISARM and cmd.param1 == 1.0
-    peer.send(peer.mav.command_ack_encode(mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_RESULT_ACCEPTED,
-                                          0, 0, 1, 191))
+    peer.send(
+        peer.mav.command_ack_encode(mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_RESULT_ACCEPTED, 0, 0, 1, 191)
+    )
     assert wait_until(lambda: pending.result is not None)
     assert pending.result == mav.MAV_RESULT_ACCEPTED and pending.done and pending.accepted
     assert pending.describe() == "MAV_CMD_COMPONENT_ARM_DISARM: MAV_RESULT_ACCEPTED"
@@ -363,8 +391,9 @@ def test_request_message_interval_params(adopted):
 
 def test_send_setpoint_puts_the_values_on_the_wire(adopted):
     link, peer = adopted
-    link.send_setpoint(np.array([1.5, -2.25, -3.125]), np.array([0.5, 0.25, -0.125]),
-                       np.array([0.75, -0.5, 1.25]), LIMITS)
+    link.send_setpoint(
+        np.array([1.5, -2.25, -3.125]), np.array([0.5, 0.25, -0.125]), np.array([0.75, -0.5, 1.25]), LIMITS
+    )
     sp = peer.recv("SET_POSITION_TARGET_LOCAL_NED")
     assert sp is not None
     assert (sp.target_system, sp.target_component) == (7, 1)
@@ -385,14 +414,17 @@ def test_hover_setpoint_is_sent(adopted):
     assert (sp.z, sp.afz) == (-5.0, 0.0)
 
 
-@pytest.mark.parametrize("bad", [
-    dict(position=[float("nan"), 0.0, -5.0]),
-    dict(velocity=[0.0, float("inf"), 0.0]),
-    dict(acceleration=[0.0, 0.0, float("nan")]),
-    dict(velocity=[9.0, 0.0, 0.0]),  # above max_speed
-    dict(acceleration=[0.0, 0.0, -6.0]),  # specific thrust 15.8 > 15
-    dict(position=[0.0, 0.0]),
-])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(position=[float("nan"), 0.0, -5.0]),
+        dict(velocity=[0.0, float("inf"), 0.0]),
+        dict(acceleration=[0.0, 0.0, float("nan")]),
+        dict(velocity=[9.0, 0.0, 0.0]),  # above max_speed
+        dict(acceleration=[0.0, 0.0, -6.0]),  # specific thrust 15.8 > 15
+        dict(position=[0.0, 0.0]),
+    ],
+)
 def test_refused_setpoint_raises_and_sends_nothing(adopted, bad):
     link, peer = adopted
     args = dict(position=[1.0, 2.0, -3.0], velocity=[0.0, 0.0, 0.0], acceleration=[0.0, 0.0, 0.0])
@@ -416,17 +448,20 @@ def test_refused_setpoint_raises_and_sends_nothing(adopted, bad):
 # float32 / int32 fields hold; the link refuses what no vehicle can mean (treated as no data:
 # the last good value stays), counts it per kind and logs each kind once.
 F32_MAX = 3.4028234663852886e38
-LAT_300 = 3_000_000_000 - 2 ** 32  # latitude 300 deg, wrapped into int32 (-129.5 deg)
+LAT_300 = 3_000_000_000 - 2**32  # latitude 300 deg, wrapped into int32 (-129.5 deg)
 
 
-@pytest.mark.parametrize("values,kind", [
-    ((float("nan"), 0, 0, 0, 0, 0), "not finite"),
-    ((0, 0, 0, 0, float("-inf"), 0), "not finite"),
-    ((F32_MAX, 0, 0, 0, 0, 0), "position out of range"),
-    ((0, 0, -2.0e5, 0, 0, 0), "position out of range"),
-    ((0, 0, 0, 1e30, 0, 0), "velocity out of range"),
-    ((0, 0, 0, 0, 0, 250.0), "velocity out of range"),
-])
+@pytest.mark.parametrize(
+    "values,kind",
+    [
+        ((float("nan"), 0, 0, 0, 0, 0), "not finite"),
+        ((0, 0, 0, 0, float("-inf"), 0), "not finite"),
+        ((F32_MAX, 0, 0, 0, 0, 0), "position out of range"),
+        ((0, 0, -2.0e5, 0, 0, 0), "position out of range"),
+        ((0, 0, 0, 1e30, 0, 0), "velocity out of range"),
+        ((0, 0, 0, 0, 0, 250.0), "velocity out of range"),
+    ],
+)
 def test_implausible_local_position_is_refused(adopted, values, kind):
     link, peer = adopted
     peer.send(peer.mav.local_position_ned_encode(10, 1.0, 2.0, -3.0, 0.5, 0.0, 0.0))
@@ -441,15 +476,18 @@ def test_implausible_local_position_is_refused(adopted, values, kind):
     assert link.refused == {f"LOCAL_POSITION_NED: {kind}": 1}
 
 
-@pytest.mark.parametrize("lat,lon,alt,kind", [
-    (0x7FFFFFFF, 0x7FFFFFFF, 488000, "latitude/longitude out of range"),  # INT32_MAX: "unknown"
-    (LAT_300, 85455940, 488000, "latitude/longitude out of range"),
-    (90 * 10 ** 7 + 1, 85455940, 488000, "latitude/longitude out of range"),
-    (473977420, -180 * 10 ** 7 - 1, 488000, "latitude/longitude out of range"),
-    (0, 0, 488000, "latitude/longitude 0, 0 (no position)"),
-    (473977420, 85455940, 0x7FFFFFFF, "altitude out of range"),
-    (473977420, 85455940, -1_500_000, "altitude out of range"),
-])
+@pytest.mark.parametrize(
+    "lat,lon,alt,kind",
+    [
+        (0x7FFFFFFF, 0x7FFFFFFF, 488000, "latitude/longitude out of range"),  # INT32_MAX: "unknown"
+        (LAT_300, 85455940, 488000, "latitude/longitude out of range"),
+        (90 * 10**7 + 1, 85455940, 488000, "latitude/longitude out of range"),
+        (473977420, -180 * 10**7 - 1, 488000, "latitude/longitude out of range"),
+        (0, 0, 488000, "latitude/longitude 0, 0 (no position)"),
+        (473977420, 85455940, 0x7FFFFFFF, "altitude out of range"),
+        (473977420, 85455940, -1_500_000, "altitude out of range"),
+    ],
+)
 def test_an_origin_that_is_no_place_on_earth_is_never_a_frame_origin(adopted, lat, lon, alt, kind):
     link, peer = adopted
     peer.send(peer.mav.gps_global_origin_encode(lat, lon, alt, 0))
@@ -457,9 +495,17 @@ def test_an_origin_that_is_no_place_on_earth_is_never_a_frame_origin(adopted, la
     peer.send(peer.mav.global_position_int_encode(1, lat, lon, alt, 1000, 0, 0, 0, 0))
     _sync(link, peer)
     tel = link.snapshot()
-    assert tel.origin is None and tel.home is None and tel.altitude_amsl is None and tel.altitude_above_home is None
-    assert link.refused == {f"GPS_GLOBAL_ORIGIN: {kind}": 1, f"HOME_POSITION: {kind}": 1,
-                            f"GLOBAL_POSITION_INT: {kind}": 1}
+    assert (
+        tel.origin is None
+        and tel.home is None
+        and tel.altitude_amsl is None
+        and tel.altitude_above_home is None
+    )
+    assert link.refused == {
+        f"GPS_GLOBAL_ORIGIN: {kind}": 1,
+        f"HOME_POSITION: {kind}": 1,
+        f"GLOBAL_POSITION_INT: {kind}": 1,
+    }
     # a real origin is taken, and a later impossible one does not replace it
     peer.send(peer.mav.gps_global_origin_encode(473977420, 85455940, 488000, 0))
     assert wait_until(lambda: link.telemetry.origin is not None)
@@ -471,7 +517,7 @@ def test_an_origin_that_is_no_place_on_earth_is_never_a_frame_origin(adopted, la
 
 def test_relative_altitude_out_of_range_is_refused(adopted):
     link, peer = adopted
-    peer.send(peer.mav.global_position_int_encode(1, 473977420, 85455940, 491250, 2 ** 31 - 1, 0, 0, 0, 0))
+    peer.send(peer.mav.global_position_int_encode(1, 473977420, 85455940, 491250, 2**31 - 1, 0, 0, 0, 0))
     _sync(link, peer)
     assert link.telemetry.altitude_amsl is None and link.telemetry.altitude_above_home is None
     assert link.refused == {"GLOBAL_POSITION_INT: relative altitude out of range": 1}
@@ -505,9 +551,16 @@ def test_heartbeats_that_are_not_this_autopilots_are_refused(adopted):
     peer.send(peer.mav.local_position_ned_encode(1, 1.0, 0, 0, 0, 0, 0))  # a marker, no heartbeat
     assert wait_until(lambda: link.telemetry.position is not None)
     tel = link.snapshot()
-    assert (tel.heartbeats, tel.base_mode, tel.custom_mode) == (before.heartbeats, before.base_mode, before.custom_mode)
+    assert (tel.heartbeats, tel.base_mode, tel.custom_mode) == (
+        before.heartbeats,
+        before.base_mode,
+        before.custom_mode,
+    )
     assert (tel.autopilot, tel.vehicle_type) == (mav.MAV_AUTOPILOT_PX4, mav.MAV_TYPE_QUADROTOR)
-    assert link.refused == {"HEARTBEAT: not an autopilot's": 2, "HEARTBEAT: autopilot or vehicle type changed": 2}
+    assert link.refused == {
+        "HEARTBEAT: not an autopilot's": 2,
+        "HEARTBEAT: autopilot or vehicle type changed": 2,
+    }
     # an unknown custom mode of the same autopilot is its mode: taken (the executor judges it)
     peer.send(peer.heartbeat(custom_mode=0xDEADBEEF))
     assert wait_until(lambda: link.telemetry.custom_mode == 0xDEADBEEF)
@@ -529,7 +582,9 @@ def test_command_ack_with_no_mav_result_is_not_taken(adopted):
     _sync(link, peer)
     assert pending.result is None and not pending.done  # not mistaken for a refusal
     assert link.refused == {"COMMAND_ACK: unknown result": 1}
-    peer.send(peer.mav.command_ack_encode(mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_RESULT_ACCEPTED, 0, 0, 1, 191))
+    peer.send(
+        peer.mav.command_ack_encode(mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_RESULT_ACCEPTED, 0, 0, 1, 191)
+    )
     assert wait_until(lambda: pending.accepted)
 
 
@@ -542,13 +597,26 @@ def test_each_refused_kind_is_logged_once(adopted, caplog):
         _sync(link, peer)
     refusals = [r.getMessage() for r in caplog.records if "refused" in r.getMessage()]
     assert len(refusals) == 2, refusals
-    assert link.refused == {"LOCAL_POSITION_NED: not finite": 5, "EXTENDED_SYS_STATE: unknown landed_state": 5}
+    assert link.refused == {
+        "LOCAL_POSITION_NED: not finite": 5,
+        "EXTENDED_SYS_STATE: unknown landed_state": 5,
+    }
 
 
 # ----------------------------------------------------------------------------- the connection under bad input
 def _raw_v2(msg_id: int, payload: bytes, system: int = 7, component: int = 1, length=None) -> bytes:
-    header = struct.pack("<BBBBBBBHB", 0xFD, len(payload) if length is None else length, 0, 0, 0, system,
-                         component, msg_id & 0xFFFF, msg_id >> 16)
+    header = struct.pack(
+        "<BBBBBBBHB",
+        0xFD,
+        len(payload) if length is None else length,
+        0,
+        0,
+        0,
+        system,
+        component,
+        msg_id & 0xFFFF,
+        msg_id >> 16,
+    )
     crc = bytearray(header[1:] + payload)
     if msg_id in mav.mavlink_map:
         crc.append(mav.mavlink_map[msg_id].crc_extra)
@@ -604,8 +672,14 @@ def test_bad_crc_lengths_and_noise_leave_the_link_working(adopted):
     bad_crc = bytes(good[:-1]) + bytes([good[-1] ^ 0xFF])
     payload = bytes(good[10:-2])
     rng = np.random.default_rng(3)
-    for datagram in [bad_crc, _raw_v2(32, payload, length=len(payload) + 7), _raw_v2(32, payload, length=3),
-                     bytes(rng.integers(0, 256, 300, dtype=np.uint8)), b"\xfe" * 40, b"\xfd\x09\x03"]:
+    for datagram in [
+        bad_crc,
+        _raw_v2(32, payload, length=len(payload) + 7),
+        _raw_v2(32, payload, length=3),
+        bytes(rng.integers(0, 256, 300, dtype=np.uint8)),
+        b"\xfe" * 40,
+        b"\xfd\x09\x03",
+    ]:
         peer.conn.write(datagram)
     peer.send(peer.mav.local_position_ned_encode(6, 1.0, 0, 0, 0, 0, 0))
     assert wait_until(lambda: link.telemetry.position_boot_ms == 6)
@@ -619,8 +693,9 @@ def test_a_failing_tlog_does_not_stop_the_link(port, peer):
         def write(self, packet):
             raise OSError(28, "No space left on device")
 
-    vl = VehicleLink("alpha", f"udpin:127.0.0.1:{port}", source_system=1, source_component=191,
-                     tlog=FullDisk()).start()
+    vl = VehicleLink(
+        "alpha", f"udpin:127.0.0.1:{port}", source_system=1, source_component=191, tlog=FullDisk()
+    ).start()
     try:
         peer.send(peer.heartbeat())
         peer.send(peer.mav.local_position_ned_encode(1, 1.0, 2.0, 3.0, 0, 0, 0))
@@ -639,22 +714,32 @@ def test_a_forged_future_timestamp_does_not_lock_the_signer_out(port):
     correct signature."""
     key = bytes(range(32))
     got = []
-    conn = MavConnection(f"udpin:127.0.0.1:{port}", source_system=1, source_component=191,
-                         on_message=lambda m: got.append(m.get_type()), name="gcs")
+    conn = MavConnection(
+        f"udpin:127.0.0.1:{port}",
+        source_system=1,
+        source_component=191,
+        on_message=lambda m: got.append(m.get_type()),
+        name="gcs",
+    )
     conn.enable_signing(key, lambda msg_id: msg_id == mav.MAVLINK_MSG_ID_HEARTBEAT)
     conn.start()
-    genuine = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=245, source_component=190,
-                                         dialect="ardupilotmega")
+    genuine = mavutil.mavlink_connection(
+        f"udpout:127.0.0.1:{port}", source_system=245, source_component=190, dialect="ardupilotmega"
+    )
     genuine.setup_signing(key, sign_outgoing=True, link_id=0)
     forger = mav.MAVLink(None, srcSystem=245, srcComponent=190)
     forger.signing.secret_key, forger.signing.sign_outgoing = bytes(32), True
-    forger.signing.link_id, forger.signing.timestamp = 0, 2 ** 48 - 2
+    forger.signing.link_id, forger.signing.timestamp = 0, 2**48 - 2
     try:
-        command = genuine.mav.command_long_encode(1, 191, mav.MAV_CMD_REQUEST_MESSAGE, 0, 253, 0, 0, 0, 0, 0, 0)
+        command = genuine.mav.command_long_encode(
+            1, 191, mav.MAV_CMD_REQUEST_MESSAGE, 0, 253, 0, 0, 0, 0, 0, 0
+        )
         genuine.mav.send(command)
         assert wait_until(lambda: got == ["COMMAND_LONG"])
         genuine.write(bytes(forger.command_long_encode(1, 191, 512, 0, 253, 0, 0, 0, 0, 0, 0).pack(forger)))
-        genuine.mav.send(genuine.mav.command_long_encode(1, 191, mav.MAV_CMD_REQUEST_MESSAGE, 0, 253, 0, 0, 0, 0, 0, 0))
+        genuine.mav.send(
+            genuine.mav.command_long_encode(1, 191, mav.MAV_CMD_REQUEST_MESSAGE, 0, 253, 0, 0, 0, 0, 0, 0)
+        )
         assert wait_until(lambda: got == ["COMMAND_LONG", "COMMAND_LONG"])
         assert conn.stats.refused["bad signature"] == 1
         # replays are still refused

@@ -38,8 +38,11 @@ import robustness  # noqa: E402  (tools/robustness.py: the mission generator and
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The sweep's kinds (tools/robustness.py generators) and their labels.
-SWEEP_KINDS = (("single", "single vehicle"), ("rod", "rod pair around one pillar"),
-               ("swap", "4-8 vehicle swap, separation"))
+SWEEP_KINDS = (
+    ("single", "single vehicle"),
+    ("rod", "rod pair around one pillar"),
+    ("swap", "4-8 vehicle swap, separation"),
+)
 
 
 def bench(mission, repeats: int) -> dict:
@@ -84,7 +87,9 @@ def sweep(count: int, seed: int, out=sys.stdout) -> dict:
     seed for each kind), each planned once and judged by robustness.run_one (feasible means the
     planner says so and the independent re-check agrees). Prints one table row per kind and
     returns {kind: [Outcome, ...]}."""
-    print("| kind | n | iterations median | p90 | max | converged | feasible | plan s median | max |", file=out)
+    print(
+        "| kind | n | iterations median | p90 | max | converged | feasible | plan s median | max |", file=out
+    )
     print("|---|---|---|---|---|---|---|---|---|", file=out)
     outcomes = {}
     for kind, label in SWEEP_KINDS:
@@ -94,12 +99,19 @@ def sweep(count: int, seed: int, out=sys.stdout) -> dict:
         secs = [o.seconds for o in rows]
         converged = sum(o.result in ("feasible", "infeasible", "SILENT") for o in rows)
         feasible = sum(o.result == "feasible" for o in rows)
-        print(f"| {label} | {len(rows)} | {_pct(its, 50):.0f} | {_pct(its, 90):.0f} | {max(its)} | "
-              f"{100.0 * converged / len(rows):.0f} % | {100.0 * feasible / len(rows):.0f} % | "
-              f"{_pct(secs, 50):.2f} | {max(secs):.2f} |", file=out, flush=True)
+        print(
+            f"| {label} | {len(rows)} | {_pct(its, 50):.0f} | {_pct(its, 90):.0f} | {max(its)} | "
+            f"{100.0 * converged / len(rows):.0f} % | {100.0 * feasible / len(rows):.0f} % | "
+            f"{_pct(secs, 50):.2f} | {max(secs):.2f} |",
+            file=out,
+            flush=True,
+        )
     worst = sorted((o for rows in outcomes.values() for o in rows), key=lambda o: -o.iterations)[:5]
     print(file=out)
-    print("slowest to converge: " + ", ".join(f"{o.name} ({o.iterations} it, {o.result})" for o in worst), file=out)
+    print(
+        "slowest to converge: " + ", ".join(f"{o.name} ({o.iterations} it, {o.result})" for o in worst),
+        file=out,
+    )
     bad = [o for rows in outcomes.values() for o in rows if o.result != "feasible"]
     for o in bad:
         print(f"  {o.name}: {o.result}: {'; '.join(o.detail)[:200]}", file=out)
@@ -113,14 +125,18 @@ def main() -> int:
     parser.add_argument("--sweep-seed", type=int, default=0)
     parser.add_argument("--sweep-only", action="store_true", help="skip the timing table")
     args = parser.parse_args()
-    print(f"# companion planner benchmark — {platform.processor() or platform.machine()}, "
-          f"{os.cpu_count()} cores, python {platform.python_version()}, median of {args.repeats}")
+    print(
+        f"# companion planner benchmark — {platform.processor() or platform.machine()}, "
+        f"{os.cpu_count()} cores, python {platform.python_version()}, median of {args.repeats}"
+    )
     print()
     if not args.sweep_only:
         timing_table(args.repeats)
     if args.sweep_count > 0:
         print()
-        print(f"## SCvx iterations over {args.sweep_count} seeded random missions per kind (seed {args.sweep_seed})")
+        print(
+            f"## SCvx iterations over {args.sweep_count} seeded random missions per kind (seed {args.sweep_seed})"
+        )
         print()
         start = time.perf_counter()
         sweep(args.sweep_count, args.sweep_seed)
@@ -129,13 +145,20 @@ def main() -> int:
 
 
 def timing_table(repeats: int) -> None:
-    print("| case | N | iterations | T [s] | plan, cold [ms] | plan, warm [ms] | solver/iter [ms] | wall/iter [ms] |")
+    print(
+        "| case | N | iterations | T [s] | plan, cold [ms] | plan, warm [ms] | solver/iter [ms] | wall/iter [ms] |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     single = load_mission(ROOT / "mission_configs" / "min_time_single.yaml")
     cases = []
     for n in (20, 40, 80):
-        cases.append(("free final time, 1 vehicle", n,
-                      dataclasses.replace(single, planner=dataclasses.replace(single.planner, nodes=n))))
+        cases.append(
+            (
+                "free final time, 1 vehicle",
+                n,
+                dataclasses.replace(single, planner=dataclasses.replace(single.planner, nodes=n)),
+            )
+        )
     for name in ("rod_around_pillar", "swap4", "triangle_payload"):
         m = load_mission(ROOT / "mission_configs" / f"{name}.yaml")
         cases.append((name, m.planner.nodes, m))
@@ -143,8 +166,10 @@ def timing_table(repeats: int) -> None:
     for label, n, m in cases:
         r = bench(m, repeats)
         flag = "" if r["feasible"] else " (infeasible!)"
-        print(f"| {label}{flag} | {n} | {r['iterations']} | {r['final_time']:.3f} | {1e3 * r['cold_s']:.0f} | "
-              f"{1e3 * r['median_s']:.0f} | {r['solver_per_iter_ms']:.1f} | {r['wall_per_iter_ms']:.1f} |")
+        print(
+            f"| {label}{flag} | {n} | {r['iterations']} | {r['final_time']:.3f} | {1e3 * r['cold_s']:.0f} | "
+            f"{1e3 * r['median_s']:.0f} | {r['solver_per_iter_ms']:.1f} | {r['wall_per_iter_ms']:.1f} |"
+        )
     print()
     print("cold = the first plan of its shape in the process (includes cvxpy's canonicalisation);")
     print("warm = a re-plan of the same shape (the subproblem cache skips canonicalisation);")

@@ -57,8 +57,7 @@ def _host_jitter(seconds: float, period: float = 0.004) -> tuple[float, int]:
     return worst, late
 
 
-def client_process(base: int, n: int, flavor: str, duration: float, fly_at: float,
-                   result_queue) -> None:
+def client_process(base: int, n: int, flavor: str, duration: float, fly_at: float, result_queue) -> None:
     """Companion-computer stand-in for every vehicle (runs in its own process)."""
     from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -138,12 +137,22 @@ def client_process(base: int, n: int, flavor: str, duration: float, fly_at: floa
                 c = center[i]
                 ang = omega * t
                 pos = (c[0] + radius * math.cos(ang), c[1] + radius * math.sin(ang), c[2])
-                vel = (-speed * math.sin(ang), speed * math.cos(ang), 0.0) if phase == "fly" \
+                vel = (
+                    (-speed * math.sin(ang), speed * math.cos(ang), 0.0)
+                    if phase == "fly"
                     else (0.0, 0.0, 0.0)
-                acc = (-speed * omega * math.cos(ang), -speed * omega * math.sin(ang), 0.0) \
-                    if phase == "fly" else (0.0, 0.0, 0.0)
-                send(i, mav.MAVLink_set_position_target_local_ned_message(
-                    int(now * 1000), i + 1, 1, 1, MASK_POS_VEL_ACC, *pos, *vel, *acc, 0.0, 0.0))
+                )
+                acc = (
+                    (-speed * omega * math.cos(ang), -speed * omega * math.sin(ang), 0.0)
+                    if phase == "fly"
+                    else (0.0, 0.0, 0.0)
+                )
+                send(
+                    i,
+                    mav.MAVLink_set_position_target_local_ned_message(
+                        int(now * 1000), i + 1, 1, 1, MASK_POS_VEL_ACC, *pos, *vel, *acc, 0.0, 0.0
+                    ),
+                )
                 if phase == "fly" and t > 3.0 and last_pos[i] is not None:
                     errors[i].append(math.dist(last_pos[i], pos))
             if phase == "stream" and now - t_stream > 1.5:
@@ -151,9 +160,13 @@ def client_process(base: int, n: int, flavor: str, duration: float, fly_at: floa
                     if flavor == "px4":
                         command(i, mav.MAV_CMD_DO_SET_MODE, 1, PX4_OFFBOARD.main, 0)
                 phase = "fly"
-    result_queue.put({"counts": [dict(c) for c in counts],
-                      "errors": [statistics.fmean(e) if e else NAN for e in errors],
-                      "wall": time.monotonic() - t0})
+    result_queue.put(
+        {
+            "counts": [dict(c) for c in counts],
+            "errors": [statistics.fmean(e) if e else NAN for e in errors],
+            "wall": time.monotonic() - t0,
+        }
+    )
 
 
 def main(argv=None) -> int:
@@ -172,13 +185,18 @@ def main(argv=None) -> int:
     gcs_sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # a GCS that just listens
     gcs_sink.bind(("127.0.0.1", gcs_base))
     gcs_sink.setblocking(False)
-    fleet = SimFleet([VehicleSpec(flavor=args.flavor) for _ in range(n)], api_port_base=base,
-                     gcs_port=None if args.no_gcs else gcs_base, physics_rate=args.physics_rate)
+    fleet = SimFleet(
+        [VehicleSpec(flavor=args.flavor) for _ in range(n)],
+        api_port_base=base,
+        gcs_port=None if args.no_gcs else gcs_base,
+        physics_rate=args.physics_rate,
+    )
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
     fly_at = 8.0
-    proc = ctx.Process(target=client_process,
-                       args=(base, n, args.flavor, args.duration, fly_at, queue), daemon=True)
+    proc = ctx.Process(
+        target=client_process, args=(base, n, args.flavor, args.duration, fly_at, queue), daemon=True
+    )
     proc.start()
 
     cpu0, wall0 = time.process_time(), time.monotonic()
@@ -205,41 +223,64 @@ def main(argv=None) -> int:
     gcs_sink.close()
 
     steps_due = stats.wall * args.physics_rate
-    print(f"simulator benchmark: {n} {args.flavor} vehicles, {args.duration:.0f} s wall, "
-          f"physics {args.physics_rate:.0f} Hz, GCS links {'off' if args.no_gcs else 'on'}")
+    print(
+        f"simulator benchmark: {n} {args.flavor} vehicles, {args.duration:.0f} s wall, "
+        f"physics {args.physics_rate:.0f} Hz, GCS links {'off' if args.no_gcs else 'on'}"
+    )
     print(f"  host: {os.cpu_count()} CPUs, Python {sys.version.split()[0]}")
-    print(f"  CPU share of the simulator process: {cpu / wall:.1%} of one core "
-          f"(fleet thread alone {stats.thread_cpu / stats.wall:.1%})")
-    print(f"  physics steps: {stats.steps} done / {steps_due:.0f} due "
-          f"({stats.steps / stats.wall:.1f} Hz achieved), skipped {stats.skipped_steps}")
-    print(f"  worst physics-step lateness (overrun): {stats.worst_lateness * 1e3:.2f} ms; "
-          f"steps more than one period ({1e3 / args.physics_rate:.0f} ms) late: "
-          f"{stats.late_steps} ({stats.late_steps / max(stats.steps, 1):.2%})")
+    print(
+        f"  CPU share of the simulator process: {cpu / wall:.1%} of one core "
+        f"(fleet thread alone {stats.thread_cpu / stats.wall:.1%})"
+    )
+    print(
+        f"  physics steps: {stats.steps} done / {steps_due:.0f} due "
+        f"({stats.steps / stats.wall:.1f} Hz achieved), skipped {stats.skipped_steps}"
+    )
+    print(
+        f"  worst physics-step lateness (overrun): {stats.worst_lateness * 1e3:.2f} ms; "
+        f"steps more than one period ({1e3 / args.physics_rate:.0f} ms) late: "
+        f"{stats.late_steps} ({stats.late_steps / max(stats.steps, 1):.2%})"
+    )
     rates = [s / wall for s in sent]
     hist = stats.lateness_histogram
     edges = ["<=1 ms", "1-4 ms", "4-10 ms", "10-50 ms", ">50 ms"]
-    print("  step lateness histogram: " + ", ".join(
-        f"{label} {count}" for label, count in zip(edges, hist.values())))
-    print(f"  host scheduling jitter with no load (empty 4 ms select loop, 3 s): worst "
-          f"{baseline_worst * 1e3:.1f} ms, {baseline_late} wake-ups > 4 ms late")
-    print(f"  telemetry sent per vehicle: {statistics.fmean(rates):.0f} msg/s "
-          f"(min {min(rates):.0f}, max {max(rates):.0f}) in "
-          f"{statistics.fmean(d / wall for d in datagrams):.0f} datagrams/s")
+    print(
+        "  step lateness histogram: "
+        + ", ".join(f"{label} {count}" for label, count in zip(edges, hist.values()))
+    )
+    print(
+        f"  host scheduling jitter with no load (empty 4 ms select loop, 3 s): worst "
+        f"{baseline_worst * 1e3:.1f} ms, {baseline_late} wake-ups > 4 ms late"
+    )
+    print(
+        f"  telemetry sent per vehicle: {statistics.fmean(rates):.0f} msg/s "
+        f"(min {min(rates):.0f}, max {max(rates):.0f}) in "
+        f"{statistics.fmean(d / wall for d in datagrams):.0f} datagrams/s"
+    )
     counts = result["counts"]
     cw = result["wall"]
-    for name in ("HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
-                 "SYS_STATUS", "POSITION_TARGET_LOCAL_NED"):
+    for name in (
+        "HEARTBEAT",
+        "ATTITUDE",
+        "LOCAL_POSITION_NED",
+        "GLOBAL_POSITION_INT",
+        "SYS_STATUS",
+        "POSITION_TARGET_LOCAL_NED",
+    ):
         per = [c.get(name, 0) / cw for c in counts]
-        print(f"  received by the client, {name:<26} {statistics.fmean(per):6.1f} Hz "
-              f"(min {min(per):.1f})")
+        print(f"  received by the client, {name:<26} {statistics.fmean(per):6.1f} Hz (min {min(per):.1f})")
     total = [sum(c.values()) / cw for c in counts]
-    print(f"  received by the client, all API-link messages {statistics.fmean(total):6.0f} /s "
-          f"per vehicle; GCS link {gcs_bytes / wall / 1024:.0f} KiB/s in total")
+    print(
+        f"  received by the client, all API-link messages {statistics.fmean(total):6.0f} /s "
+        f"per vehicle; GCS link {gcs_bytes / wall / 1024:.0f} KiB/s in total"
+    )
     errs = [e for e in result["errors"] if e == e]
     if errs:
-        print(f"  circle tracking (r 5 m, 2 m/s, pos+vel+acc at 50 Hz), mean error per "
-              f"vehicle: {statistics.fmean(errs):.3f} m (worst {max(errs):.3f} m), measured "
-              f"on the received LOCAL_POSITION_NED, so it includes the telemetry's age")
+        print(
+            f"  circle tracking (r 5 m, 2 m/s, pos+vel+acc at 50 Hz), mean error per "
+            f"vehicle: {statistics.fmean(errs):.3f} m (worst {max(errs):.3f} m), measured "
+            f"on the received LOCAL_POSITION_NED, so it includes the telemetry's age"
+        )
     print(f"  final modes: {Counter(modes)}")
     return 0
 

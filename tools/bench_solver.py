@@ -50,8 +50,11 @@ ROOT = Path(__file__).resolve().parents[1]
 BACKENDS = ("cvxpy", "direct")
 
 #: The issue's targets (ms): case -> (warm, cold)
-TARGETS = {"free final time, 1 vehicle": (10.0, 50.0), "rod_around_pillar": (60.0, 150.0),
-           "8-vehicle swap": (500.0, 2000.0)}
+TARGETS = {
+    "free final time, 1 vehicle": (10.0, 50.0),
+    "rod_around_pillar": (60.0, 150.0),
+    "8-vehicle swap": (500.0, 2000.0),
+}
 NON_SOLVER_SHARE = 0.25
 
 
@@ -65,9 +68,14 @@ def swap_mission(k: int, nodes: int, radius: float = 8.0) -> Mission:
     for i in range(k):
         a = 2 * math.pi * i / k
         p = (radius * math.cos(a), radius * math.sin(a), -4.0)
-        vehicles.append(Vehicle(f"v{i + 1}", BoundaryState(p, (0.0, 0.0, 0.0)),
-                                BoundaryState((-p[0], -p[1], -4.0), (0.0, 0.0, 0.0)),
-                                Limits(limits.max_speed, limits.max_thrust_accel, limits.max_tilt_deg)))
+        vehicles.append(
+            Vehicle(
+                f"v{i + 1}",
+                BoundaryState(p, (0.0, 0.0, 0.0)),
+                BoundaryState((-p[0], -p[1], -4.0), (0.0, 0.0, 0.0)),
+                Limits(limits.max_speed, limits.max_thrust_accel, limits.max_tilt_deg),
+            )
+        )
     planner = PlannerSettings(final_time=None, nodes=nodes, time_guess=None, scvx=base.planner.scvx)
     return Mission(f"swap{k}", base.origin, planner, tuple(vehicles), (), (), base.separation)
 
@@ -126,11 +134,17 @@ def bench(mission: Mission, repeats: int, cold_repeats: dict) -> dict:
         solver = sum(s.solver_time_s for s in sols if math.isfinite(s.solver_time_s))
         sub_wall = sum(s.wall_time_s for s in sols)
         out[b] = {
-            "cold_ms": 1e3 * statistics.median(cold[b]), "warm_ms": 1e3 * statistics.median(walls),
+            "cold_ms": 1e3 * statistics.median(cold[b]),
+            "warm_ms": 1e3 * statistics.median(walls),
             "warm_min_ms": 1e3 * min(walls),
-            "iterations": plan.iterations, "solves": len(sols), "T": plan.final_time, "feasible": plan.feasible,
-            "assembly_ms": 1e3 * assembly / n, "clarabel_ms": 1e3 * solver / n,
-            "rest_ms": 1e3 * (sub_wall - assembly - solver) / n, "outside_ms": 1e3 * (wall - sub_wall) / n,
+            "iterations": plan.iterations,
+            "solves": len(sols),
+            "T": plan.final_time,
+            "feasible": plan.feasible,
+            "assembly_ms": 1e3 * assembly / n,
+            "clarabel_ms": 1e3 * solver / n,
+            "rest_ms": 1e3 * (sub_wall - assembly - solver) / n,
+            "outside_ms": 1e3 * (wall - sub_wall) / n,
             "non_solver_share": 1.0 - solver / wall,
         }
     return out
@@ -156,8 +170,12 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7, help="warm plans per case (median)")
     parser.add_argument("--cold-repeats", type=int, default=3, help="cold plans per case (median)")
-    parser.add_argument("--formulation", choices=direct.FORMULATIONS, default=direct.DEFAULT_FORMULATION,
-                        help="the direct path's conic formulation")
+    parser.add_argument(
+        "--formulation",
+        choices=direct.FORMULATIONS,
+        default=direct.DEFAULT_FORMULATION,
+        help="the direct path's conic formulation",
+    )
     parser.add_argument("--skip-swap8", action="store_true", help="leave out the 8-vehicle swap")
     args = parser.parse_args()
     direct.DEFAULT_FORMULATION = args.formulation
@@ -169,15 +187,21 @@ def main() -> int:
     if not args.skip_swap8:
         cases.append(("8-vehicle swap", swap_mission(8, 30)))
 
-    print(f"# convex-solver benchmark — {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"python {platform.python_version()}; warm: median of {args.repeats}, cold: median of "
-          f"{args.cold_repeats}; direct formulation: {args.formulation}")
+    print(
+        f"# convex-solver benchmark — {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"python {platform.python_version()}; warm: median of {args.repeats}, cold: median of "
+        f"{args.cold_repeats}; direct formulation: {args.formulation}"
+    )
     plan_mission(single)  # import / first-call warm-up, not counted
     floors = {b: floor_ms(b, args.repeats) for b in BACKENDS}
-    print(f"\nfloor (one re-solve of a built fixed-time SOCP, N=40): cvxpy {floors['cvxpy']:.2f} ms, "
-          f"direct {floors['direct']:.2f} ms\n")
-    print("| case | N | backend | iterations (solves) | T [s] | cold [ms] | warm [ms] (min) | per solve: assembly | "
-          "Clarabel | rest of solve | outside [ms] | non-solver share |")
+    print(
+        f"\nfloor (one re-solve of a built fixed-time SOCP, N=40): cvxpy {floors['cvxpy']:.2f} ms, "
+        f"direct {floors['direct']:.2f} ms\n"
+    )
+    print(
+        "| case | N | backend | iterations (solves) | T [s] | cold [ms] | warm [ms] (min) | per solve: assembly | "
+        "Clarabel | rest of solve | outside [ms] | non-solver share |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     results = {}
     for label, m in cases:
@@ -188,23 +212,31 @@ def main() -> int:
         for backend in BACKENDS:
             r = results[(label, backend)] = both[backend]
             flag = "" if r["feasible"] else " (infeasible!)"
-            print(f"| {label}{flag} | {m.planner.nodes} | {backend} | {r['iterations']} ({r['solves']}) | {r['T']:.6f} | "
-                  f"{r['cold_ms']:.1f} | {r['warm_ms']:.1f} ({r['warm_min_ms']:.1f}) | {r['assembly_ms']:.2f} | "
-                  f"{r['clarabel_ms']:.2f} | {r['rest_ms']:.2f} | {r['outside_ms']:.2f} | "
-                  f"{100 * r['non_solver_share']:.0f} % |")
+            print(
+                f"| {label}{flag} | {m.planner.nodes} | {backend} | {r['iterations']} ({r['solves']}) | {r['T']:.6f} | "
+                f"{r['cold_ms']:.1f} | {r['warm_ms']:.1f} ({r['warm_min_ms']:.1f}) | {r['assembly_ms']:.2f} | "
+                f"{r['clarabel_ms']:.2f} | {r['rest_ms']:.2f} | {r['outside_ms']:.2f} | "
+                f"{100 * r['non_solver_share']:.0f} % |"
+            )
     print("\ntargets (issue 10):")
     for label, (warm, cold) in TARGETS.items():
         for backend in BACKENDS:
             r = results.get((label, backend))
             if r is None:
                 continue
-            checks = [f"warm {r['warm_ms']:.1f} <= {warm:.0f} ms: {'ok' if r['warm_ms'] <= warm else 'MISSED'}",
-                      f"cold {r['cold_ms']:.1f} <= {cold:.0f} ms: {'ok' if r['cold_ms'] <= cold else 'MISSED'}"]
+            checks = [
+                f"warm {r['warm_ms']:.1f} <= {warm:.0f} ms: {'ok' if r['warm_ms'] <= warm else 'MISSED'}",
+                f"cold {r['cold_ms']:.1f} <= {cold:.0f} ms: {'ok' if r['cold_ms'] <= cold else 'MISSED'}",
+            ]
             if label.startswith("free final time"):
                 limit = 2 * floors["cvxpy"]
-                checks.append(f"warm <= 2 x floor = {limit:.1f} ms: {'ok' if r['warm_ms'] <= limit else 'MISSED'}")
+                checks.append(
+                    f"warm <= 2 x floor = {limit:.1f} ms: {'ok' if r['warm_ms'] <= limit else 'MISSED'}"
+                )
             share = r["non_solver_share"]
-            checks.append(f"non-solver share {100 * share:.0f} % <= 25 %: {'ok' if share <= NON_SOLVER_SHARE else 'MISSED'}")
+            checks.append(
+                f"non-solver share {100 * share:.0f} % <= 25 %: {'ok' if share <= NON_SOLVER_SHARE else 'MISSED'}"
+            )
             print(f"  {label}, {backend}: " + "; ".join(checks))
     return 0
 

@@ -38,9 +38,9 @@ import statistics
 import sys
 import time
 import traceback
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import List, Optional, Sequence
 
 import numpy as np
 
@@ -59,6 +59,7 @@ NODES = {"single": 30, "pillars": 30, "rod": 30, "fleet": 20}
 
 # --- mission generator ------------------------------------------------------------------------
 
+
 def _vec(x: Sequence[float]) -> str:
     return "[" + ", ".join(f"{float(c):.6f}" for c in x) + "]"
 
@@ -74,15 +75,22 @@ def _limits_yaml(lim: dict) -> str:
     return "{" + ", ".join(f"{k}: {v:.6f}" for k, v in lim.items()) + "}"
 
 
-def _header(name: str, lim: dict, nodes: int) -> List[str]:
-    return [f"name: {name}", f"origin: {ORIGIN}", f"defaults:", f"  limits: {_limits_yaml(lim)}",
-            f"planner: {{final_time: free, nodes: {nodes}}}"]
+def _header(name: str, lim: dict, nodes: int) -> list[str]:
+    return [
+        f"name: {name}",
+        f"origin: {ORIGIN}",
+        "defaults:",
+        f"  limits: {_limits_yaml(lim)}",
+        f"planner: {{final_time: free, nodes: {nodes}}}",
+    ]
 
 
-def _vehicle(name: str, p0, pf, v0=(0, 0, 0), vf=(0, 0, 0)) -> List[str]:
-    return [f"  - name: {name}",
-            f"    start: {{position: {_vec(p0)}, velocity: {_vec(v0)}}}",
-            f"    goal:  {{position: {_vec(pf)}, velocity: {_vec(vf)}}}"]
+def _vehicle(name: str, p0, pf, v0=(0, 0, 0), vf=(0, 0, 0)) -> list[str]:
+    return [
+        f"  - name: {name}",
+        f"    start: {{position: {_vec(p0)}, velocity: {_vec(v0)}}}",
+        f"    goal:  {{position: {_vec(pf)}, velocity: {_vec(vf)}}}",
+    ]
 
 
 def _heading(rng: np.random.Generator) -> np.ndarray:
@@ -141,7 +149,9 @@ def gen_pillars(rng: np.random.Generator, name: str) -> str:
         lines.append("obstacles:")
         for c, _, (radius, margin, z_range) in pillars:
             extra = "" if z_range is None else f", z_range: {_vec(z_range)}"
-            lines.append(f"  - {{type: cylinder, center: {_vec(c[:2])}, radius: {radius:.6f}, margin: {margin:.6f}{extra}}}")
+            lines.append(
+                f"  - {{type: cylinder, center: {_vec(c[:2])}, radius: {radius:.6f}, margin: {margin:.6f}{extra}}}"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -164,8 +174,12 @@ def gen_rod(rng: np.random.Generator, name: str) -> str:
     lines = _header(name, lim, NODES["rod"]) + ["vehicles:"]
     lines += _vehicle("a", c0 + off0, cf + offf) + _vehicle("b", c0 - off0, cf - offf)
     extra = "" if slope is None else f", max_slope_deg: {slope:.6f}"
-    lines += ["links:", f"  - {{between: [a, b], length: {length:.6f}{extra}}}",
-              "obstacles:", f"  - {{type: cylinder, center: {_vec(centre[:2])}, radius: {radius:.6f}, margin: {margin:.6f}}}"]
+    lines += [
+        "links:",
+        f"  - {{between: [a, b], length: {length:.6f}{extra}}}",
+        "obstacles:",
+        f"  - {{type: cylinder, center: {_vec(centre[:2])}, radius: {radius:.6f}, margin: {margin:.6f}}}",
+    ]
     if rng.random() < 0.5:
         lines.append("separation: 1.0")
     return "\n".join(lines) + "\n"
@@ -177,7 +191,9 @@ def gen_fleet(rng: np.random.Generator, name: str, sizes: tuple = (2, 8)) -> str
     n = int(rng.integers(sizes[0], sizes[1] + 1))
     sep = float(rng.uniform(0.8, 1.5))
     radius = max(3.0, (sep + 1.5) / (2 * np.sin(np.pi / n)))
-    angles = 2 * np.pi * np.arange(n) / n + rng.uniform(0, 2 * np.pi) + rng.uniform(-0.1, 0.1, n) * (2 * np.pi / n)
+    angles = (
+        2 * np.pi * np.arange(n) / n + rng.uniform(0, 2 * np.pi) + rng.uniform(-0.1, 0.1, n) * (2 * np.pi / n)
+    )
     z = rng.uniform(-8, -3)
     ring = np.stack([radius * np.cos(angles), radius * np.sin(angles), z + rng.uniform(-0.3, 0.3, n)], axis=1)
     if rng.random() < 0.5 or n == 2:
@@ -201,7 +217,13 @@ def gen_swap(rng: np.random.Generator, name: str) -> str:
     return gen_fleet(rng, name, sizes=(4, 8))
 
 
-GENERATORS = {"single": gen_single, "pillars": gen_pillars, "rod": gen_rod, "fleet": gen_fleet, "swap": gen_swap}
+GENERATORS = {
+    "single": gen_single,
+    "pillars": gen_pillars,
+    "rod": gen_rod,
+    "fleet": gen_fleet,
+    "swap": gen_swap,
+}
 
 
 @dataclass
@@ -213,7 +235,7 @@ class Draft:
     rejected_drafts: int = 0
 
 
-def generate(count: int, seed: int, kinds: Sequence[str] = KINDS, max_redraws: int = 50) -> List[Draft]:
+def generate(count: int, seed: int, kinds: Sequence[str] = KINDS, max_redraws: int = 50) -> list[Draft]:
     """``count`` missions, kinds in turn, each accepted by the real loader. Deterministic in
     ``seed``; a draft the validator rejects is redrawn (at most ``max_redraws`` times)."""
     rng = np.random.default_rng(seed)
@@ -228,11 +250,14 @@ def generate(count: int, seed: int, kinds: Sequence[str] = KINDS, max_redraws: i
                 break
             except MissionError as exc:
                 if attempt == max_redraws:
-                    raise RuntimeError(f"generator: {name}: {max_redraws} drafts rejected; last: {exc}") from exc
+                    raise RuntimeError(
+                        f"generator: {name}: {max_redraws} drafts rejected; last: {exc}"
+                    ) from exc
     return out
 
 
 # --- independent re-check -------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class RecheckTolerances:
@@ -258,9 +283,9 @@ def _seg_point_distance(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarr
     return np.linalg.norm(a + t[:, None] * d - c, axis=1)
 
 
-def recheck(mission, plan, tol: RecheckTolerances = RecheckTolerances()) -> List[str]:
+def recheck(mission, plan, tol: RecheckTolerances = RecheckTolerances()) -> list[str]:
     """Problems an independent dense re-check finds in a plan (empty: it is sound)."""
-    problems: List[str] = []
+    problems: list[str] = []
     tracks = plan.trajectories
     horizon = max(tr.t[-1] for tr in tracks.values())
     for v in mission.vehicles:
@@ -272,8 +297,10 @@ def recheck(mission, plan, tol: RecheckTolerances = RecheckTolerances()) -> List
         if t[0] != 0.0 or np.any(np.diff(t) < 0):
             problems.append(f"{v.name}: time grid does not start at 0 or runs backwards")
         # a zero-time plan is right only when the start state already is the goal state
-        moving = not (np.allclose(v.start.position, v.goal.position, rtol=0.0, atol=1e-9)
-                      and np.array_equal(v.start.velocity, v.goal.velocity))
+        moving = not (
+            np.allclose(v.start.position, v.goal.position, rtol=0.0, atol=1e-9)
+            and np.array_equal(v.start.velocity, v.goal.velocity)
+        )
         if moving and t[-1] <= 0.0:
             problems.append(f"{v.name}: zero-time plan for a vehicle that must move")
         # re-integrate p'' = a + g exactly, from the mission's start, with the planned thrusts
@@ -283,15 +310,21 @@ def recheck(mission, plan, tol: RecheckTolerances = RecheckTolerances()) -> List
             dt = t[i] - t[i - 1]
             acc = a[i] + G
             p, vel = p + vel * dt + acc * dt * dt / 2, vel + acc * dt
-            worst = max(worst, float(np.abs(p - tr.position[i]).max()), float(np.abs(vel - tr.velocity[i]).max()))
+            worst = max(
+                worst, float(np.abs(p - tr.position[i]).max()), float(np.abs(vel - tr.velocity[i]).max())
+            )
         if worst > tol.integration:
             problems.append(f"{v.name}: re-integrated thrusts miss the planned states by {worst:.3e}")
         end_err = max(float(np.abs(p - v.goal.position).max()), float(np.abs(vel - v.goal.velocity).max()))
         if end_err > tol.integration:
             problems.append(f"{v.name}: re-integrated flight ends {end_err:.3e} from the goal state")
         s0, sf = tr.sample([0.0]), tr.sample([t[-1]])
-        bc = max(float(np.abs(s0.position[0] - v.start.position).max()), float(np.abs(s0.velocity[0] - v.start.velocity).max()),
-                 float(np.abs(sf.position[0] - v.goal.position).max()), float(np.abs(sf.velocity[0] - v.goal.velocity).max()))
+        bc = max(
+            float(np.abs(s0.position[0] - v.start.position).max()),
+            float(np.abs(s0.velocity[0] - v.start.velocity).max()),
+            float(np.abs(sf.position[0] - v.goal.position).max()),
+            float(np.abs(sf.velocity[0] - v.goal.velocity).max()),
+        )
         if bc > tol.boundary:
             problems.append(f"{v.name}: boundary states off by {bc:.3e}")
         s = tr.sample(_fine_times(t, t[-1], tol))
@@ -303,7 +336,11 @@ def recheck(mission, plan, tol: RecheckTolerances = RecheckTolerances()) -> List
         if thrust > lim.max_thrust_accel * (1 + tol.limit_rel):
             problems.append(f"{v.name}: thrust {thrust:.6f} > {lim.max_thrust_accel:g}")
         if lim.max_tilt_deg is not None:
-            tilt = float(np.degrees(np.arctan2(np.linalg.norm(s.thrust_accel[:, :2], axis=1), -s.thrust_accel[:, 2])).max())
+            tilt = float(
+                np.degrees(
+                    np.arctan2(np.linalg.norm(s.thrust_accel[:, :2], axis=1), -s.thrust_accel[:, 2])
+                ).max()
+            )
             if tilt > lim.max_tilt_deg * (1 + tol.limit_rel):
                 problems.append(f"{v.name}: tilt {tilt:.4f} deg > {lim.max_tilt_deg:g}")
     # couplings on one fine common grid
@@ -313,7 +350,11 @@ def recheck(mission, plan, tol: RecheckTolerances = RecheckTolerances()) -> List
     for j, ob in enumerate(mission.obstacles):
         c = np.array(ob.center, float)
         for name, p in pos.items():
-            inside = np.ones(len(p), bool) if ob.z_range is None else (p[:, 2] >= ob.z_range[0]) & (p[:, 2] <= ob.z_range[1])
+            inside = (
+                np.ones(len(p), bool)
+                if ob.z_range is None
+                else (p[:, 2] >= ob.z_range[0]) & (p[:, 2] <= ob.z_range[1])
+            )
             if inside.any():
                 gap = float((np.linalg.norm(p[inside, :2] - c, axis=1) - ob.keep_out).min())
                 if gap < -tol.clearance:
@@ -341,7 +382,7 @@ def recheck(mission, plan, tol: RecheckTolerances = RecheckTolerances()) -> List
         linked = {frozenset(link.between) for link in mission.links}
         names = [v.name for v in mission.vehicles]
         for i, a in enumerate(names):
-            for b in names[i + 1:]:
+            for b in names[i + 1 :]:
                 if frozenset((a, b)) in linked:
                     continue
                 gap = float((np.linalg.norm(pos[a] - pos[b], axis=1) - mission.separation).min())
@@ -352,6 +393,7 @@ def recheck(mission, plan, tol: RecheckTolerances = RecheckTolerances()) -> List
 
 # --- the sweep ------------------------------------------------------------------------------
 
+
 @dataclass
 class Outcome:
     kind: str
@@ -360,7 +402,7 @@ class Outcome:
     iterations: int = 0
     seconds: float = 0.0
     final_time: float = math.nan
-    detail: List[str] = field(default_factory=list)
+    detail: list[str] = field(default_factory=list)
 
 
 def run_one(draft: Draft) -> Outcome:
@@ -368,8 +410,13 @@ def run_one(draft: Draft) -> Outcome:
     try:
         plan = plan_mission(draft.mission)
     except Exception:  # noqa: BLE001 - a crash is a result here
-        return Outcome(draft.kind, draft.name, "CRASH", seconds=time.perf_counter() - start,
-                       detail=traceback.format_exc().strip().splitlines()[-3:])
+        return Outcome(
+            draft.kind,
+            draft.name,
+            "CRASH",
+            seconds=time.perf_counter() - start,
+            detail=traceback.format_exc().strip().splitlines()[-3:],
+        )
     seconds = time.perf_counter() - start
     out = Outcome(draft.kind, draft.name, "", plan.iterations, seconds, plan.final_time)
     try:
@@ -393,7 +440,10 @@ def _pct(values: Sequence[float], q: float) -> float:
 
 def report(outcomes: Sequence[Outcome], wall_s: float, redraws: int, out=sys.stdout) -> None:
     n = len(outcomes)
-    print(f"{n} missions, {wall_s:.1f} s wall ({redraws} drafts rejected by the validator and redrawn)", file=out)
+    print(
+        f"{n} missions, {wall_s:.1f} s wall ({redraws} drafts rejected by the validator and redrawn)",
+        file=out,
+    )
     print("\nresult shares:", file=out)
     for r in RESULTS:
         k = sum(o.result == r for o in outcomes)
@@ -407,18 +457,25 @@ def report(outcomes: Sequence[Outcome], wall_s: float, redraws: int, out=sys.std
         rows = [o for o in outcomes if kind == "all" or o.kind == kind]
         its = [o.iterations for o in rows if o.result != "CRASH"]
         secs = [o.seconds for o in rows]
-        line = f"{kind:8s} {len(rows):4d} " + " ".join(f"{sum(o.result == r for o in rows):9d}" for r in RESULTS)
-        line += (f" {_pct(its, 50):6.0f} {_pct(its, 90):6.0f} {max(its, default=0):6d}"
-                 f" {statistics.fmean(secs) if secs else math.nan:7.2f} {_pct(secs, 50):6.2f} {max(secs, default=0):6.2f}")
+        line = f"{kind:8s} {len(rows):4d} " + " ".join(
+            f"{sum(o.result == r for o in rows):9d}" for r in RESULTS
+        )
+        line += (
+            f" {_pct(its, 50):6.0f} {_pct(its, 90):6.0f} {max(its, default=0):6d}"
+            f" {statistics.fmean(secs) if secs else math.nan:7.2f} {_pct(secs, 50):6.2f} {max(secs, default=0):6.2f}"
+        )
         print("  " + line, file=out)
     bad = [o for o in outcomes if o.result != "feasible"]
     if bad:
         print("\nnot feasible:", file=out)
         for o in bad:
-            print(f"  {o.name}: {o.result} ({o.iterations} it, {o.seconds:.2f} s): {'; '.join(o.detail)[:300]}", file=out)
+            print(
+                f"  {o.name}: {o.result} ({o.iterations} it, {o.seconds:.2f} s): {'; '.join(o.detail)[:300]}",
+                file=out,
+            )
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--count", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
@@ -442,8 +499,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         o = run_one(d)
         outcomes.append(o)
         if args.verbose:
-            print(f"{o.name:12s} {o.result:13s} T={o.final_time:8.4f} s {o.iterations:3d} it {o.seconds:6.2f} s"
-                  + (f"  {'; '.join(o.detail)[:200]}" if o.detail else ""), flush=True)
+            print(
+                f"{o.name:12s} {o.result:13s} T={o.final_time:8.4f} s {o.iterations:3d} it {o.seconds:6.2f} s"
+                + (f"  {'; '.join(o.detail)[:200]}" if o.detail else ""),
+                flush=True,
+            )
     report(outcomes, time.perf_counter() - start, sum(d.rejected_drafts for d in drafts))
     return 1 if any(o.result in ("SILENT", "CRASH") for o in outcomes) else 0
 

@@ -34,15 +34,14 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import List, Optional
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tools"))
 
 import numpy as np  # noqa: E402
-
 from bench_daemon import write_mission  # noqa: E402
+
 from companion.daemon import wire_stats  # noqa: E402
 from companion.daemon.config import DAEMON_COMPONENT_ID, DaemonConfig, VehicleConfig  # noqa: E402
 from companion.daemon.executor import MissionState  # noqa: E402
@@ -78,19 +77,22 @@ class MissionResult:
     late_ticks: int
     ticks: int
     max_tracking_m: float
-    t0_unix: Optional[float] = None
-    t0_mono: Optional[float] = None
-    end_unix: Optional[float] = None
-    wire: Optional[wire_stats.StreamReport] = None
-    sent: Optional[wire_stats.StreamReport] = None
+    t0_unix: float | None = None
+    t0_mono: float | None = None
+    end_unix: float | None = None
+    wire: wire_stats.StreamReport | None = None
+    sent: wire_stats.StreamReport | None = None
 
     @property
     def ok(self) -> bool:
-        return self.state == MissionState.FINISHED.value and not self.reason and \
-            self.goal_error_m <= GOAL_TOLERANCE_M
+        return (
+            self.state == MissionState.FINISHED.value
+            and not self.reason
+            and self.goal_error_m <= GOAL_TOLERANCE_M
+        )
 
 
-def _jitter_p99(report: Optional[wire_stats.StreamReport]) -> float:
+def _jitter_p99(report: wire_stats.StreamReport | None) -> float:
     if report is None:
         return float("nan")
     return max(v.jitter.p99 for v in report.vehicles.values())
@@ -99,10 +101,30 @@ def _jitter_p99(report: Optional[wire_stats.StreamReport]) -> float:
 def start_simulator(mission_path: Path, base_port: int, tlog_dir: Path, log_path: Path) -> subprocess.Popen:
     log = log_path.open("w")
     return subprocess.Popen(
-        [sys.executable, "-m", "companion.cli", "sim", "--mission", str(mission_path), "--flavor", "px4",
-         "--base-port", str(base_port), "--local-port-base", "0", "--gcs-port", "0",
-         "--tlog", str(tlog_dir), "--quiet"],
-        stdout=log, stderr=log, env=dict(os.environ, PYTHONUNBUFFERED="1"), cwd=ROOT)
+        [
+            sys.executable,
+            "-m",
+            "companion.cli",
+            "sim",
+            "--mission",
+            str(mission_path),
+            "--flavor",
+            "px4",
+            "--base-port",
+            str(base_port),
+            "--local-port-base",
+            "0",
+            "--gcs-port",
+            "0",
+            "--tlog",
+            str(tlog_dir),
+            "--quiet",
+        ],
+        stdout=log,
+        stderr=log,
+        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        cwd=ROOT,
+    )
 
 
 def fly_one(daemon: Daemon, mission, index: int, timeout_s: float) -> MissionResult:
@@ -113,22 +135,44 @@ def fly_one(daemon: Daemon, mission, index: int, timeout_s: float) -> MissionRes
     reason = run.executor.outcome.reason
     if state is MissionState.COMPLETE:
         errors = []
-        for name, r in run.executor.runs.items():
+        for r in run.executor.runs.values():
             tel = r.link.snapshot()
-            errors.append(float(np.linalg.norm(tel.position - r.goal_local)) if tel.position is not None
-                          else float("inf"))
+            errors.append(
+                float(np.linalg.norm(tel.position - r.goal_local))
+                if tel.position is not None
+                else float("inf")
+            )
         goal_error = max(errors)
         run.executor.land()
     state = daemon.wait(states=(MissionState.FINISHED, MissionState.FAILED), timeout=60.0)
     outcome = run.executor.outcome
-    result = MissionResult(index, mission.name, state.value, reason, goal_error, rss_mb(),
-                           run.plan.plan_time_s, time.monotonic() - wall0, outcome.late_ticks, outcome.ticks,
-                           outcome.max_tracking_error_m, outcome.t0_unix, outcome.t0_mono, outcome.completed_unix)
+    result = MissionResult(
+        index,
+        mission.name,
+        state.value,
+        reason,
+        goal_error,
+        rss_mb(),
+        run.plan.plan_time_s,
+        time.monotonic() - wall0,
+        outcome.late_ticks,
+        outcome.ticks,
+        outcome.max_tracking_error_m,
+        outcome.t0_unix,
+        outcome.t0_mono,
+        outcome.completed_unix,
+    )
     return result
 
 
-def measure_streams(results: List[MissionResult], sim_tlogs: Path, daemon_tlog: Path,
-                    names: List[str], system_ids: dict, rate_hz: float) -> None:
+def measure_streams(
+    results: list[MissionResult],
+    sim_tlogs: Path,
+    daemon_tlog: Path,
+    names: list[str],
+    system_ids: dict,
+    rate_hz: float,
+) -> None:
     received = {n: wire_stats.read_setpoints(sim_tlogs / f"{n}_api.tlog", DAEMON_COMPONENT_ID) for n in names}
     outgoing = wire_stats.read_setpoints(daemon_tlog, DAEMON_COMPONENT_ID)
     sent = {n: [s for s in outgoing if s.target_system == system_ids[n]] for n in names}
@@ -139,7 +183,7 @@ def measure_streams(results: List[MissionResult], sim_tlogs: Path, daemon_tlog: 
         res.sent = wire_stats.stream_report(sent, rate_hz, res.t0_unix, res.end_unix, res.t0_mono)
 
 
-def main(argv: Optional[List[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--vehicles", type=int, default=8)
     parser.add_argument("--missions", type=int, default=10)
@@ -147,8 +191,12 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument("--duration", type=float, default=5.0, help="each flight's streaming part, s")
     parser.add_argument("--leg", type=float, default=8.0, help="m flown north (and back)")
     parser.add_argument("--keep", type=Path, help="keep the logs in this folder")
-    parser.add_argument("--switch-interval", type=float, default=None,
-                        help="sys.setswitchinterval for the daemon's process, s (default: the daemon's own)")
+    parser.add_argument(
+        "--switch-interval",
+        type=float,
+        default=None,
+        help="sys.setswitchinterval for the daemon's process, s (default: the daemon's own)",
+    )
     args = parser.parse_args(argv)
     if args.switch_interval is not None:
         sys.setswitchinterval(args.switch_interval)
@@ -161,19 +209,29 @@ def main(argv: Optional[List[str]] = None) -> int:
         base = free_udp_ports(args.vehicles)
         sim = start_simulator(Path(out.source), base, work / "sim_tlogs", work / "sim.log")
         config = DaemonConfig(
-            vehicles=tuple(VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", "px4", drag_per_s=SIM_DRAG_PER_S)
-                           for i, v in enumerate(out.vehicles)),
-            log_dir=work / "daemon", mission_dir=work, setpoint_rate_hz=args.rate, source="<soak>")
-        results: List[MissionResult] = []
+            vehicles=tuple(
+                VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", "px4", drag_per_s=SIM_DRAG_PER_S)
+                for i, v in enumerate(out.vehicles)
+            ),
+            log_dir=work / "daemon",
+            mission_dir=work,
+            setpoint_rate_hz=args.rate,
+            source="<soak>",
+        )
+        results: list[MissionResult] = []
         try:
             with Daemon(config, run_name="soak") as daemon:
                 for k in range(args.missions):
                     mission = out if k % 2 == 0 else back
                     res = fly_one(daemon, mission, k + 1, timeout_s=90.0)
                     results.append(res)
-                    print(f"mission {k + 1:2d} {mission.name}: {res.state}{' (' + res.reason + ')' if res.reason else ''}"
-                          f", worst goal error {res.goal_error_m:.3f} m, RSS {res.rss_mb:.1f} MB, "
-                          f"{res.wall_s:.1f} s", file=sys.stderr, flush=True)
+                    print(
+                        f"mission {k + 1:2d} {mission.name}: {res.state}{' (' + res.reason + ')' if res.reason else ''}"
+                        f", worst goal error {res.goal_error_m:.3f} m, RSS {res.rss_mb:.1f} MB, "
+                        f"{res.wall_s:.1f} s",
+                        file=sys.stderr,
+                        flush=True,
+                    )
                     if not res.ok:
                         break
                 system_ids = {r["vehicle"]: r["system_id"] for r in daemon.events.find("vehicle_origin")}
@@ -184,30 +242,37 @@ def main(argv: Optional[List[str]] = None) -> int:
                 sim.wait(timeout=15)
             except subprocess.TimeoutExpired:
                 sim.kill()
-        measure_streams(results, work / "sim_tlogs", daemon_tlog, [v.name for v in out.vehicles],
-                        system_ids, args.rate)
+        measure_streams(
+            results, work / "sim_tlogs", daemon_tlog, [v.name for v in out.vehicles], system_ids, args.rate
+        )
 
-    print(f"soak: {args.vehicles} PX4 vehicles, {len(results)}/{args.missions} missions, one daemon process, "
-          f"{args.rate:g} Hz")
-    print(f"{'#':>3} {'state':<9} {'goal m':>7} {'RSS MB':>7} {'plan s':>7} {'rate err':>9} "
-          f"{'p99 wire':>9} {'p99 sent':>9} {'late':>6} {'track m':>8}")
+    print(
+        f"soak: {args.vehicles} PX4 vehicles, {len(results)}/{args.missions} missions, one daemon process, "
+        f"{args.rate:g} Hz"
+    )
+    print(
+        f"{'#':>3} {'state':<9} {'goal m':>7} {'RSS MB':>7} {'plan s':>7} {'rate err':>9} "
+        f"{'p99 wire':>9} {'p99 sent':>9} {'late':>6} {'track m':>8}"
+    )
     for r in results:
         rate = r.wire.worst_rate_error * 100 if r.wire else float("nan")
-        print(f"{r.index:>3} {r.state:<9} {r.goal_error_m:>7.3f} {r.rss_mb:>7.1f} {r.plan_s:>7.2f} "
-              f"{rate:>8.3f}% {_jitter_p99(r.wire) * 1e3:>7.2f}ms {_jitter_p99(r.sent) * 1e3:>7.2f}ms "
-              f"{r.late_ticks:>6d} {r.max_tracking_m:>8.2f}")
+        print(
+            f"{r.index:>3} {r.state:<9} {r.goal_error_m:>7.3f} {r.rss_mb:>7.1f} {r.plan_s:>7.2f} "
+            f"{rate:>8.3f}% {_jitter_p99(r.wire) * 1e3:>7.2f}ms {_jitter_p99(r.sent) * 1e3:>7.2f}ms "
+            f"{r.late_ticks:>6d} {r.max_tracking_m:>8.2f}"
+        )
     flown = [r for r in results if r.wire is not None]
     growth = results[-1].rss_mb - results[1].rss_mb if len(results) >= 2 else float("nan")
     worst_rate = max((r.wire.worst_rate_error for r in flown), default=float("nan"))
     worst_p99 = max((_jitter_p99(r.wire) for r in flown), default=float("nan"))
     checks = {
-        f"every mission at its goals (<= {GOAL_TOLERANCE_M} m) and landed":
-            len(results) == args.missions and all(r.ok for r in results),
-        f"memory growth mission 2 -> {len(results)}: {growth:+.1f} MB (<= {MEMORY_GROWTH_TARGET_MB:g})":
-            growth <= MEMORY_GROWTH_TARGET_MB,
+        f"every mission at its goals (<= {GOAL_TOLERANCE_M} m) and landed": len(results) == args.missions
+        and all(r.ok for r in results),
+        f"memory growth mission 2 -> {len(results)}: {growth:+.1f} MB (<= {MEMORY_GROWTH_TARGET_MB:g})": growth
+        <= MEMORY_GROWTH_TARGET_MB,
         f"rate within {worst_rate * 100:.3f} % (<= {RATE_TARGET * 100:g} %)": worst_rate <= RATE_TARGET,
-        f"wire jitter p99 {worst_p99 * 1e3:.2f} ms (<= {JITTER_P99_TARGET_S * 1e3:g} ms)":
-            worst_p99 <= JITTER_P99_TARGET_S,
+        f"wire jitter p99 {worst_p99 * 1e3:.2f} ms (<= {JITTER_P99_TARGET_S * 1e3:g} ms)": worst_p99
+        <= JITTER_P99_TARGET_S,
     }
     for text, ok in checks.items():
         print(f"  {'PASS' if ok else 'FAIL'}  {text}")

@@ -19,13 +19,25 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, Optional, Tuple, Union
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.mission.load import read_document
-from companion.mission.schema_kit import (IDENTIFIER, NOT_BLANK, NOT_EMPTY_LIST, NUMBER, POSITIVE,
-                                          Check, Choice, Field, Integer, ListOf, Record, Text)
+from companion.mission.schema_kit import (
+    IDENTIFIER,
+    NOT_BLANK,
+    NOT_EMPTY_LIST,
+    NUMBER,
+    POSITIVE,
+    Check,
+    Choice,
+    Field,
+    Integer,
+    ListOf,
+    Record,
+    Text,
+)
 
 FLAVOR_NAMES = ("px4", "ardupilot")
 
@@ -42,7 +54,7 @@ class VehicleConfig:
     name: str  # the mission's vehicle name
     url: str  # pymavlink connection string
     flavor: str  # "px4" | "ardupilot"
-    system_id: Optional[int] = None  # None: the first autopilot heartbeat's
+    system_id: int | None = None  # None: the first autopilot heartbeat's
     #: 1/s, the airframe's linear drag (identified from a flight log: drag acceleration / air
     #: speed). The plan is a point mass without drag; the daemon adds drag_per_s * v to the
     #: acceleration feed-forward so the autopilot does not lag by drag/position-gain at speed.
@@ -51,11 +63,11 @@ class VehicleConfig:
 
 @dataclass(frozen=True)
 class SigningConfig:
-    key_file: Optional[Path] = None
-    key: Optional[bytes] = None  # the 32-byte MAVLink 2 secret key read from key_file
+    key_file: Path | None = None
+    key: bytes | None = None  # the 32-byte MAVLink 2 secret key read from key_file
 
 
-def read_signing_key(path: Union[str, Path]) -> bytes:
+def read_signing_key(path: str | Path) -> bytes:
     """A MAVLink 2 signing key from a file: 64 hexadecimal digits (whitespace ignored), or
     exactly 32 raw bytes. Raises ValueError saying what is wrong (never shows the key)."""
     try:
@@ -72,8 +84,8 @@ def read_signing_key(path: Union[str, Path]) -> bytes:
 
 @dataclass(frozen=True)
 class DaemonConfig:
-    vehicles: Tuple[VehicleConfig, ...]
-    gcs: Optional[str] = None  # pymavlink URL for ground stations and `companion upload`
+    vehicles: tuple[VehicleConfig, ...]
+    gcs: str | None = None  # pymavlink URL for ground stations and `companion upload`
     mission_dir: Path = Path("missions")
     log_dir: Path = Path("logs")
     system_id: int = 1  # the daemon's own MAVLink system id (component is always 191)
@@ -104,10 +116,20 @@ _DEFAULT = DaemonConfig(vehicles=())
 VEHICLE = Record(
     (
         Field("name", Text(), required=True, check=IDENTIFIER, doc="the mission's vehicle name"),
-        Field("url", Text(), required=True, check=NOT_BLANK,
-              doc="pymavlink connection: `udpin:0.0.0.0:14540`, `tcp:127.0.0.1:5760`, `/dev/ttyACM0,921600`"),
+        Field(
+            "url",
+            Text(),
+            required=True,
+            check=NOT_BLANK,
+            doc="pymavlink connection: `udpin:0.0.0.0:14540`, `tcp:127.0.0.1:5760`, `/dev/ttyACM0,921600`",
+        ),
         Field("flavor", Choice(FLAVOR_NAMES), required=True, doc="autopilot: px4 or ardupilot"),
-        Field("system_id", Integer(), check=SYSTEM_ID, doc="the autopilot's system id (default: the first heartbeat's)"),
+        Field(
+            "system_id",
+            Integer(),
+            check=SYSTEM_ID,
+            doc="the autopilot's system id (default: the first heartbeat's)",
+        ),
         Field("drag_per_s", NUMBER, check=NON_NEGATIVE_DRAG, doc="linear drag, 1/s, fed forward (default 0)"),
     ),
     make=VehicleConfig,
@@ -128,9 +150,16 @@ SCHEMA = Record(
         Field("setpoint_rate_hz", NUMBER, check=SETPOINT_RATE, doc="setpoint stream rate"),
         Field("tracking_limit_m", NUMBER, check=POSITIVE, doc="tracking-error bound"),
         Field("link_timeout_s", NUMBER, check=POSITIVE, doc="silence that counts as a lost link"),
-        Field("link_latency_s", NUMBER, check=POSITIVE, doc="one-way link delay allowed for when judging tracking"),
+        Field(
+            "link_latency_s",
+            NUMBER,
+            check=POSITIVE,
+            doc="one-way link delay allowed for when judging tracking",
+        ),
         Field("hold_then_land_s", NUMBER, check=POSITIVE, doc="hold time after a fault before landing"),
-        Field("health_timeout_s", NUMBER, check=POSITIVE, doc="time for every vehicle to become ready to arm"),
+        Field(
+            "health_timeout_s", NUMBER, check=POSITIVE, doc="time for every vehicle to become ready to arm"
+        ),
         Field("takeoff_timeout_s", NUMBER, check=POSITIVE, doc="time to be airborne at the start point"),
         Field("transfer_speed_m_s", NUMBER, check=POSITIVE, doc="peak speed to the start point"),
         Field("arrival_tolerance_m", NUMBER, check=POSITIVE, doc="distance that counts as arrived"),
@@ -139,29 +168,31 @@ SCHEMA = Record(
 )
 
 
-def _resolve(base: Path, value: Optional[str], default: Path) -> Path:
+def _resolve(base: Path, value: str | None, default: Path) -> Path:
     path = Path(value) if value is not None else default
     return path if path.is_absolute() else (base / path)
 
 
-def _cross_checks(raw: Dict[str, Any], report) -> None:
+def _cross_checks(raw: dict[str, Any], report) -> None:
     """Problems across entries (run even when some entries are bad: those are skipped)."""
-    seen: Dict[str, int] = {}
+    seen: dict[str, int] = {}
     vehicles = raw.get("vehicles")
     for i, v in enumerate(vehicles if isinstance(vehicles, list) else []):
         if not isinstance(v, VehicleConfig):
             continue
         if v.name in seen:
-            report(f"vehicles[{i}].name", f"duplicate vehicle name {v.name!r} (also vehicles[{seen[v.name]}])")
+            report(
+                f"vehicles[{i}].name", f"duplicate vehicle name {v.name!r} (also vehicles[{seen[v.name]}])"
+            )
         seen.setdefault(v.name, i)
 
 
-def load_config(path: Union[str, Path]) -> DaemonConfig:
+def load_config(path: str | Path) -> DaemonConfig:
     """Read and validate ``companion.yaml``; raises MissionError (every problem, with lines)."""
     base = Path(path).resolve().parent
-    keys: Dict[str, bytes] = {}
+    keys: dict[str, bytes] = {}
 
-    def checks(raw: Dict[str, Any], report) -> None:
+    def checks(raw: dict[str, Any], report) -> None:
         _cross_checks(raw, report)
         signing = raw.get("signing")
         key = signing.get("key_file") if isinstance(signing, dict) else None

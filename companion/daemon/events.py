@@ -12,12 +12,13 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional, Union
+from typing import Any
 
 log = logging.getLogger("companion.daemon")
 
-Listener = Callable[[Dict[str, Any]], None]
+Listener = Callable[[dict[str, Any]], None]
 
 
 def _jsonable(value: Any) -> Any:
@@ -37,20 +38,20 @@ def _jsonable(value: Any) -> Any:
 class EventLog:
     """Thread-safe JSON-lines writer; keeps the records in memory too (for status and tests)."""
 
-    def __init__(self, path: Optional[Union[str, Path]] = None) -> None:
+    def __init__(self, path: str | Path | None = None) -> None:
         self.path = None if path is None else Path(path)
         self._file = None
         if self.path is not None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file = open(self.path, "a", encoding="utf-8")
         self._lock = threading.Lock()
-        self.records: List[Dict[str, Any]] = []
-        self._listeners: List[Listener] = []
+        self.records: list[dict[str, Any]] = []
+        self._listeners: list[Listener] = []
 
     def subscribe(self, listener: Listener) -> None:
         self._listeners.append(listener)
 
-    def emit(self, event: str, **fields: Any) -> Dict[str, Any]:
+    def emit(self, event: str, **fields: Any) -> dict[str, Any]:
         record = {"time": time.time(), "mono": time.monotonic(), "event": event, **_jsonable(fields)}
         with self._lock:
             self.records.append(record)
@@ -65,10 +66,13 @@ class EventLog:
                 log.exception("event listener failed")
         return record
 
-    def find(self, event: str, **match: Any) -> List[Dict[str, Any]]:
+    def find(self, event: str, **match: Any) -> list[dict[str, Any]]:
         with self._lock:
-            return [r for r in self.records
-                    if r["event"] == event and all(r.get(k) == v for k, v in match.items())]
+            return [
+                r
+                for r in self.records
+                if r["event"] == event and all(r.get(k) == v for k, v in match.items())
+            ]
 
     def close(self) -> None:
         with self._lock:

@@ -39,7 +39,6 @@ import math
 import threading
 import time
 from contextlib import contextmanager
-from typing import Dict, List, Optional
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -88,36 +87,48 @@ TAKEOFF_TOLERANCE_M = 0.5
 class MissionExecutor:
     """Flies one planned mission (see module docstring). Run :meth:`run` in its own thread."""
 
-    def __init__(self, mission: Mission, plan: Plan, links: Dict[str, VehicleLink],
-                 flavors: Dict[str, Flavor], config: DaemonConfig, events: EventLog) -> None:
+    def __init__(
+        self,
+        mission: Mission,
+        plan: Plan,
+        links: dict[str, VehicleLink],
+        flavors: dict[str, Flavor],
+        config: DaemonConfig,
+        events: EventLog,
+    ) -> None:
         if not plan.feasible:
             # The planner's verdict is final: an unconverged or infeasible plan is never flown.
-            raise ValueError(f"mission {mission.name!r}: the plan is not feasible, it will not be flown: "
-                             + "; ".join(plan.reasons))
+            raise ValueError(
+                f"mission {mission.name!r}: the plan is not feasible, it will not be flown: "
+                + "; ".join(plan.reasons)
+            )
         self.mission = mission
         self.plan = plan
         self.config = config
         self.events = events
         self.period = 1.0 / config.setpoint_rate_hz
-        self.runs: Dict[str, VehicleRun] = {}
+        self.runs: dict[str, VehicleRun] = {}
         for v in mission.vehicles:
             drag = {c.name: c.drag_per_s for c in config.vehicles}.get(v.name, 0.0)
             # The guard bounds what is sent: the planned thrust plus the drag fed forward at
             # the highest speed (the autopilot needs that much thrust to fly the plan).
-            limits = SetpointLimits(v.limits.max_speed, v.limits.max_thrust_accel + drag * v.limits.max_speed,
-                                    GRAVITY)
-            self.runs[v.name] = VehicleRun(v.name, links[v.name], flavors[v.name], limits,
-                                           plan.trajectories[v.name], drag_per_s=drag)
-        self.transfer_speed = min(config.transfer_speed_m_s,
-                                  0.5 * min(v.limits.max_speed for v in mission.vehicles))
+            limits = SetpointLimits(
+                v.limits.max_speed, v.limits.max_thrust_accel + drag * v.limits.max_speed, GRAVITY
+            )
+            self.runs[v.name] = VehicleRun(
+                v.name, links[v.name], flavors[v.name], limits, plan.trajectories[v.name], drag_per_s=drag
+            )
+        self.transfer_speed = min(
+            config.transfer_speed_m_s, 0.5 * min(v.limits.max_speed for v in mission.vehicles)
+        )
         self.state = MissionState.PREPARING
         self.outcome = MissionOutcome(MissionState.PREPARING)
         self._started = 0.0
-        self._t0: Optional[float] = None
-        self._fault_time: Optional[float] = None
+        self._t0: float | None = None
+        self._fault_time: float | None = None
         self._stop = threading.Event()
         self.internal_errors = 0
-        self._requests: List[tuple] = []
+        self._requests: list[tuple] = []
         self._request_lock = threading.Lock()
         self.finished = threading.Event()
 
@@ -140,8 +151,12 @@ class MissionExecutor:
         self._started = now
         for run in self.runs.values():
             self._enter(run, Phase.WAITING, now)
-        self.events.emit("mission_executing", mission=self.mission.name,
-                         vehicles=list(self.runs), rate_hz=self.config.setpoint_rate_hz)
+        self.events.emit(
+            "mission_executing",
+            mission=self.mission.name,
+            vehicles=list(self.runs),
+            rate_hz=self.config.setpoint_rate_hz,
+        )
         base, k = time.monotonic(), 0
         try:
             while not self._stop.is_set() and self.state not in (MissionState.FINISHED, MissionState.FAILED):
@@ -160,9 +175,16 @@ class MissionExecutor:
         finally:
             self.outcome.state = self.state
             self.outcome.phases = {n: r.phase.value for n, r in self.runs.items()}
-            self.outcome.max_tracking_error_m = max((r.max_tracking_error for r in self.runs.values()), default=0.0)
-            self.events.emit("mission_ended", mission=self.mission.name, state=self.state.value,
-                             reason=self.outcome.reason, phases=self.outcome.phases)
+            self.outcome.max_tracking_error_m = max(
+                (r.max_tracking_error for r in self.runs.values()), default=0.0
+            )
+            self.events.emit(
+                "mission_ended",
+                mission=self.mission.name,
+                state=self.state.value,
+                reason=self.outcome.reason,
+                phases=self.outcome.phases,
+            )
             self.finished.set()
         return self.outcome
 
@@ -190,7 +212,7 @@ class MissionExecutor:
                     self._send_setpoint(run, now)
 
     @contextmanager
-    def _isolated(self, run: Optional[VehicleRun], now: float):
+    def _isolated(self, run: VehicleRun | None, now: float):
         """A bug must not stop the loop (and with it every vehicle's stream): the first
         unexpected error is a fault — every vehicle holds — and later ones are counted."""
         try:
@@ -212,8 +234,9 @@ class MissionExecutor:
         run.link.cancel_pending()
         run.phase, run.since, run.pending = phase, now, None
         run.mode_seen = False
-        self.events.emit("vehicle_phase", vehicle=run.name, phase=phase.value,
-                         previous=previous.value, **info)
+        self.events.emit(
+            "vehicle_phase", vehicle=run.name, phase=phase.value, previous=previous.value, **info
+        )
 
     def _stream(self, run: VehicleRun, source, now: float) -> None:
         run.source, run.source_t0, run.streaming = source, now, True
@@ -246,8 +269,11 @@ class MissionExecutor:
     def _step_taking_off(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
         if run.pending is not None and run.pending.done and not run.pending.accepted:
             self._fault(run, f"takeoff refused ({run.pending.describe()}){self._texts(run)}", now)
-        elif tel.position is not None and tel.position[2] <= run.takeoff_target_z + TAKEOFF_TOLERANCE_M \
-                and tel.landed_state != mav.MAV_LANDED_STATE_ON_GROUND:
+        elif (
+            tel.position is not None
+            and tel.position[2] <= run.takeoff_target_z + TAKEOFF_TOLERANCE_M
+            and tel.landed_state != mav.MAV_LANDED_STATE_ON_GROUND
+        ):
             if run.flavor.offboard_before_arming:
                 self._to_start(run, tel, now)
             else:
@@ -289,8 +315,13 @@ class MissionExecutor:
             self._enter(run, Phase.LANDED, now)
         elif now - run.since > LANDING_TIMEOUT_S:
             run.streaming = False
-            self._enter(run, Phase.PILOT, now, reason=f"landing not confirmed after {LANDING_TIMEOUT_S:g} s: "
-                                                      "left to the pilot and the autopilot")
+            self._enter(
+                run,
+                Phase.PILOT,
+                now,
+                reason=f"landing not confirmed after {LANDING_TIMEOUT_S:g} s: "
+                "left to the pilot and the autopilot",
+            )
         else:
             self._keep_mode(run, tel, run.flavor.land, now)
 
@@ -299,16 +330,25 @@ class MissionExecutor:
         # came back, but never take it back into a mission that went on without it.
         if run.back_at is None and now - tel.last_message <= self.config.link_timeout_s:
             run.back_at = now
-        if run.back_at is not None and not run.back_reported and \
-                (tel.position_time > run.back_at or now - run.back_at > BACK_REPORT_WAIT_S):
+        if (
+            run.back_at is not None
+            and not run.back_reported
+            and (tel.position_time > run.back_at or now - run.back_at > BACK_REPORT_WAIT_S)
+        ):
             # A position's boot time tells a reboot from a link that was only cut.
             run.back_reported = True
             fresh = tel.position_time > run.back_at
             rebooted = fresh and run.lost_boot_ms is not None and tel.position_boot_ms < run.lost_boot_ms
-            self.events.emit("vehicle_back", vehicle=run.name, after_s=round(run.back_at - run.since, 2),
-                             rebooted=rebooted, armed=tel.armed, mode=run.flavor.mode_name(tel.custom_mode),
-                             boot_s=tel.position_boot_ms / 1e3 if fresh else None,
-                             action="not taken back: left to its pilot or failsafe")
+            self.events.emit(
+                "vehicle_back",
+                vehicle=run.name,
+                after_s=round(run.back_at - run.since, 2),
+                rebooted=rebooted,
+                armed=tel.armed,
+                mode=run.flavor.mode_name(tel.custom_mode),
+                boot_s=tel.position_boot_ms / 1e3 if fresh else None,
+                action="not taken back: left to its pilot or failsafe",
+            )
 
     def _wait_ready(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
         if tel.system_id is not None and now - run.requested_at > 2.0:
@@ -331,13 +371,23 @@ class MissionExecutor:
         if not missing and run.plan_local is None:
             run.origin = GeoPoint(*tel.origin)
             run.plan_local = in_vehicle_frame(run.plan, self.mission.origin, run.origin)
-            self.events.emit("vehicle_origin", vehicle=run.name, system_id=tel.system_id,
-                             origin={"lat": run.origin.lat, "lon": run.origin.lon, "alt": run.origin.alt},
-                             position=tel.position, start_local=run.start_local)
+            self.events.emit(
+                "vehicle_origin",
+                vehicle=run.name,
+                system_id=tel.system_id,
+                origin={"lat": run.origin.lat, "lon": run.origin.lon, "alt": run.origin.alt},
+                position=tel.position,
+                start_local=run.start_local,
+            )
             twins = [r.name for r in self.runs.values() if r is not run and r.link.system_id == tel.system_id]
-            problem = (f"is the same autopilot (system {tel.system_id}) as {', '.join(twins)}: give each "
-                       "vehicle its own link or system_id") if twins else takeoff_problem(
-                tel, run.start_local, run.plan.position[0], run.origin, self.mission)
+            problem = (
+                (
+                    f"is the same autopilot (system {tel.system_id}) as {', '.join(twins)}: give each "
+                    "vehicle its own link or system_id"
+                )
+                if twins
+                else takeoff_problem(tel, run.start_local, run.plan.position[0], run.origin, self.mission)
+            )
             if problem:
                 self._fault(run, problem, now)
                 return
@@ -347,8 +397,11 @@ class MissionExecutor:
                 self._fault(run, f"not ready to fly after {self.config.health_timeout_s:g} s: {missing}", now)
             return
         # Every vehicle ready now (not once, earlier) before any arms.
-        if run.phase is Phase.WAITING and all(r.ready or r.phase is not Phase.WAITING for r in self.runs.values()) \
-                and self.state is MissionState.PREPARING:
+        if (
+            run.phase is Phase.WAITING
+            and all(r.ready or r.phase is not Phase.WAITING for r in self.runs.values())
+            and self.state is MissionState.PREPARING
+        ):
             # Every vehicle ready before any arms: a vehicle that never becomes healthy
             # keeps the whole mission on the ground.
             if run.flavor.offboard_before_arming:
@@ -375,8 +428,14 @@ class MissionExecutor:
             return True
         if now - run.since > MODE_TIMEOUT_S:
             why = run.pending.describe() if run.pending is not None else "no answer"
-            self._fault(run, f"mode {mode.name} not entered in {MODE_TIMEOUT_S:g} s ({why}){self._texts(run)}", now)
-        elif run.pending is None or run.pending.timed_out or (run.pending.done and now - run.pending.sent_at > 1.0):
+            self._fault(
+                run, f"mode {mode.name} not entered in {MODE_TIMEOUT_S:g} s ({why}){self._texts(run)}", now
+            )
+        elif (
+            run.pending is None
+            or run.pending.timed_out
+            or (run.pending.done and now - run.pending.sent_at > 1.0)
+        ):
             run.pending = run.link.set_mode(mode.set_mode_params)  # ask again
         return False
 
@@ -393,16 +452,28 @@ class MissionExecutor:
             # It was in the mode we commanded and left it: a pilot or the autopilot's own
             # failsafe (RTL, battery, geofence) took over. Never fight it.
             run.streaming = False
-            self._enter(run, Phase.PILOT, now, reason=f"left {mode.name} for {run.flavor.mode_name(tel.custom_mode)}: "
-                                                      "pilot or autopilot took over")
+            self._enter(
+                run,
+                Phase.PILOT,
+                now,
+                reason=f"left {mode.name} for {run.flavor.mode_name(tel.custom_mode)}: "
+                "pilot or autopilot took over",
+            )
             return
-        if run.pending is None or run.pending.timed_out or (run.pending.done and now - run.pending.sent_at > 1.0):
+        if (
+            run.pending is None
+            or run.pending.timed_out
+            or (run.pending.done and now - run.pending.sent_at > 1.0)
+        ):
             run.pending = run.link.set_mode(mode.set_mode_params)
 
     def _settled_at(self, tel: Telemetry, point: np.ndarray) -> bool:
         tolerance = self.config.arrival_tolerance_m
-        return tel.position is not None and float(np.linalg.norm(tel.position - point)) <= tolerance \
+        return (
+            tel.position is not None
+            and float(np.linalg.norm(tel.position - point)) <= tolerance
             and float(np.linalg.norm(tel.velocity)) <= SETTLED_SPEED_M_S
+        )
 
     def _texts(self, run: VehicleRun) -> str:
         texts = run.link.statustexts_since(run.since - 1.0)
@@ -431,8 +502,12 @@ class MissionExecutor:
             self._fault(run, f"no LOCAL_POSITION_NED for {now - tel.position_time:.2f} s: flying blind", now)
             return
         if run.phase in GUIDED_PHASES:
-            changed = mode_changed(run.flavor.mode_name(tel.custom_mode), run.flavor.offboard.name,
-                                   tel.custom_mode, run.flavor.offboard.custom_mode)
+            changed = mode_changed(
+                run.flavor.mode_name(tel.custom_mode),
+                run.flavor.offboard.name,
+                tel.custom_mode,
+                run.flavor.offboard.custom_mode,
+            )
             if changed:
                 run.streaming = False
                 self._enter(run, Phase.PILOT, now, reason=changed)
@@ -446,31 +521,48 @@ class MissionExecutor:
                 # it against the nearest setpoint of that window, not the latest alone.
                 recent = np.array([p for _, p in run.recent])
                 if run.phase is Phase.FLYING:
-                    run.max_tracking_error = max(run.max_tracking_error, tracking_distance(tel.position, recent))
+                    run.max_tracking_error = max(
+                        run.max_tracking_error, tracking_distance(tel.position, recent)
+                    )
                 far = tracking_error(tel.position, recent, self.config.tracking_limit_m)
                 if far:
                     self._fault(run, far, now)
 
-    def _fault(self, run: Optional[VehicleRun], reason: str, now: float) -> None:
+    def _fault(self, run: VehicleRun | None, reason: str, now: float) -> None:
         who = f"{run.name}: " if run is not None else ""
         if run is not None and run.fault is None:
             run.fault = reason
-        if self.state in (MissionState.ABORTED, MissionState.LANDING, MissionState.FINISHED, MissionState.FAILED):
-            self.events.emit("fault", vehicle=run.name if run else None, reason=reason, action="already holding")
+        if self.state in (
+            MissionState.ABORTED,
+            MissionState.LANDING,
+            MissionState.FINISHED,
+            MissionState.FAILED,
+        ):
+            self.events.emit(
+                "fault", vehicle=run.name if run else None, reason=reason, action="already holding"
+            )
             return
-        anyone_flying = any(r.phase not in (Phase.WAITING, Phase.ENTERING_GUIDED, Phase.GROUNDED)
-                            for r in self.runs.values())
+        anyone_flying = any(
+            r.phase not in (Phase.WAITING, Phase.ENTERING_GUIDED, Phase.GROUNDED) for r in self.runs.values()
+        )
         self.outcome.reason = who + reason
         if not anyone_flying:
             self.state = MissionState.FAILED
-            self.events.emit("fault", vehicle=run.name if run else None, reason=reason, action="mission failed, nothing armed")
+            self.events.emit(
+                "fault",
+                vehicle=run.name if run else None,
+                reason=reason,
+                action="mission failed, nothing armed",
+            )
             for r in self.runs.values():
                 if r.phase not in FINAL_PHASES:
                     self._enter(r, Phase.GROUNDED, now)
             return
         self.state = MissionState.ABORTED
         self._fault_time = now
-        self.events.emit("fault", vehicle=run.name if run else None, reason=reason, action="all vehicles hold")
+        self.events.emit(
+            "fault", vehicle=run.name if run else None, reason=reason, action="all vehicles hold"
+        )
         for r in self.runs.values():
             self._hold(r, now)
 
@@ -481,7 +573,9 @@ class MissionExecutor:
             self._enter(run, Phase.GROUNDED, now)
             return
         tel = run.link.snapshot()
-        if run.phase is Phase.ARMING or (tel.landed_state == mav.MAV_LANDED_STATE_ON_GROUND and not run.streaming):
+        if run.phase is Phase.ARMING or (
+            tel.landed_state == mav.MAV_LANDED_STATE_ON_GROUND and not run.streaming
+        ):
             self._enter(run, Phase.LANDING, now)  # armed on the ground: land = disarm
             return
         here = tel.position.copy() if tel.position is not None else run.setpoint
@@ -524,8 +618,13 @@ class MissionExecutor:
                 self.outcome.t0_mono = self._t0
                 self.outcome.t0_unix = time.time() + (self._t0 - time.monotonic())
                 self.state = MissionState.FLYING
-                self.events.emit("mission_start", mission=self.mission.name, t0_mono=self._t0,
-                                 t0_unix=self.outcome.t0_unix, final_time_s=self.plan.final_time)
+                self.events.emit(
+                    "mission_start",
+                    mission=self.mission.name,
+                    t0_mono=self._t0,
+                    t0_unix=self.outcome.t0_unix,
+                    final_time_s=self.plan.final_time,
+                )
                 for r in runs:
                     self._enter(r, Phase.FLYING, now)
                     r.streaming = True
@@ -533,9 +632,12 @@ class MissionExecutor:
             if all(r.phase is Phase.AT_GOAL for r in runs):
                 self.state = MissionState.COMPLETE
                 self.outcome.completed_unix = time.time()
-                self.events.emit("mission_complete", mission=self.mission.name,
-                                 flight_time_s=now - self._t0,
-                                 max_tracking_error_m=max(r.max_tracking_error for r in runs))
+                self.events.emit(
+                    "mission_complete",
+                    mission=self.mission.name,
+                    flight_time_s=now - self._t0,
+                    max_tracking_error_m=max(r.max_tracking_error for r in runs),
+                )
                 for r in runs:
                     self._hold(r, now)
         elif self.state is MissionState.ABORTED:

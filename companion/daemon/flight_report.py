@@ -21,9 +21,9 @@ decoded with pymavlink.
 from __future__ import annotations
 
 import struct
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, Iterator, List, Mapping, Optional, Tuple, Union
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -64,7 +64,7 @@ class _Packet:
     data: bytes
 
 
-def _packet_length(buf: bytes, pos: int) -> Optional[int]:
+def _packet_length(buf: bytes, pos: int) -> int | None:
     """Total length of the MAVLink packet starting at buf[pos] (magic byte), or None if the
     header is incomplete. v1: 6-byte header + payload + 2 CRC; v2: 10 + payload + 2 (+ 13)."""
     if pos + 3 > len(buf):
@@ -100,8 +100,8 @@ def _tlog_packets(buf: bytes) -> Iterator[_Packet]:
                 system, component, msgid = buf[pos + 3], buf[pos + 4], buf[pos + 5]
             else:
                 system, component = buf[pos + 5], buf[pos + 6]
-                msgid = int.from_bytes(buf[pos + 7:pos + 10], "little")
-            yield _Packet(unix_time, system, component, msgid, buf[pos:pos + length])
+                msgid = int.from_bytes(buf[pos + 7 : pos + 10], "little")
+            yield _Packet(unix_time, system, component, msgid, buf[pos : pos + length])
             pos += length
 
 
@@ -117,18 +117,22 @@ def _decode(parser: mavlink.MAVLink, packet: _Packet):
 class _Raw:
     """What one vehicle sent, as recorded: samples in its own local frame."""
 
-    times: List[float]
-    local: List[Tuple[float, ...]]  # (time_boot_ms, x, y, z, vx, vy, vz)
-    origins: List[Tuple[float, GeoPoint]]  # (unix time, GPS_GLOBAL_ORIGIN)
+    times: list[float]
+    local: list[tuple[float, ...]]  # (time_boot_ms, x, y, z, vx, vy, vz)
+    origins: list[tuple[float, GeoPoint]]  # (unix time, GPS_GLOBAL_ORIGIN)
 
 
-def _scan(tlog_path: Path, system_ids: Mapping[str, int]) -> Dict[str, _Raw]:
+def _scan(tlog_path: Path, system_ids: Mapping[str, int]) -> dict[str, _Raw]:
     by_system = {sid: name for name, sid in system_ids.items()}
     raw = {name: _Raw([], [], []) for name in system_ids}
     parser = mavlink.MAVLink(None)
     for packet in _tlog_packets(tlog_path.read_bytes()):
         # Header filter first: only the autopilots' two messages are decoded (fast on big logs).
-        if packet.component != AUTOPILOT_COMPONENT or packet.system not in by_system or packet.msgid not in _WANTED:
+        if (
+            packet.component != AUTOPILOT_COMPONENT
+            or packet.system not in by_system
+            or packet.msgid not in _WANTED
+        ):
             continue
         msg = _decode(parser, packet)
         if msg is None:
@@ -143,14 +147,20 @@ def _scan(tlog_path: Path, system_ids: Mapping[str, int]) -> Dict[str, _Raw]:
     return raw
 
 
-def _origin_before(raw: _Raw, t0_unix: float) -> Optional[GeoPoint]:
+def _origin_before(raw: _Raw, t0_unix: float) -> GeoPoint | None:
     """The last GPS_GLOBAL_ORIGIN recorded at or before t0 (the frame the flight was flown in)."""
     before = [(t, o) for t, o in raw.origins if t <= t0_unix]
     return max(before, key=lambda item: item[0])[1] if before else None
 
 
-def _to_mission_frame(name: str, raw: _Raw, vehicle_origin: GeoPoint, mission_origin: GeoPoint,
-                      t0_unix: float, t_end_unix: Optional[float]) -> FlownTrack:
+def _to_mission_frame(
+    name: str,
+    raw: _Raw,
+    vehicle_origin: GeoPoint,
+    mission_origin: GeoPoint,
+    t0_unix: float,
+    t_end_unix: float | None,
+) -> FlownTrack:
     times = np.asarray(raw.times, float)
     local = np.asarray(raw.local, float).reshape(-1, 7)
     keep = times >= t0_unix - PRE_START_S
@@ -169,9 +179,14 @@ def _to_mission_frame(name: str, raw: _Raw, vehicle_origin: GeoPoint, mission_or
     return FlownTrack(name, times - t0_unix, position, velocity)
 
 
-def read_tracks(tlog_path: Union[str, Path], system_ids: Mapping[str, int], mission_origin: GeoPoint,
-                t0_unix: float, origins: Optional[Mapping[str, GeoPoint]] = None,
-                t_end_unix: Optional[float] = None) -> Dict[str, FlownTrack]:
+def read_tracks(
+    tlog_path: str | Path,
+    system_ids: Mapping[str, int],
+    mission_origin: GeoPoint,
+    t0_unix: float,
+    origins: Mapping[str, GeoPoint] | None = None,
+    t_end_unix: float | None = None,
+) -> dict[str, FlownTrack]:
     """Each vehicle's LOCAL_POSITION_NED telemetry from a .tlog, in the mission frame.
 
     ``system_ids`` maps vehicle name -> MAVLink system id; only packets from that system's
@@ -184,16 +199,22 @@ def read_tracks(tlog_path: Union[str, Path], system_ids: Mapping[str, int], miss
     """
     path = Path(tlog_path)
     raw = _scan(path, system_ids)
-    tracks: Dict[str, FlownTrack] = {}
+    tracks: dict[str, FlownTrack] = {}
     for name, sid in system_ids.items():
-        origin = origins[name] if origins is not None and name in origins else _origin_before(raw[name], t0_unix)
+        origin = (
+            origins[name] if origins is not None and name in origins else _origin_before(raw[name], t0_unix)
+        )
         if origin is None:
-            raise ValueError(f"{path}: vehicle {name!r} (system {sid}): no GPS_GLOBAL_ORIGIN from its autopilot "
-                             f"before t0 and none given; cannot place its local NED frame")
+            raise ValueError(
+                f"{path}: vehicle {name!r} (system {sid}): no GPS_GLOBAL_ORIGIN from its autopilot "
+                f"before t0 and none given; cannot place its local NED frame"
+            )
         track = _to_mission_frame(name, raw[name], origin, mission_origin, t0_unix, t_end_unix)
         if track.t.size == 0:
-            raise ValueError(f"{path}: vehicle {name!r} (system {sid}): no LOCAL_POSITION_NED from its autopilot "
-                             f"between t0 - {PRE_START_S:g} s and the end of the window")
+            raise ValueError(
+                f"{path}: vehicle {name!r} (system {sid}): no LOCAL_POSITION_NED from its autopilot "
+                f"between t0 - {PRE_START_S:g} s and the end of the window"
+            )
         tracks[name] = track
     return tracks
 
@@ -208,14 +229,14 @@ class VehicleReport:
     tracking_error_m: np.ndarray  # (K,) |flown - planned| at t, m
     max_tracking_error_m: float
     final_goal_error_m: float  # |last sample - goal|, m
-    arrival_time_s: Optional[float]  # enters the goal tolerance for good; None if never
+    arrival_time_s: float | None  # enters the goal tolerance for good; None if never
 
 
 @dataclass(frozen=True)
 class LinkReport:
     """One rod. Series at the first vehicle's sample times, the second's interpolated to them."""
 
-    between: Tuple[str, str]
+    between: tuple[str, str]
     length_m: float  # nominal
     t: np.ndarray  # (K,) s since t0
     flown_length_m: np.ndarray  # (K,) |p_a - p_b|, m
@@ -228,26 +249,26 @@ class FlightReport:
     """Flown against planned. SI units, mission frame; None where a measure does not apply."""
 
     planned_final_time_s: float
-    flight_time_s: Optional[float]  # t0 -> every vehicle within the arrival tolerance for good
+    flight_time_s: float | None  # t0 -> every vehicle within the arrival tolerance for good
     arrival_tolerance_m: float
     max_tracking_error_m: float
-    max_rod_length_error_m: Optional[float]  # None without links
-    max_rod_length_error_rel: Optional[float]
-    min_obstacle_clearance_m: Optional[float]  # horizontal distance - keep-out; < 0 = entered
-    min_separation_m: Optional[float]  # closest approach of unlinked pairs (with separation set)
-    required_separation_m: Optional[float]
+    max_rod_length_error_m: float | None  # None without links
+    max_rod_length_error_rel: float | None
+    min_obstacle_clearance_m: float | None  # horizontal distance - keep-out; < 0 = entered
+    min_separation_m: float | None  # closest approach of unlinked pairs (with separation set)
+    required_separation_m: float | None
     samples: int  # telemetry samples measured (all vehicles, in the flight window)
     t_end_s: float  # last telemetry sample
-    vehicles: Dict[str, VehicleReport]
-    links: Tuple[LinkReport, ...]
+    vehicles: dict[str, VehicleReport]
+    links: tuple[LinkReport, ...]
 
 
-def _in_window(track: FlownTrack) -> Tuple[np.ndarray, np.ndarray]:
+def _in_window(track: FlownTrack) -> tuple[np.ndarray, np.ndarray]:
     keep = track.t >= 0.0
     return track.t[keep], track.position[keep]
 
 
-def _interpolate(track: FlownTrack, t: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+def _interpolate(track: FlownTrack, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Positions of ``track`` at times ``t`` (linear), and which t it covers (no extrapolation)."""
     covered = (t >= track.t[0]) & (t <= track.t[-1])
     p = np.stack([np.interp(t, track.t, track.position[:, k]) for k in range(3)], axis=-1)
@@ -261,7 +282,7 @@ def _paired(tracks: Mapping[str, FlownTrack], a: str, b: str):
     return t[covered], pa[covered], pb[covered]
 
 
-def _arrival_time(t: np.ndarray, distance: np.ndarray, tolerance: float) -> Optional[float]:
+def _arrival_time(t: np.ndarray, distance: np.ndarray, tolerance: float) -> float | None:
     """When ``distance`` drops within ``tolerance`` for the last time and stays (linear
     interpolation of the crossing between samples); None if the last sample is outside."""
     outside = np.flatnonzero(distance > tolerance)
@@ -274,14 +295,17 @@ def _arrival_time(t: np.ndarray, distance: np.ndarray, tolerance: float) -> Opti
     return float(t[k] + (t[k + 1] - t[k]) * (d0 - tolerance) / (d0 - d1))
 
 
-def _vehicle_report(name: str, goal: np.ndarray, plan: VehicleTrajectory, track: FlownTrack,
-                    tolerance: float) -> VehicleReport:
+def _vehicle_report(
+    name: str, goal: np.ndarray, plan: VehicleTrajectory, track: FlownTrack, tolerance: float
+) -> VehicleReport:
     t, p = _in_window(track)
     # sample() clamps to [0, final_time]: after its final time the plan holds its goal.
     error = np.linalg.norm(p - plan.sample(t).position, axis=1)
     to_goal = np.linalg.norm(p - goal, axis=1)
     return VehicleReport(
-        name=name, t=t, tracking_error_m=error,
+        name=name,
+        t=t,
+        tracking_error_m=error,
         max_tracking_error_m=float(error.max(initial=0.0)),
         final_goal_error_m=float(np.linalg.norm(track.position[-1] - goal)),
         arrival_time_s=_arrival_time(t, to_goal, tolerance),
@@ -295,7 +319,7 @@ def _link_report(link, tracks: Mapping[str, FlownTrack]) -> LinkReport:
     return LinkReport(tuple(link.between), link.length, t, length, float(error), float(error / link.length))
 
 
-def _min_clearance(mission: Mission, tracks: Mapping[str, FlownTrack]) -> Optional[float]:
+def _min_clearance(mission: Mission, tracks: Mapping[str, FlownTrack]) -> float | None:
     """Worst horizontal clearance to any keep-out (radius + margin) of vehicles (points) and
     rods (segments, clipped to each cylinder's height band), the planner's geometry."""
     if not mission.obstacles:
@@ -308,33 +332,41 @@ def _min_clearance(mission: Mission, tracks: Mapping[str, FlownTrack]) -> Option
             _, p = _in_window(tracks[name])
             inside = in_height_band(p[:, 2], ob.z_range)
             if inside.any():
-                worst = min(worst, float((np.linalg.norm(p[inside, :2] - centre, axis=1) - ob.keep_out).min()))
+                worst = min(
+                    worst, float((np.linalg.norm(p[inside, :2] - centre, axis=1) - ob.keep_out).min())
+                )
         for pa, pb in rods:
             if pa.shape[0] == 0:
                 continue
             sa, sb = clip_segments_to_band(pa, pb, ob.z_range)
             if sa is not None:
-                worst = min(worst, float((segment_point_distance(sa[:, :2], sb[:, :2], centre) - ob.keep_out).min()))
+                worst = min(
+                    worst, float((segment_point_distance(sa[:, :2], sb[:, :2], centre) - ob.keep_out).min())
+                )
     # Obstacles exist but nothing came within their height bands: clearance is unbounded.
     return worst
 
 
-def _min_separation(mission: Mission, tracks: Mapping[str, FlownTrack]) -> Optional[float]:
+def _min_separation(mission: Mission, tracks: Mapping[str, FlownTrack]) -> float | None:
     if mission.separation is None:
         return None
     linked = {frozenset(link.between) for link in mission.links}
     names = [v.name for v in mission.vehicles]
     closest = []
     for i, a in enumerate(names):
-        for b in names[i + 1:]:
+        for b in names[i + 1 :]:
             if frozenset((a, b)) not in linked:
                 _, pa, pb = _paired(tracks, a, b)
                 closest.append(np.linalg.norm(pa - pb, axis=1).min(initial=np.inf))
     return float(min(closest)) if closest else None
 
 
-def flight_report(mission: Mission, trajectories: Mapping[str, VehicleTrajectory],
-                  tracks: Mapping[str, FlownTrack], arrival_tolerance_m: float = 0.3) -> FlightReport:
+def flight_report(
+    mission: Mission,
+    trajectories: Mapping[str, VehicleTrajectory],
+    tracks: Mapping[str, FlownTrack],
+    arrival_tolerance_m: float = 0.3,
+) -> FlightReport:
     """Measure the flown tracks (mission frame) against the plan over the window [0, t_end].
 
     ``tracks`` must hold every mission vehicle. ``flight_time_s`` is when the last vehicle came
@@ -343,8 +375,16 @@ def flight_report(mission: Mission, trajectories: Mapping[str, VehicleTrajectory
     missing = [v.name for v in mission.vehicles if v.name not in tracks or v.name not in trajectories]
     if missing:
         raise ValueError(f"flight report: no track or plan for {', '.join(missing)}")
-    vehicles = {v.name: _vehicle_report(v.name, np.asarray(v.goal.position, float), trajectories[v.name],
-                                        tracks[v.name], arrival_tolerance_m) for v in mission.vehicles}
+    vehicles = {
+        v.name: _vehicle_report(
+            v.name,
+            np.asarray(v.goal.position, float),
+            trajectories[v.name],
+            tracks[v.name],
+            arrival_tolerance_m,
+        )
+        for v in mission.vehicles
+    }
     links = tuple(_link_report(link, tracks) for link in mission.links)
     arrivals = [r.arrival_time_s for r in vehicles.values()]
     return FlightReport(
@@ -364,9 +404,10 @@ def flight_report(mission: Mission, trajectories: Mapping[str, VehicleTrajectory
     )
 
 
-def summary_lines(report: FlightReport) -> List[str]:
+def summary_lines(report: FlightReport) -> list[str]:
     """The report for a terminal, one measure a line, SI units, 3 decimals."""
-    def opt(value: Optional[float], unit: str, none: str) -> str:
+
+    def opt(value: float | None, unit: str, none: str) -> str:
         return none if value is None else f"{value:.3f} {unit}"
 
     lines = [
@@ -376,18 +417,26 @@ def summary_lines(report: FlightReport) -> List[str]:
         f"to t = {report.t_end_s:.3f} s",
     ]
     for r in report.vehicles.values():
-        lines.append(f"  {r.name}: tracking error max {r.max_tracking_error_m:.3f} m, "
-                     f"final goal error {r.final_goal_error_m:.3f} m, "
-                     f"arrived {opt(r.arrival_time_s, 's', 'never')}")
+        lines.append(
+            f"  {r.name}: tracking error max {r.max_tracking_error_m:.3f} m, "
+            f"final goal error {r.final_goal_error_m:.3f} m, "
+            f"arrived {opt(r.arrival_time_s, 's', 'never')}"
+        )
     if report.links:
-        lines.append(f"max rod length error: {report.max_rod_length_error_m:.3f} m "
-                     f"({100 * report.max_rod_length_error_rel:.3f} % of length)")
+        lines.append(
+            f"max rod length error: {report.max_rod_length_error_m:.3f} m "
+            f"({100 * report.max_rod_length_error_rel:.3f} % of length)"
+        )
         for r in report.links:
-            lines.append(f"  {r.between[0]}-{r.between[1]}: {r.max_length_error_m:.3f} m of {r.length_m:.3f} m")
+            lines.append(
+                f"  {r.between[0]}-{r.between[1]}: {r.max_length_error_m:.3f} m of {r.length_m:.3f} m"
+            )
     if report.min_obstacle_clearance_m is not None:
         c = report.min_obstacle_clearance_m
         lines.append(f"min obstacle clearance: {c:.3f} m" + (" (KEEP-OUT ENTERED)" if c < 0 else ""))
     if report.min_separation_m is not None:
         s, need = report.min_separation_m, report.required_separation_m
-        lines.append(f"min separation: {s:.3f} m (required {need:.3f} m)" + (" (VIOLATED)" if s < need else ""))
+        lines.append(
+            f"min separation: {s:.3f} m (required {need:.3f} m)" + (" (VIOLATED)" if s < need else "")
+        )
     return lines

@@ -40,7 +40,7 @@ import threading
 import time
 from collections import Counter, deque
 from pathlib import Path
-from typing import Optional, Protocol, Tuple
+from typing import Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -95,22 +95,33 @@ INTAKE_JOIN_S = 30.0
 class GroundLink:
     """FTP, commands and STATUSTEXT on the daemon's ``gcs`` link (see module docstring)."""
 
-    def __init__(self, daemon: MissionControl, url: str, key: Optional[bytes]) -> None:
+    def __init__(self, daemon: MissionControl, url: str, key: bytes | None) -> None:
         self.daemon = daemon
         self.system_id = daemon.config.system_id
-        self.connection = MavConnection(url, source_system=self.system_id, source_component=DAEMON_COMPONENT_ID,
-                                        on_message=self._on_message, tlog=daemon.tlog, name="gcs")
+        self.connection = MavConnection(
+            url,
+            source_system=self.system_id,
+            source_component=DAEMON_COMPONENT_ID,
+            on_message=self._on_message,
+            tlog=daemon.tlog,
+            name="gcs",
+        )
         self.signed = key is not None
         if key is not None:
             self.connection.enable_signing(key, lambda msg_id: msg_id in UNSIGNED_ALLOWED)
         self.connection.on_bad_data = self._on_bad_data
-        self.ftp = FtpServer(daemon.config.mission_dir, max_file_bytes=MAX_MISSION_BYTES,
-                             max_entries=MAX_MISSION_ENTRIES, session_timeout_s=FTP_SESSION_TIMEOUT_S,
-                             write_allowed=self._write_refusal, on_file_written=self._on_mission_file)
+        self.ftp = FtpServer(
+            daemon.config.mission_dir,
+            max_file_bytes=MAX_MISSION_BYTES,
+            max_entries=MAX_MISSION_ENTRIES,
+            session_timeout_s=FTP_SESSION_TIMEOUT_S,
+            write_allowed=self._write_refusal,
+            on_file_written=self._on_mission_file,
+        )
         self.ftp_endpoint = FtpEndpoint(self.ftp, self.connection, self.system_id, DAEMON_COMPONENT_ID)
         self._text_id = 0
         self._text_lock = threading.Lock()
-        self._starter: Optional[Tuple[int, int]] = None
+        self._starter: tuple[int, int] | None = None
         self._last_hint = 0.0
         self._intake_queue: deque = deque()
         self._intake_ready = threading.Condition()
@@ -121,7 +132,7 @@ class GroundLink:
         self._progress = threading.Thread(target=self._progress_loop, name="gcs-progress", daemon=True)
         self._intake_worker = threading.Thread(target=self._intake_loop, name="gcs-intake", daemon=True)
 
-    def start(self) -> "GroundLink":
+    def start(self) -> GroundLink:
         self.connection.start()
         self._progress.start()
         self._intake_worker.start()
@@ -147,8 +158,11 @@ class GroundLink:
     def _refuse(self, kind: str, detail: str = "") -> None:
         self.refusals[kind] += 1
         if self.refusals[kind] == 1:
-            log.warning("gcs: refused %s%s (counted per kind; further ones not logged)", kind,
-                        f": {detail}" if detail else "")
+            log.warning(
+                "gcs: refused %s%s (counted per kind; further ones not logged)",
+                kind,
+                f": {detail}" if detail else "",
+            )
 
     # ------------------------------------------------------------------ receiving
     def _on_bad_data(self, msg) -> None:
@@ -169,18 +183,21 @@ class GroundLink:
         if mtype == "FILE_TRANSFER_PROTOCOL":
             self.ftp_endpoint.handle(msg)
             self.ftp.service()
-        elif mtype in ("COMMAND_LONG", "COMMAND_INT") and msg.target_component in (0, DAEMON_COMPONENT_ID) \
-                and msg.target_system in (0, self.system_id):
+        elif (
+            mtype in ("COMMAND_LONG", "COMMAND_INT")
+            and msg.target_component in (0, DAEMON_COMPONENT_ID)
+            and msg.target_system in (0, self.system_id)
+        ):
             self._on_command(msg)
 
     # ------------------------------------------------------------------ missions by FTP
-    def _upload_refusal(self) -> Optional[str]:
+    def _upload_refusal(self) -> str | None:
         run = self.daemon.current
         if self.daemon.busy and run is not None:
             return f"mission {run.mission.name} is flying"
         return None
 
-    def _write_refusal(self) -> Optional[str]:
+    def _write_refusal(self) -> str | None:
         """FTP writes are refused while a mission flies; the uploader is told why (the FTP NAK
         carries only FileProtected)."""
         reason = self._upload_refusal()
@@ -204,8 +221,11 @@ class GroundLink:
                 self._intake_ready.notify()
         if full:
             self._refuse("mission intake (queue full)", path.name)
-            self.statustext(f"{path.name}: stored, not planned: {MAX_QUEUED_INTAKES} missions already "
-                            "waiting; upload it again later", mav.MAV_SEVERITY_WARNING)
+            self.statustext(
+                f"{path.name}: stored, not planned: {MAX_QUEUED_INTAKES} missions already "
+                "waiting; upload it again later",
+                mav.MAV_SEVERITY_WARNING,
+            )
 
     def _intake_loop(self) -> None:
         while True:
@@ -233,8 +253,11 @@ class GroundLink:
 
     # ------------------------------------------------------------------ commands
     def _ack(self, msg, result: int, progress: int = 0) -> None:
-        self.connection.send(self.connection.mav.command_ack_encode(
-            msg.command, result, progress, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+        self.connection.send(
+            self.connection.mav.command_ack_encode(
+                msg.command, result, progress, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            )
+        )
 
     def _on_command(self, msg) -> None:
         command = int(msg.command)
@@ -326,13 +349,17 @@ class GroundLink:
         ex = run.executor
         if ex.outcome.completed_unix is not None and not ex.outcome.reason:
             result, progress = mav.MAV_RESULT_ACCEPTED, 100
-        elif ex.state in (MissionState.ABORTED, MissionState.FAILED, MissionState.LANDING,
-                          MissionState.FINISHED) or ex.outcome.reason:
+        elif (
+            ex.state
+            in (MissionState.ABORTED, MissionState.FAILED, MissionState.LANDING, MissionState.FINISHED)
+            or ex.outcome.reason
+        ):
             result, progress = mav.MAV_RESULT_FAILED, 0
         else:
             result, progress = mav.MAV_RESULT_IN_PROGRESS, _percent(run)
-        self.connection.send(self.connection.mav.command_ack_encode(
-            mav.MAV_CMD_MISSION_START, result, progress, 0, *starter))
+        self.connection.send(
+            self.connection.mav.command_ack_encode(mav.MAV_CMD_MISSION_START, result, progress, 0, *starter)
+        )
         return run if result != mav.MAV_RESULT_IN_PROGRESS else reported_final
 
     # ------------------------------------------------------------------ STATUSTEXT
@@ -346,7 +373,7 @@ class GroundLink:
         with self._text_lock:
             self._text_id = self._text_id % 65535 + 1
             text_id = self._text_id
-        chunks = [data[i:i + STATUSTEXT_CHUNK] for i in range(0, len(data), STATUSTEXT_CHUNK)]
+        chunks = [data[i : i + STATUSTEXT_CHUNK] for i in range(0, len(data), STATUSTEXT_CHUNK)]
         if len(chunks[-1]) == STATUSTEXT_CHUNK:
             chunks.append(b"")  # a short (empty) last chunk marks the end
         for seq, chunk in enumerate(chunks):

@@ -10,9 +10,9 @@ starts it); MAV_CMD_DO_SET_MISSION_CURRENT selects another stored one by its ind
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Dict, List, Optional
 
 from companion.mission import Mission, MissionError, load_mission
 from companion.plan.planner import Plan
@@ -23,8 +23,8 @@ class StoredMission:
     name: str  # file name inside mission_dir
     state: str  # "planning" | "ready" | "invalid" | "rejected"
     reason: str = ""
-    mission: Optional[Mission] = None
-    plan: Optional[Plan] = None
+    mission: Mission | None = None
+    plan: Plan | None = None
 
 
 class MissionStore:
@@ -36,15 +36,15 @@ class MissionStore:
         self.root = root
         self.root.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
-        self._entries: Dict[str, StoredMission] = {}
-        self._generation: Dict[str, int] = {}
-        self.selected: Optional[str] = None
+        self._entries: dict[str, StoredMission] = {}
+        self._generation: dict[str, int] = {}
+        self.selected: str | None = None
 
-    def names(self) -> List[str]:
+    def names(self) -> list[str]:
         """Mission files in ``mission_dir``, sorted: the indices DO_SET_MISSION_CURRENT uses."""
         return sorted(p.name for p in self.root.iterdir() if p.suffix in self.SUFFIXES and p.is_file())
 
-    def get(self, name: str) -> Optional[StoredMission]:
+    def get(self, name: str) -> StoredMission | None:
         with self._lock:
             return self._entries.get(name)
 
@@ -85,6 +85,6 @@ class MissionStore:
             self.selected = entry.name
         return entry
 
-    def selected_entry(self) -> Optional[StoredMission]:
+    def selected_entry(self) -> StoredMission | None:
         with self._lock:
             return None if self.selected is None else self._entries.get(self.selected)

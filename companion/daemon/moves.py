@@ -9,11 +9,10 @@ acceleration 5.774 * distance / duration^2.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Tuple
 
 import numpy as np
 
-State = Tuple[np.ndarray, np.ndarray, np.ndarray]  # position, velocity, kinematic acceleration
+State = tuple[np.ndarray, np.ndarray, np.ndarray]  # position, velocity, kinematic acceleration
 
 #: Peak speed of the min-jerk profile, in units of distance / duration.
 MIN_JERK_PEAK_SPEED = 1.875
@@ -40,7 +39,7 @@ class StraightMove:
     duration: float
 
     @classmethod
-    def with_peak_speed(cls, start, end, peak_speed: float, min_duration: float = 1.0) -> "StraightMove":
+    def with_peak_speed(cls, start, end, peak_speed: float, min_duration: float = 1.0) -> StraightMove:
         start, end = np.asarray(start, float), np.asarray(end, float)
         distance = float(np.linalg.norm(end - start))
         return cls(start, end, max(MIN_JERK_PEAK_SPEED * distance / peak_speed, min_duration, MIN_DURATION_S))
@@ -50,7 +49,7 @@ class StraightMove:
             return self.end.copy(), np.zeros(3), np.zeros(3)
         tau = max(t / self.duration, 0.0)
         delta = self.end - self.start
-        s = tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
-        ds = 30 * tau ** 2 * (1 - tau) ** 2 / self.duration
-        dds = 60 * tau * (1 - tau) * (1 - 2 * tau) / self.duration ** 2
+        s = tau**3 * (10 - 15 * tau + 6 * tau**2)
+        ds = 30 * tau**2 * (1 - tau) ** 2 / self.duration
+        dds = 60 * tau * (1 - tau) * (1 - 2 * tau) / self.duration**2
         return self.start + s * delta, ds * delta, dds * delta

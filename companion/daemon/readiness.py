@@ -6,8 +6,6 @@ returns why not as text, or nothing. The executor asks them while a mission wait
 
 from __future__ import annotations
 
-from typing import Optional
-
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -43,31 +41,38 @@ def not_ready(tel: Telemetry, now: float) -> str:
     return ", ".join(missing)
 
 
-def airborne_problem(tel: Telemetry, flavor: Flavor) -> Optional[str]:
+def airborne_problem(tel: Telemetry, flavor: Flavor) -> str | None:
     """A vehicle flying before the mission is not this mission's: a daemon that died in flight
     (and was restarted) or a pilot flies it, and its failsafe or pilot holds it. Taking it over
     would fly a straight transfer from wherever it is, rod or no rod: the mission is refused,
     the vehicle is left alone (land it first)."""
     if tel.armed and tel.landed_state in AIRBORNE_STATES:
-        return (f"already airborne in {flavor.mode_name(tel.custom_mode)} before the mission (not "
-                "armed by this mission: left to its pilot or failsafe); land it first")
+        return (
+            f"already airborne in {flavor.mode_name(tel.custom_mode)} before the mission (not "
+            "armed by this mission: left to its pilot or failsafe); land it first"
+        )
     return None
 
 
-def takeoff_problem(tel: Telemetry, start_local: np.ndarray, start_mission: np.ndarray, origin: GeoPoint,
-                    mission: Mission) -> Optional[str]:
+def takeoff_problem(
+    tel: Telemetry, start_local: np.ndarray, start_mission: np.ndarray, origin: GeoPoint, mission: Mission
+) -> str | None:
     """A start point the vehicle cannot reach safely: less than MIN_CLIMB_M above it, or a
     climb-and-transfer path (straight up to the start height, then across) through a keep-out."""
     climb = tel.position[2] - start_local[2]  # NED: up is -z
     if climb < MIN_CLIMB_M:
-        return (f"start point is {climb:.2f} m above the vehicle (its own estimate); "
-                f"at least {MIN_CLIMB_M:g} m needed to take off")
+        return (
+            f"start point is {climb:.2f} m above the vehicle (its own estimate); "
+            f"at least {MIN_CLIMB_M:g} m needed to take off"
+        )
     here = mission_to_vehicle_ned(tel.position, origin, mission.origin)  # the mission frame
     above = np.array([here[0], here[1], start_mission[2]])
     pa, pb = np.array([here, above]), np.array([above, start_mission])
     for k, cyl in enumerate(mission.obstacles):
         gap = float(band_segment_distance(pa, pb, np.asarray(cyl.center), cyl.z_range).min()) - cyl.keep_out
         if gap < 0:
-            return (f"the way from the vehicle ({here[0]:.1f}, {here[1]:.1f}) to its start point passes "
-                    f"{-gap:.2f} m inside obstacles[{k}]'s keep-out")
+            return (
+                f"the way from the vehicle ({here[0]:.1f}, {here[1]:.1f}) to its start point passes "
+                f"{-gap:.2f} m inside obstacles[{k}]'s keep-out"
+            )
     return None

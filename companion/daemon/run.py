@@ -11,7 +11,6 @@ import logging
 import signal
 import sys
 import threading
-from typing import Optional
 
 from companion.mission import MissionError, load_mission
 
@@ -22,7 +21,7 @@ from .service import Daemon, MissionRejected
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
 
-def run_daemon(config_path: str, fly: Optional[str] = None) -> int:
+def run_daemon(config_path: str, fly: str | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         config = load_config(config_path)
@@ -43,8 +42,11 @@ def run_daemon(config_path: str, fly: Optional[str] = None) -> int:
         print(f"{config.source}: cannot open a link: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     with daemon:
-        print(f"companion daemon: system {config.system_id} component 191, {len(config.vehicles)} vehicle(s); "
-              f"tlog {daemon.tlog_path}", file=sys.stderr)
+        print(
+            f"companion daemon: system {config.system_id} component 191, {len(config.vehicles)} vehicle(s); "
+            f"tlog {daemon.tlog_path}",
+            file=sys.stderr,
+        )
         if mission is None:
             stop.wait()
             return EXIT_OK

@@ -19,7 +19,6 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
-from typing import Dict, Optional
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -74,7 +73,7 @@ class MissionRun:
 class Daemon:
     """See module docstring. Use as a context manager, or call :meth:`close`."""
 
-    def __init__(self, config: DaemonConfig, run_name: Optional[str] = None) -> None:
+    def __init__(self, config: DaemonConfig, run_name: str | None = None) -> None:
         self.config = config
         stamp = run_name or time.strftime("companion-%Y%m%d-%H%M%S")
         config.log_dir.mkdir(parents=True, exist_ok=True)
@@ -83,18 +82,23 @@ class Daemon:
         self.tlog = TlogWriter(self.tlog_path)
         self.events = EventLog(self.events_path)
         self.events.subscribe(self._statustext_for)
-        self.flavors: Dict[str, Flavor] = {v.name: FLAVORS[v.flavor] for v in config.vehicles}
-        self.links: Dict[str, VehicleLink] = {}
-        self.ground: Optional[GroundLink] = None
-        self.current: Optional[MissionRun] = None
+        self.flavors: dict[str, Flavor] = {v.name: FLAVORS[v.flavor] for v in config.vehicles}
+        self.links: dict[str, VehicleLink] = {}
+        self.ground: GroundLink | None = None
+        self.current: MissionRun | None = None
         self._lock = threading.Lock()
         self._plan_lock = threading.Lock()
         self._stop = threading.Event()
         try:
             for v in config.vehicles:
-                self.links[v.name] = VehicleLink(v.name, v.url, source_system=config.system_id,
-                                                 source_component=DAEMON_COMPONENT_ID,
-                                                 system_id=v.system_id, tlog=self.tlog).start()
+                self.links[v.name] = VehicleLink(
+                    v.name,
+                    v.url,
+                    source_system=config.system_id,
+                    source_component=DAEMON_COMPONENT_ID,
+                    system_id=v.system_id,
+                    tlog=self.tlog,
+                ).start()
             self.store = MissionStore(config.mission_dir)
             if config.gcs:
                 self.ground = GroundLink(self, config.gcs, config.signing.key).start()
@@ -102,15 +106,22 @@ class Daemon:
             self.close()
             raise
         if config.signing.key is None:
-            log.warning("no signing key configured (signing.key_file): the ground-station link is unsigned, "
-                        "anyone who can reach it can upload and start missions")
-        self._found: Dict[str, float] = {}  # vehicle -> when its first heartbeat was seen
+            log.warning(
+                "no signing key configured (signing.key_file): the ground-station link is unsigned, "
+                "anyone who can reach it can upload and start missions"
+            )
+        self._found: dict[str, float] = {}  # vehicle -> when its first heartbeat was seen
         self._surveyed: set = set()
         self._heartbeat = threading.Thread(target=self._heartbeats, name="heartbeat", daemon=True)
         self._heartbeat.start()
-        self.events.emit("daemon_started", system_id=config.system_id, component_id=DAEMON_COMPONENT_ID,
-                         vehicles={v.name: {"url": v.url, "flavor": v.flavor} for v in config.vehicles},
-                         gcs=config.gcs, tlog=str(self.tlog_path))
+        self.events.emit(
+            "daemon_started",
+            system_id=config.system_id,
+            component_id=DAEMON_COMPONENT_ID,
+            vehicles={v.name: {"url": v.url, "flavor": v.flavor} for v in config.vehicles},
+            gcs=config.gcs,
+            tlog=str(self.tlog_path),
+        )
 
     # ------------------------------------------------------------------ MAVLink component
     def _connections(self):
@@ -123,8 +134,11 @@ class Daemon:
             try:
                 state = mav.MAV_STATE_ACTIVE if self.busy else mav.MAV_STATE_STANDBY
                 for conn in self._connections():
-                    conn.send(conn.mav.heartbeat_encode(mav.MAV_TYPE_ONBOARD_CONTROLLER,
-                                                        mav.MAV_AUTOPILOT_INVALID, 0, 0, state))
+                    conn.send(
+                        conn.mav.heartbeat_encode(
+                            mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, state
+                        )
+                    )
             except Exception:  # the heartbeat must outlive any one bad send
                 log.exception("heartbeat failed")
             try:
@@ -147,7 +161,10 @@ class Daemon:
             if name not in self._found:
                 self._found[name] = now
                 # ArduPilot streams nothing unasked: ask once for what the report needs.
-                for message_id in (mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
+                for message_id in (
+                    mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+                    mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                ):
                     link.request_message(message_id)
                 continue
             known = tel.landed_state != mav.MAV_LANDED_STATE_UNDEFINED
@@ -156,13 +173,21 @@ class Daemon:
             self._surveyed.add(name)
             landed = mav.enums["MAV_LANDED_STATE"][tel.landed_state].name if known else "unknown"
             flying = tel.armed and tel.landed_state != mav.MAV_LANDED_STATE_ON_GROUND
-            fields = dict(vehicle=name, system_id=tel.system_id, armed=tel.armed,
-                          mode=self.flavors[name].mode_name(tel.custom_mode), landed_state=landed,
-                          position=None if tel.position is None else [round(float(x), 2) for x in tel.position])
+            fields = dict(
+                vehicle=name,
+                system_id=tel.system_id,
+                armed=tel.armed,
+                mode=self.flavors[name].mode_name(tel.custom_mode),
+                landed_state=landed,
+                position=None if tel.position is None else [round(float(x), 2) for x in tel.position],
+            )
             if flying:
-                self.events.emit("vehicle_found_flying", **fields,
-                                 action="not taken over: left to its pilot or failsafe; no mission starts "
-                                        "until it has landed and disarmed")
+                self.events.emit(
+                    "vehicle_found_flying",
+                    **fields,
+                    action="not taken over: left to its pilot or failsafe; no mission starts "
+                    "until it has landed and disarmed",
+                )
             else:
                 self.events.emit("vehicle_found", **fields)
 
@@ -182,32 +207,51 @@ class Daemon:
         """Check the mission against the config and plan it; raises MissionRejected."""
         missing = [v.name for v in mission.vehicles if v.name not in self.links]
         if missing:
-            raise MissionRejected(f"mission {mission.name!r}: vehicle(s) {', '.join(missing)} not in the "
-                                  f"daemon config ({self.config.source})")
-        moving = [f"{v.name}.{end}" for v in mission.vehicles for end in ("start", "goal")
-                  if any(getattr(v, end).velocity)]
+            raise MissionRejected(
+                f"mission {mission.name!r}: vehicle(s) {', '.join(missing)} not in the "
+                f"daemon config ({self.config.source})"
+            )
+        moving = [
+            f"{v.name}.{end}"
+            for v in mission.vehicles
+            for end in ("start", "goal")
+            if any(getattr(v, end).velocity)
+        ]
         if moving:
             # A vehicle waits at its start at rest and holds its goal at rest.
-            raise MissionRejected(f"mission {mission.name!r}: the daemon flies missions that start and end at "
-                                  f"rest; non-zero velocity at {', '.join(moving)}")
+            raise MissionRejected(
+                f"mission {mission.name!r}: the daemon flies missions that start and end at "
+                f"rest; non-zero velocity at {', '.join(moving)}"
+            )
         self.events.emit("mission_received", mission=mission.name, source=mission.source)
         with self._plan_lock:  # one plan at a time: planning takes a core, and flights need the other
             plan = plan_mission(mission)
         if not plan.feasible:
             reason = "; ".join(plan.reasons) or "not feasible"
-            self.events.emit("plan_rejected", mission=mission.name, reason=reason,
-                             converged=plan.converged, iterations=plan.iterations)
+            self.events.emit(
+                "plan_rejected",
+                mission=mission.name,
+                reason=reason,
+                converged=plan.converged,
+                iterations=plan.iterations,
+            )
             raise MissionRejected(f"mission {mission.name!r}: plan failed, nothing will fly: {reason}")
-        self.events.emit("plan_ready", mission=mission.name, final_time_s=plan.final_time,
-                         iterations=plan.iterations, plan_time_s=plan.plan_time_s)
+        self.events.emit(
+            "plan_ready",
+            mission=mission.name,
+            final_time_s=plan.final_time,
+            iterations=plan.iterations,
+            plan_time_s=plan.plan_time_s,
+        )
         return plan
 
-    def fly(self, mission: Mission, plan: Optional[Plan] = None) -> MissionRun:
+    def fly(self, mission: Mission, plan: Plan | None = None) -> MissionRun:
         """Plan (if not given) and start flying; returns at once with the running mission."""
         with self._lock:
             if self.busy:
-                raise MissionRejected(f"mission {self.current.mission.name!r} is in flight: "
-                                      f"{mission.name!r} was not started")
+                raise MissionRejected(
+                    f"mission {self.current.mission.name!r} is in flight: {mission.name!r} was not started"
+                )
             plan = plan if plan is not None else self.plan(mission)
             links = {v.name: self.links[v.name] for v in mission.vehicles}
             flavors = {v.name: self.flavors[v.name] for v in mission.vehicles}
@@ -217,8 +261,11 @@ class Daemon:
             thread.start()
             return self.current
 
-    def wait(self, states=(MissionState.COMPLETE, MissionState.ABORTED, MissionState.FINISHED,
-                           MissionState.FAILED), timeout: float = 120.0) -> MissionState:
+    def wait(
+        self,
+        states=(MissionState.COMPLETE, MissionState.ABORTED, MissionState.FINISHED, MissionState.FAILED),
+        timeout: float = 120.0,
+    ) -> MissionState:
         """Block until the current mission reaches one of ``states`` (or the timeout)."""
         deadline = time.monotonic() + timeout
         run = self.current
@@ -248,18 +295,22 @@ class Daemon:
         if self.ground is not None:
             self.ground.close()
         # What was refused on the way in, so the counts reach the event log.
-        refused = {name: {"telemetry": dict(link.refused), "link": dict(link.connection.stats.refused)}
-                   for name, link in self.links.items()}
+        refused = {
+            name: {"telemetry": dict(link.refused), "link": dict(link.connection.stats.refused)}
+            for name, link in self.links.items()
+        }
         if self.ground is not None:
-            refused["gcs"] = {"commands": dict(self.ground.refusals),
-                              "link": dict(self.ground.connection.stats.refused)}
+            refused["gcs"] = {
+                "commands": dict(self.ground.refusals),
+                "link": dict(self.ground.connection.stats.refused),
+            }
         if any(v for counts in refused.values() for v in counts.values()):
             self.events.emit("input_refused", **refused)
         self.events.emit("daemon_stopped")
         self.events.close()
         self.tlog.close()
 
-    def __enter__(self) -> "Daemon":
+    def __enter__(self) -> Daemon:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -286,6 +337,8 @@ def _event_text(record) -> str:
         what = "rebooted" if record.get("rebooted") else "link back"
         return f"{record['vehicle']}: {what}, {'armed' if record.get('armed') else 'disarmed'} {record.get('mode')}: not taken back"
     if event in ("vehicle_found", "vehicle_found_flying"):
-        state = "FLYING" if event == "vehicle_found_flying" else ("armed" if record.get("armed") else "disarmed")
+        state = (
+            "FLYING" if event == "vehicle_found_flying" else ("armed" if record.get("armed") else "disarmed")
+        )
         return f"{record['vehicle']}: found {state} in {record.get('mode')}"
     return f"{name}: {event.replace('_', ' ')}"

@@ -9,7 +9,6 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Dict, Optional
 
 import numpy as np
 
@@ -67,22 +66,22 @@ class VehicleRun:
     drag_per_s: float = 0.0  # fed forward: acceleration setpoint + drag * velocity
     phase: Phase = Phase.WAITING
     since: float = 0.0  # monotonic time the phase began
-    plan_local: Optional[VehicleTrajectory] = None  # vehicle frame, once the origin is known
-    origin: Optional[GeoPoint] = None
+    plan_local: VehicleTrajectory | None = None  # vehicle frame, once the origin is known
+    origin: GeoPoint | None = None
     source: object = None  # Hold / StraightMove / None; what is streamed outside FLYING
     source_t0: float = 0.0
     streaming: bool = False
-    setpoint: Optional[np.ndarray] = None  # position of the last setpoint computed
+    setpoint: np.ndarray | None = None  # position of the last setpoint computed
     recent: deque = field(default_factory=deque)  # (time, position) of the setpoints sent lately
-    pending: Optional[PendingCommand] = None
+    pending: PendingCommand | None = None
     takeoff_target_z: float = math.nan
     requested_at: float = 0.0  # last time streams / one-shot messages were requested
-    fault: Optional[str] = None
+    fault: str | None = None
     max_tracking_error: float = 0.0
     ready: bool = False  # WAITING: every readiness condition holds on this tick
     mode_seen: bool = False  # HOLDING / LANDING: the commanded mode has been seen
-    lost_boot_ms: Optional[int] = None  # LOST: the autopilot's boot time in its last position
-    back_at: Optional[float] = None  # LOST: when its link came back (it is not taken back)
+    lost_boot_ms: int | None = None  # LOST: the autopilot's boot time in its last position
+    back_at: float | None = None  # LOST: when its link came back (it is not taken back)
     back_reported: bool = False
 
     @property
@@ -98,10 +97,10 @@ class VehicleRun:
 class MissionOutcome:
     state: MissionState
     reason: str = ""
-    t0_mono: Optional[float] = None
-    t0_unix: Optional[float] = None
-    completed_unix: Optional[float] = None
-    phases: Dict[str, str] = field(default_factory=dict)
+    t0_mono: float | None = None
+    t0_unix: float | None = None
+    completed_unix: float | None = None
+    phases: dict[str, str] = field(default_factory=dict)
     max_tracking_error_m: float = 0.0
     ticks: int = 0
     late_ticks: int = 0

@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Dict, Iterable, List, Optional, Sequence
 
 SETPOINT_TYPE = "SET_POSITION_TARGET_LOCAL_NED"
 _FIELDS = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw", "yaw_rate")
@@ -46,13 +46,13 @@ class WireSetpoint:
         return all(math.isfinite(v) for v in self.values)
 
 
-def read_setpoints(tlog_path, src_component: Optional[int] = None) -> List[WireSetpoint]:
+def read_setpoints(tlog_path, src_component: int | None = None) -> list[WireSetpoint]:
     """Every SET_POSITION_TARGET_LOCAL_NED in a .tlog (one record per message), in file order;
     only those from ``src_component`` if given (the daemon is 191)."""
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil
 
-    out: List[WireSetpoint] = []
+    out: list[WireSetpoint] = []
     conn = mavutil.mavlink_connection(str(tlog_path), robust_parsing=True)
     try:
         while True:
@@ -61,10 +61,18 @@ def read_setpoints(tlog_path, src_component: Optional[int] = None) -> List[WireS
                 break
             if src_component is not None and msg.get_srcComponent() != src_component:
                 continue
-            out.append(WireSetpoint(float(msg._timestamp), int(msg.time_boot_ms), msg.get_srcSystem(),
-                                    msg.get_srcComponent(), int(msg.target_system),
-                                    int(msg.coordinate_frame), int(msg.type_mask),
-                                    tuple(float(getattr(msg, f)) for f in _FIELDS)))
+            out.append(
+                WireSetpoint(
+                    float(msg._timestamp),
+                    int(msg.time_boot_ms),
+                    msg.get_srcSystem(),
+                    msg.get_srcComponent(),
+                    int(msg.target_system),
+                    int(msg.coordinate_frame),
+                    int(msg.type_mask),
+                    tuple(float(getattr(msg, f)) for f in _FIELDS),
+                )
+            )
     finally:
         conn.close()
     return out
@@ -92,7 +100,7 @@ class Summary:
     max: float
 
     @classmethod
-    def of(cls, values: Iterable[float]) -> "Summary":
+    def of(cls, values: Iterable[float]) -> Summary:
         xs = list(values)
         return cls(len(xs), quantile(xs, 0.5), quantile(xs, 0.99), max(xs) if xs else math.nan)
 
@@ -100,7 +108,7 @@ class Summary:
         return f"{self.median * 1e3:.2f} / {self.p99 * 1e3:.2f} / {self.max * 1e3:.2f}"
 
 
-def in_window(setpoints: Sequence[WireSetpoint], start: float, end: Optional[float]) -> List[WireSetpoint]:
+def in_window(setpoints: Sequence[WireSetpoint], start: float, end: float | None) -> list[WireSetpoint]:
     return [s for s in setpoints if s.arrival >= start and (end is None or s.arrival <= end)]
 
 
@@ -110,11 +118,11 @@ def achieved_rate(arrivals: Sequence[float]) -> float:
     return (len(arrivals) - 1) / (arrivals[-1] - arrivals[0])
 
 
-def jitter(arrivals: Sequence[float], period: float) -> List[float]:
+def jitter(arrivals: Sequence[float], period: float) -> list[float]:
     return [abs((b - a) - period) for a, b in zip(arrivals, arrivals[1:])]
 
 
-def tick_of(sp: WireSetpoint, period: float, t0_unix: float, t0_mono: Optional[float]) -> int:
+def tick_of(sp: WireSetpoint, period: float, t0_unix: float, t0_mono: float | None) -> int:
     """The executor tick a setpoint was sent on (see module docstring)."""
     if t0_mono is None:
         return int(round((sp.arrival - t0_unix) / period))
@@ -126,10 +134,11 @@ def tick_of(sp: WireSetpoint, period: float, t0_unix: float, t0_mono: Optional[f
     return int(math.floor((sent + 0.001 - t0_mono) / period + 1e-9))
 
 
-def by_tick(setpoints: Sequence[WireSetpoint], period: float, t0_unix: float,
-            t0_mono: Optional[float]) -> Dict[int, WireSetpoint]:
+def by_tick(
+    setpoints: Sequence[WireSetpoint], period: float, t0_unix: float, t0_mono: float | None
+) -> dict[int, WireSetpoint]:
     """tick -> setpoint for one vehicle; raises ValueError if two land on one tick."""
-    out: Dict[int, WireSetpoint] = {}
+    out: dict[int, WireSetpoint] = {}
     for sp in setpoints:
         k = tick_of(sp, period, t0_unix, t0_mono)
         if k in out:
@@ -138,14 +147,16 @@ def by_tick(setpoints: Sequence[WireSetpoint], period: float, t0_unix: float,
     return out
 
 
-def tick_spreads(ticks: Dict[str, Dict[int, WireSetpoint]]) -> Dict[int, float]:
+def tick_spreads(ticks: dict[str, dict[int, WireSetpoint]]) -> dict[int, float]:
     """tick -> max - min arrival over vehicles, for the ticks every vehicle received."""
     names = list(ticks)
     if not names:
         return {}
     common = set.intersection(*(set(ticks[n]) for n in names))
-    return {k: max(ticks[n][k].arrival for n in names) - min(ticks[n][k].arrival for n in names)
-            for k in sorted(common)}
+    return {
+        k: max(ticks[n][k].arrival for n in names) - min(ticks[n][k].arrival for n in names)
+        for k in sorted(common)
+    }
 
 
 @dataclass
@@ -164,7 +175,7 @@ class VehicleStream:
 class StreamReport:
     rate_hz: float
     window: tuple  # (start, end) Unix s
-    vehicles: Dict[str, VehicleStream]
+    vehicles: dict[str, VehicleStream]
     spread: Summary  # same-tick spread across vehicles
     first_spread: float  # spread of the first mission setpoints (arrival times)
     first_ticks_equal: bool  # every vehicle's first mission setpoint is of the same tick
@@ -173,16 +184,22 @@ class StreamReport:
     non_finite: int
     wrong_mask: int
     wrong_frame: int
-    extra: Dict[str, float] = field(default_factory=dict)
+    extra: dict[str, float] = field(default_factory=dict)
 
     @property
     def worst_rate_error(self) -> float:
         return max((abs(v.rate_error) for v in self.vehicles.values()), default=math.nan)
 
 
-def stream_report(setpoints: Dict[str, Sequence[WireSetpoint]], rate_hz: float, t0_unix: float,
-                  end_unix: Optional[float], t0_mono: Optional[float] = None,
-                  expected_mask: Optional[int] = None, expected_frame: Optional[int] = None) -> StreamReport:
+def stream_report(
+    setpoints: dict[str, Sequence[WireSetpoint]],
+    rate_hz: float,
+    t0_unix: float,
+    end_unix: float | None,
+    t0_mono: float | None = None,
+    expected_mask: int | None = None,
+    expected_frame: int | None = None,
+) -> StreamReport:
     """Figures for the stream between ``t0_unix`` (the mission's shared start; a setpoint
     arriving up to half a period before it still counts) and ``end_unix``."""
     period = 1.0 / rate_hz
@@ -199,18 +216,27 @@ def stream_report(setpoints: Dict[str, Sequence[WireSetpoint]], rate_hz: float, 
         rate = achieved_rate(arrivals)
         ks = sorted(ticks[n])
         vehicles[n] = VehicleStream(
-            n, len(w), rate, rate / rate_hz - 1 if math.isfinite(rate) else math.nan,
+            n,
+            len(w),
+            rate,
+            rate / rate_hz - 1 if math.isfinite(rate) else math.nan,
             Summary.of(jitter(arrivals, period)),
             (ks[-1] - ks[0] + 1 - len(ks)) if ks else 0,
-            arrivals[0] if arrivals else math.nan, ks[0] if ks else 0)
+            arrivals[0] if arrivals else math.nan,
+            ks[0] if ks else 0,
+        )
     firsts = [v.first_arrival for v in vehicles.values()]
     everything = [s for sps in setpoints.values() for s in sps]
     return StreamReport(
-        rate_hz=rate_hz, window=(start, end_unix), vehicles=vehicles,
+        rate_hz=rate_hz,
+        window=(start, end_unix),
+        vehicles=vehicles,
         spread=Summary.of(tick_spreads(ticks).values()),
         first_spread=(max(firsts) - min(firsts)) if firsts else math.nan,
         first_ticks_equal=len({v.first_tick for v in vehicles.values()}) == 1,
-        tick_clock=clock, all_setpoints=len(everything),
+        tick_clock=clock,
+        all_setpoints=len(everything),
         non_finite=sum(not s.finite for s in everything),
         wrong_mask=0 if expected_mask is None else sum(s.type_mask != expected_mask for s in everything),
-        wrong_frame=0 if expected_frame is None else sum(s.frame != expected_frame for s in everything))
+        wrong_frame=0 if expected_frame is None else sum(s.frame != expected_frame for s in everything),
+    )

@@ -39,8 +39,8 @@ import threading
 import time
 import types
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable, Optional
 
 os.environ.setdefault("MAVLINK20", "1")  # mavutil reads this when it loads the dialect
 
@@ -99,22 +99,35 @@ class MavConnection:
     ground station, which may only listen for minutes.
     """
 
-    def __init__(self, url: str, *, source_system: int, source_component: int,
-                 on_message: MessageHandler, tlog: Optional[TlogWriter] = None,
-                 name: str = "", udp_client_timeout_s: float = 0.0) -> None:
+    def __init__(
+        self,
+        url: str,
+        *,
+        source_system: int,
+        source_component: int,
+        on_message: MessageHandler,
+        tlog: TlogWriter | None = None,
+        name: str = "",
+        udp_client_timeout_s: float = 0.0,
+    ) -> None:
         self.url = url
         self.name = name or url
         self.stats = ConnectionStats()
         self._on_message = on_message
         #: Called with each BAD_DATA pseudo-message (bad CRC, refused signature), if set.
-        self.on_bad_data: Optional[MessageHandler] = None
+        self.on_bad_data: MessageHandler | None = None
         self._tlog = tlog
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
         self._reported_errors: set = set()
         self.conn = mavutil.mavlink_connection(
-            url, source_system=source_system, source_component=source_component,
-            dialect="ardupilotmega", robust_parsing=True, autoreconnect=False)
+            url,
+            source_system=source_system,
+            source_component=source_component,
+            dialect="ardupilotmega",
+            robust_parsing=True,
+            autoreconnect=False,
+        )
         # No autoreconnect: pymavlink reconnects a TCP link inside send(), blocking the caller
         # (the executor, streaming every vehicle) for seconds. A dropped link is a lost link.
         self.conn.mav.set_send_callback(self._sent)
@@ -130,7 +143,7 @@ class MavConnection:
         """pymavlink's ``MAVLink`` object (encoders ``*_encode``, signing state)."""
         return self.conn.mav
 
-    def start(self) -> "MavConnection":
+    def start(self) -> MavConnection:
         self._thread.start()
         return self
 
@@ -148,8 +161,9 @@ class MavConnection:
         signature check."""
         if len(key) != 32:
             raise ValueError("MAVLink 2 signing keys are 32 bytes")
-        self.conn.setup_signing(key, sign_outgoing=True,
-                                allow_unsigned_callback=lambda _mav, msg_id: bool(allow_unsigned(msg_id)))
+        self.conn.setup_signing(
+            key, sign_outgoing=True, allow_unsigned_callback=lambda _mav, msg_id: bool(allow_unsigned(msg_id))
+        )
         # decode() calls self.check_signature: an instance attribute replaces pymavlink's.
         self.conn.mav.check_signature = types.MethodType(_check_signature, self.conn.mav)
 
@@ -200,8 +214,12 @@ class MavConnection:
                 self.stats.bad_data += 1
                 self.stats.refused[TRUNCATED] += 1
                 if self.stats.refused[TRUNCATED] == 1:
-                    log.warning("%s: refused input (%s): %d bytes (counted per kind; further ones not logged)",
-                                self.name, TRUNCATED, mav_.buf_len())
+                    log.warning(
+                        "%s: refused input (%s): %d bytes (counted per kind; further ones not logged)",
+                        self.name,
+                        TRUNCATED,
+                        mav_.buf_len(),
+                    )
                 mav_.buf = bytearray()
                 mav_.buf_index = 0
                 mav_.expected_length = _mavlink.HEADER_LEN_V1 + 2  # the parser's initial state
@@ -250,8 +268,12 @@ class MavConnection:
         self.stats.refused[kind] += 1
         if self.stats.refused[kind] == 1:
             detail = getattr(msg, "reason", "") or msg.get_type()
-            log.warning("%s: refused input (%s): %s (counted per kind; further ones not logged)",
-                        self.name, kind, str(detail)[:120])
+            log.warning(
+                "%s: refused input (%s): %s (counted per kind; further ones not logged)",
+                self.name,
+                kind,
+                str(detail)[:120],
+            )
 
     def _report_once(self, kind: str, text: str) -> None:
         if kind not in self._reported_errors:

@@ -23,7 +23,6 @@ numbers are pymavlink's tables (``mavutil.px4_map``, ``mavutil.mode_mapping_acm`
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, Tuple
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -40,7 +39,7 @@ class ModeSpec:
 
     name: str
     custom_mode: int
-    set_mode_params: Tuple[float, ...]
+    set_mode_params: tuple[float, ...]
 
 
 def _px4_mode(name: str) -> ModeSpec:
@@ -56,7 +55,7 @@ def _copter_mode(name: str) -> ModeSpec:
 #: Telemetry the daemon needs, requested with MAV_CMD_SET_MESSAGE_INTERVAL on every flavor
 #: (ArduPilot streams nothing but HEARTBEAT on a new link until asked; PX4 streams most of it
 #: already, and asking again is harmless). Rates in Hz.
-STREAMS: Dict[int, float] = {
+STREAMS: dict[int, float] = {
     mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,  # tracking monitor and flight log
     mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,  # altitude for the takeoff target
     mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,  # landed state
@@ -84,7 +83,7 @@ class Flavor:
         measured from the vehicle's own altitude estimate (never from z = 0)."""
         raise NotImplementedError
 
-    def takeoff_params(self, telemetry: Telemetry, climb_m: float) -> Tuple[float, ...]:
+    def takeoff_params(self, telemetry: Telemetry, climb_m: float) -> tuple[float, ...]:
         nan = float("nan")
         # pitch, empty, empty, yaw (NaN: keep heading), lat, lon (NaN: here), altitude
         return (0.0, 0.0, 0.0, nan, nan, nan, self.takeoff_altitude(telemetry, climb_m))
@@ -110,8 +109,18 @@ class _ArduPilot(Flavor):
         return telemetry.altitude_above_home + climb_m  # ArduPilot: param7 is above home
 
 
-PX4 = _Px4("px4", offboard=_px4_mode("OFFBOARD"), hold=_px4_mode("LOITER"), land=_px4_mode("LAND"),
-           offboard_before_arming=False)
-ARDUPILOT = _ArduPilot("ardupilot", offboard=_copter_mode("GUIDED"), hold=_copter_mode("BRAKE"),
-                       land=_copter_mode("LAND"), offboard_before_arming=True)
-FLAVORS: Dict[str, Flavor] = {f.name: f for f in (PX4, ARDUPILOT)}
+PX4 = _Px4(
+    "px4",
+    offboard=_px4_mode("OFFBOARD"),
+    hold=_px4_mode("LOITER"),
+    land=_px4_mode("LAND"),
+    offboard_before_arming=False,
+)
+ARDUPILOT = _ArduPilot(
+    "ardupilot",
+    offboard=_copter_mode("GUIDED"),
+    hold=_copter_mode("BRAKE"),
+    land=_copter_mode("LAND"),
+    offboard_before_arming=True,
+)
+FLAVORS: dict[str, Flavor] = {f.name: f for f in (PX4, ARDUPILOT)}

@@ -68,15 +68,16 @@ import tempfile
 import threading
 import time
 from collections import Counter, OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Callable, Dict, List, Optional, Tuple
+from typing import IO
 
 from .ftp_protocol import HEADER_LEN, MAX_DATA, PAYLOAD_LEN, ErrorCode, FtpPayload, Opcode, crc32
 
 log = logging.getLogger("companion.mavlink.ftp")
 
-Sender = Tuple[int, int]  # (system id, component id) of the requester
+Sender = tuple[int, int]  # (system id, component id) of the requester
 
 MAX_READ_SESSIONS = 2  # downloads are rare on a companion; uploads are limited by the caller
 TEMP_PREFIX = ".ftp-upload-"  # hidden, refused as a client path, skipped in listings
@@ -107,12 +108,12 @@ class ByteRanges:
     pymavlink keeps several writes in flight and repeats lost ones)."""
 
     def __init__(self) -> None:
-        self.ranges: List[Tuple[int, int]] = []
+        self.ranges: list[tuple[int, int]] = []
 
     def add(self, start: int, end: int) -> None:
         if end <= start:
             return
-        kept: List[Tuple[int, int]] = []
+        kept: list[tuple[int, int]] = []
         for a, b in self.ranges:
             if b < start or a > end:  # disjoint and not touching
                 kept.append((a, b))
@@ -138,7 +139,7 @@ class Session:
     fh: IO[bytes]
     last_activity: float
     size: int = 0  # file size (read), or bytes up to the furthest write (upload)
-    temp: Optional[Path] = None
+    temp: Path | None = None
     written: ByteRanges = field(default_factory=ByteRanges)
     failed: str = ""  # why an upload can no longer be committed
 
@@ -180,11 +181,18 @@ class _CachedReply:
 class FtpServer:
     """MAVLink FTP confined to ``root`` (see module docstring). Thread-safe."""
 
-    def __init__(self, root: Path, *, max_file_bytes: int = 1_000_000, max_write_sessions: int = 1,
-                 max_entries: int = 256, session_timeout_s: float = 10.0,
-                 write_allowed: Callable[[], Optional[str]] = lambda: None,
-                 on_file_written: Callable[[Path], None] = lambda p: None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        root: Path,
+        *,
+        max_file_bytes: int = 1_000_000,
+        max_write_sessions: int = 1,
+        max_entries: int = 256,
+        session_timeout_s: float = 10.0,
+        write_allowed: Callable[[], str | None] = lambda: None,
+        on_file_written: Callable[[Path], None] = lambda p: None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         root = Path(root)
         root.mkdir(parents=True, exist_ok=True)
         self.root = root.resolve(strict=True)
@@ -196,11 +204,11 @@ class FtpServer:
         self.on_file_written = on_file_written
         self.clock = clock
         self.stats = FtpStats()
-        self.sessions: Dict[int, Session] = {}
-        self._replies: "OrderedDict[Sender, _CachedReply]" = OrderedDict()
-        self._written: List[Path] = []  # notifications to deliver outside the lock
+        self.sessions: dict[int, Session] = {}
+        self._replies: OrderedDict[Sender, _CachedReply] = OrderedDict()
+        self._written: list[Path] = []  # notifications to deliver outside the lock
         self._lock = threading.RLock()
-        self._handlers: Dict[int, Callable[[FtpPayload, Sender], FtpPayload]] = {
+        self._handlers: dict[int, Callable[[FtpPayload, Sender], FtpPayload]] = {
             Opcode.NONE: self._op_none,
             Opcode.TERMINATE_SESSION: self._op_terminate,
             Opcode.RESET_SESSIONS: self._op_reset,
@@ -220,7 +228,7 @@ class FtpServer:
         }
 
     # ------------------------------------------------------------------ entry points
-    def handle(self, payload: bytes, sender: Tuple[int, int]) -> Optional[bytes]:
+    def handle(self, payload: bytes, sender: tuple[int, int]) -> bytes | None:
         """Answer one request payload from ``sender`` = (system, component): the 251-byte reply
         payload, or None when there is nothing to answer (not a request). Never raises."""
         try:
@@ -247,7 +255,7 @@ class FtpServer:
             self.sessions.clear()
 
     # ------------------------------------------------------------------ request plumbing
-    def _handle_locked(self, payload: bytes, sender: Sender) -> Optional[bytes]:
+    def _handle_locked(self, payload: bytes, sender: Sender) -> bytes | None:
         if not HEADER_LEN <= len(payload) <= PAYLOAD_LEN:
             self.stats.ignored += 1  # no header to answer, or not a MAVLink payload at all
             return None
@@ -284,20 +292,33 @@ class FtpServer:
             return self._nak(req, nak)
 
     @staticmethod
-    def _ack(req: FtpPayload, data: bytes = b"", *, session: Optional[int] = None,
-             burst_complete: int = 0) -> FtpPayload:
-        return FtpPayload(seq_number=(req.seq_number + 1) & 0xFFFF,
-                          session=req.session if session is None else session,
-                          opcode=Opcode.ACK, size=len(data), req_opcode=req.opcode,
-                          burst_complete=burst_complete, offset=req.offset, data=data)
+    def _ack(
+        req: FtpPayload, data: bytes = b"", *, session: int | None = None, burst_complete: int = 0
+    ) -> FtpPayload:
+        return FtpPayload(
+            seq_number=(req.seq_number + 1) & 0xFFFF,
+            session=req.session if session is None else session,
+            opcode=Opcode.ACK,
+            size=len(data),
+            req_opcode=req.opcode,
+            burst_complete=burst_complete,
+            offset=req.offset,
+            data=data,
+        )
 
     def _nak(self, req: FtpPayload, nak: _Nak) -> FtpPayload:
         self.stats.naks[nak.code.name] += 1
         data = bytes([nak.code]) + (bytes([nak.errno & 0xFF]) if nak.code == ErrorCode.FAIL_ERRNO else b"")
         log.debug("ftp: NAK %s to opcode %d: %s", nak.code.name, req.opcode, nak)
-        return FtpPayload(seq_number=(req.seq_number + 1) & 0xFFFF, session=req.session,
-                          opcode=Opcode.NAK, size=len(data), req_opcode=req.opcode & 0xFF,
-                          offset=req.offset, data=data)
+        return FtpPayload(
+            seq_number=(req.seq_number + 1) & 0xFFFF,
+            session=req.session,
+            opcode=Opcode.NAK,
+            size=len(data),
+            req_opcode=req.opcode & 0xFF,
+            offset=req.offset,
+            data=data,
+        )
 
     def _deliver_written(self) -> None:
         with self._lock:
@@ -362,11 +383,14 @@ class FtpServer:
         if new_name.exists() or new_name.is_symlink():
             return  # replacing, not adding
         if self._count_entries() >= self.max_entries:
-            raise _Nak(ErrorCode.FAIL_ERRNO, errno_codes.ENOSPC,
-                       f"{self.max_entries} files and directories already stored")
+            raise _Nak(
+                ErrorCode.FAIL_ERRNO,
+                errno_codes.ENOSPC,
+                f"{self.max_entries} files and directories already stored",
+            )
 
     # ------------------------------------------------------------------ sessions
-    def _session_for(self, req: FtpPayload, sender: Sender, *, writing: Optional[bool] = None) -> Session:
+    def _session_for(self, req: FtpPayload, sender: Sender, *, writing: bool | None = None) -> Session:
         session = self.sessions.get(req.session)
         if session is None or session.owner != sender or (writing is not None and session.writing != writing):
             raise _Nak(ErrorCode.INVALID_SESSION)
@@ -384,8 +408,13 @@ class FtpServer:
     def _expire(self, now: float) -> int:
         expired = [s for s in self.sessions.values() if now - s.last_activity > self.session_timeout_s]
         for session in expired:
-            log.warning("ftp: session %d of %s closed after %.0f s without activity%s", session.id,
-                        session.owner, self.session_timeout_s, " (upload discarded)" if session.writing else "")
+            log.warning(
+                "ftp: session %d of %s closed after %.0f s without activity%s",
+                session.id,
+                session.owner,
+                self.session_timeout_s,
+                " (upload discarded)" if session.writing else "",
+            )
             self._drop(session)
             self._replies.pop(session.owner, None)  # PX4 send(): _last_reply_valid = false
         self.stats.sessions_expired += len(expired)
@@ -432,7 +461,7 @@ class FtpServer:
             raise _Nak(ErrorCode.FAIL_ERRNO, errno_codes.ENOTDIR)
         entries = self._list_entries(directory)
         data = b""
-        for entry in entries[req.offset:]:
+        for entry in entries[req.offset :]:
             if len(data) + len(entry) > MAX_DATA:
                 break
             data += entry
@@ -440,7 +469,7 @@ class FtpServer:
             raise _Nak(ErrorCode.EOF)
         return self._ack(req, data)
 
-    def _list_entries(self, directory: Path) -> List[bytes]:
+    def _list_entries(self, directory: Path) -> list[bytes]:
         """PX4 ``_workList`` entries, sorted so an offset means the same entry every time:
         ``F<name>\\t<size>\\0`` or ``D<name>\\0``; hidden: uploads in progress, anything that
         resolves outside root, anything else than files and directories, and names too long
@@ -456,7 +485,7 @@ class FtpServer:
                 entries.append(entry)
         return entries
 
-    def _list_entry(self, child: Path) -> Optional[bytes]:
+    def _list_entry(self, child: Path) -> bytes | None:
         if child.name.startswith(TEMP_PREFIX):
             return None
         try:
@@ -539,7 +568,7 @@ class FtpServer:
         self.sessions[session_id] = session
         return self._ack(req, struct.pack("<I", session.size & 0xFFFFFFFF), session=session_id)
 
-    def _temp_file(self, target: Path) -> Tuple[IO[bytes], Path]:
+    def _temp_file(self, target: Path) -> tuple[IO[bytes], Path]:
         try:
             fd, name = tempfile.mkstemp(prefix=TEMP_PREFIX, suffix=".part", dir=target.parent)
         except OSError as err:
@@ -573,8 +602,11 @@ class FtpServer:
     def _write(self, session: Session, offset: int, data: bytes) -> None:
         end = offset + len(data)
         if end > self.max_file_bytes:
-            raise _Nak(ErrorCode.FAIL_ERRNO, errno_codes.EFBIG,
-                       f"{session.path.name}: larger than {self.max_file_bytes} bytes")
+            raise _Nak(
+                ErrorCode.FAIL_ERRNO,
+                errno_codes.EFBIG,
+                f"{session.path.name}: larger than {self.max_file_bytes} bytes",
+            )
         if len(session.written.ranges) >= MAX_WRITE_RANGES:
             raise _Nak(ErrorCode.FAIL, why="too fragmented")
         try:

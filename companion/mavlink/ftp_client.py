@@ -20,8 +20,8 @@ import logging
 import os
 import struct
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable, List, Optional
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -59,13 +59,16 @@ class _Recorder:
 
     def __init__(self, conn) -> None:
         self._conn = conn
-        self.replies: List[object] = []
+        self.replies: list[object] = []
 
     def recv_match(self, *args, **kwargs):
         msg = self._conn.recv_match(*args, **kwargs)
-        if msg is not None and msg.get_type() == "FILE_TRANSFER_PROTOCOL" \
-                and msg.target_system == self._conn.source_system \
-                and msg.target_component == self._conn.source_component:
+        if (
+            msg is not None
+            and msg.get_type() == "FILE_TRANSFER_PROTOCOL"
+            and msg.target_system == self._conn.source_system
+            and msg.target_component == self._conn.source_component
+        ):
             self.replies.append(msg)
         return msg
 
@@ -74,15 +77,23 @@ class _Recorder:
 
 
 def _settings() -> mavftp.MAVFTPSettings:
-    return mavftp.MAVFTPSettings([
-        ("debug", int, 0), ("pkt_loss_tx", int, 0), ("pkt_loss_rx", int, 0),
-        ("max_backlog", int, 5), ("burst_read_size", int, 239), ("write_size", int, WRITE_SIZE),
-        ("write_qsize", int, 5), ("idle_detection_time", float, IDLE_S),
-        ("read_retry_time", float, 1.0), ("retry_time", float, 0.5),
-    ])
+    return mavftp.MAVFTPSettings(
+        [
+            ("debug", int, 0),
+            ("pkt_loss_tx", int, 0),
+            ("pkt_loss_rx", int, 0),
+            ("max_backlog", int, 5),
+            ("burst_read_size", int, 239),
+            ("write_size", int, WRITE_SIZE),
+            ("write_qsize", int, 5),
+            ("idle_detection_time", float, IDLE_S),
+            ("read_retry_time", float, 1.0),
+            ("retry_time", float, 0.5),
+        ]
+    )
 
 
-def _reason(ret: "mavftp.MAVFTPReturn") -> FtpError:
+def _reason(ret: mavftp.MAVFTPReturn) -> FtpError:
     """MAVFTP's result → FtpError naming the server's error (and errno for FailErrno)."""
     try:
         name = mavftp.FtpError(ret.error_code).name
@@ -97,7 +108,7 @@ def _reason(ret: "mavftp.MAVFTPReturn") -> FtpError:
     return FtpError(name, detail)
 
 
-def _check(ret: "mavftp.MAVFTPReturn", recorder: _Recorder, replies_before: int) -> None:
+def _check(ret: mavftp.MAVFTPReturn, recorder: _Recorder, replies_before: int) -> None:
     if ret.error_code == mavftp.FtpError.Success:
         return
     replies = recorder.replies[replies_before:]
@@ -113,7 +124,7 @@ def _check(ret: "mavftp.MAVFTPReturn", recorder: _Recorder, replies_before: int)
     raise _nak_error(first, operation)
 
 
-def _first_nak(replies) -> Optional[FtpPayload]:
+def _first_nak(replies) -> FtpPayload | None:
     """The server's first refusal, the cause of whatever MAVFTP reports: pymavlink 2.4.50
     sends writes before the CreateFile ACK and then drops a CreateFile NAK as stale, so it
     reports the writes' InvalidSession instead of, say, FileProtected."""
@@ -139,9 +150,15 @@ def _local_crc(path: Path) -> int:
     return value
 
 
-def upload(conn, local_path: Path, remote_name: str, target_system: int,
-           target_component: int = DAEMON_COMPONENT, progress: Optional[Progress] = None,
-           timeout_s: float = 30) -> int:
+def upload(
+    conn,
+    local_path: Path,
+    remote_name: str,
+    target_system: int,
+    target_component: int = DAEMON_COMPONENT,
+    progress: Progress | None = None,
+    timeout_s: float = 30,
+) -> int:
     """Upload ``local_path`` as ``remote_name`` (e.g. ``"mission.yaml"``; a leading ``/`` is
     the server's root) with pymavlink's MAVFTP over ``conn`` (a mavutil connection, nobody
     else reading it meanwhile), then ask the server for the stored file's CRC32. Returns that
@@ -156,8 +173,17 @@ def upload(conn, local_path: Path, remote_name: str, target_system: int,
     deadline = time.monotonic() + max(float(timeout_s), MIN_WAIT_S)
     for attempt in range(1, UPLOAD_ATTEMPTS + 1):
         try:
-            remote_crc = _upload_once(conn, local_path, remote_name, target_system, target_component,
-                                      total, local_crc, progress, deadline)
+            remote_crc = _upload_once(
+                conn,
+                local_path,
+                remote_name,
+                target_system,
+                target_component,
+                total,
+                local_crc,
+                progress,
+                deadline,
+            )
             break
         except FtpError as err:
             # A lost first packet makes pymavlink's mavftp (which writes before the CreateFile
@@ -175,24 +201,44 @@ TRANSIENT = frozenset({"InvalidSession", "CrcMismatch"})
 UPLOAD_ATTEMPTS = 3
 
 
-def _upload_once(conn, local_path: Path, remote_name: str, target_system: int, target_component: int,
-                 total: int, local_crc: int, progress: Optional[Progress], deadline: float) -> int:
+def _upload_once(
+    conn,
+    local_path: Path,
+    remote_name: str,
+    target_system: int,
+    target_component: int,
+    total: int,
+    local_crc: int,
+    progress: Progress | None,
+    deadline: float,
+) -> int:
     recorder = _Recorder(conn)
     # the constructor sends ResetSessions and waits for its reply (up to 5 s)
     client = mavftp.MAVFTP(recorder, target_system, target_component, settings=_settings())
     if not recorder.replies:
-        raise FtpError("RemoteReplyTimeout",
-                       f"no FTP reply from system {target_system} component {target_component}")
+        raise FtpError(
+            "RemoteReplyTimeout", f"no FTP reply from system {target_system} component {target_component}"
+        )
     _put(client, recorder, local_path, remote_name, total, progress, deadline)
     remote_crc = _remote_crc(client, recorder, remote_name, deadline)
     if remote_crc != local_crc:
-        raise FtpError("CrcMismatch", f"{remote_name}: server has 0x{remote_crc:08x}, "
-                                      f"local file 0x{local_crc:08x} (transfer incomplete?)")
+        raise FtpError(
+            "CrcMismatch",
+            f"{remote_name}: server has 0x{remote_crc:08x}, "
+            f"local file 0x{local_crc:08x} (transfer incomplete?)",
+        )
     return remote_crc
 
 
-def _put(client, recorder: _Recorder, local_path: Path, remote_name: str, total: int,
-         progress: Optional[Progress], deadline: float) -> None:
+def _put(
+    client,
+    recorder: _Recorder,
+    local_path: Path,
+    remote_name: str,
+    total: int,
+    progress: Progress | None,
+    deadline: float,
+) -> None:
     def on_progress(fraction) -> None:
         if progress is not None and fraction is not None:  # None: MAVFTP's "failed" signal
             progress(min(total, int(round(fraction * total))), total)
@@ -214,8 +260,9 @@ def _remote_crc(client, recorder: _Recorder, remote_name: str, deadline: float) 
         raise FtpError("InvalidArguments", f"remote name longer than {MAX_DATA} bytes")
     seq = client.seq
     client.seq = (seq + 1) & 0xFFFF
-    request = FtpPayload(seq_number=seq, session=client.session, opcode=Opcode.CALC_FILE_CRC32,
-                         size=len(name), data=name).pack()
+    request = FtpPayload(
+        seq_number=seq, session=client.session, opcode=Opcode.CALC_FILE_CRC32, size=len(name), data=name
+    ).pack()
     conn = recorder._conn
     while time.monotonic() < deadline:
         conn.mav.file_transfer_protocol_send(0, client.target_system, client.target_component, request)
@@ -228,7 +275,7 @@ def _remote_crc(client, recorder: _Recorder, remote_name: str, deadline: float) 
     raise FtpError("RemoteReplyTimeout", f"CalcFileCRC32 {remote_name}: no reply")
 
 
-def _await_reply(conn, request_seq: int, wait_s: float) -> Optional[FtpPayload]:
+def _await_reply(conn, request_seq: int, wait_s: float) -> FtpPayload | None:
     """The reply to our request ``request_seq`` (seq + 1, PX4 ``_process_request``), or None."""
     end = time.monotonic() + wait_s
     while True:
@@ -236,18 +283,24 @@ def _await_reply(conn, request_seq: int, wait_s: float) -> Optional[FtpPayload]:
         if left <= 0:
             return None
         msg = conn.recv_match(type="FILE_TRANSFER_PROTOCOL", blocking=True, timeout=left)
-        if msg is None or msg.target_system != conn.source_system \
-                or msg.target_component != conn.source_component:
+        if (
+            msg is None
+            or msg.target_system != conn.source_system
+            or msg.target_component != conn.source_component
+        ):
             continue
         reply = FtpPayload.unpack(bytes(msg.payload))
-        if reply.seq_number == (request_seq + 1) & 0xFFFF and reply.req_opcode == Opcode.CALC_FILE_CRC32 \
-                and reply.opcode in (Opcode.ACK, Opcode.NAK):
+        if (
+            reply.seq_number == (request_seq + 1) & 0xFFFF
+            and reply.req_opcode == Opcode.CALC_FILE_CRC32
+            and reply.opcode in (Opcode.ACK, Opcode.NAK)
+        ):
             return reply
 
 
 def _nak_error(reply: FtpPayload, operation: str) -> FtpError:
     """A NAK payload → FtpError named after its error code (PX4 / mavlink.io codes)."""
-    body = reply.data[:reply.size]
+    body = reply.data[: reply.size]
     if reply.opcode != Opcode.NAK or not body:
         return FtpError("InvalidOpcode", operation)
     try:

@@ -21,7 +21,6 @@ MAX_DATA = 239  # kMaxDataLength = 251 - sizeof(PayloadHeader)
 PAYLOAD_LEN = HEADER_LEN + MAX_DATA  # FILE_TRANSFER_PROTOCOL.payload is uint8_t[251]
 
 
-
 class Opcode(IntEnum):
     """PX4 ``MavlinkFTP::Opcode`` (kCmd*, kRsp*), the numbers from pymavlink's ``mavftp``."""
 
@@ -85,7 +84,7 @@ class FtpPayload:
     data: bytes = b""  # all 239 bytes for a request as received; the reply's data otherwise
 
     @classmethod
-    def unpack(cls, payload: bytes) -> "FtpPayload":
+    def unpack(cls, payload: bytes) -> FtpPayload:
         """Parse at least a header (MAVLink 2 trims trailing zeros, so shorter is zero-filled)."""
         payload = bytes(payload).ljust(PAYLOAD_LEN, b"\0")
         seq, session, opcode, size, req_opcode, burst, _pad, offset = HEADER.unpack_from(payload)
@@ -93,12 +92,19 @@ class FtpPayload:
 
     def pack(self) -> bytes:
         """251 bytes: header, data, zero padding."""
-        head = HEADER.pack(self.seq_number & 0xFFFF, self.session & 0xFF, self.opcode & 0xFF,
-                           self.size & 0xFF, self.req_opcode & 0xFF, self.burst_complete & 0xFF,
-                           0, self.offset & 0xFFFFFFFF)
+        head = HEADER.pack(
+            self.seq_number & 0xFFFF,
+            self.session & 0xFF,
+            self.opcode & 0xFF,
+            self.size & 0xFF,
+            self.req_opcode & 0xFF,
+            self.burst_complete & 0xFF,
+            0,
+            self.offset & 0xFFFFFFFF,
+        )
         return (head + self.data[:MAX_DATA]).ljust(PAYLOAD_LEN, b"\0")
 
     @property
     def body(self) -> bytes:
         """The request's meaningful data: ``data[:size]``."""
-        return self.data[:self.size]
+        return self.data[: self.size]

@@ -16,7 +16,7 @@ import heapq
 import itertools
 import random
 from dataclasses import dataclass
-from typing import Generic, List, Optional, Tuple, TypeVar
+from typing import Generic, TypeVar
 
 T = TypeVar("T")
 
@@ -59,16 +59,16 @@ NO_IMPAIRMENT = Impairment()
 class DelayLine(Generic[T]):
     """Drops, delays, duplicates and reorders items according to an :class:`Impairment`."""
 
-    def __init__(self, impairment: Impairment, rng: Optional[random.Random] = None) -> None:
+    def __init__(self, impairment: Impairment, rng: random.Random | None = None) -> None:
         self.impairment = impairment
         self._rng = rng or random.Random()
-        self._heap: List[Tuple[float, int, T]] = []
+        self._heap: list[tuple[float, int, T]] = []
         self._counter = itertools.count()
         self.dropped = 0
         self.duplicated = 0
         self.reordered = 0
 
-    def push(self, item: T, now: float) -> Optional[T]:
+    def push(self, item: T, now: float) -> T | None:
         """Offer an item at time ``now``.
 
         Returns the item itself when it passes with no delay (the common unimpaired case,
@@ -99,15 +99,15 @@ class DelayLine(Generic[T]):
             delay += imp.reorder_delay
         return delay
 
-    def pop_due(self, now: float) -> List[T]:
+    def pop_due(self, now: float) -> list[T]:
         """Items whose release time has come, in release order."""
-        out: List[T] = []
+        out: list[T] = []
         heap = self._heap
         while heap and heap[0][0] <= now:
             out.append(heapq.heappop(heap)[2])
         return out
 
-    def next_release(self) -> Optional[float]:
+    def next_release(self) -> float | None:
         return self._heap[0][0] if self._heap else None
 
     def __len__(self) -> int:

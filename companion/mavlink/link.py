@@ -29,15 +29,15 @@ import random
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, List, Optional, Tuple, Union
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .impairment import NO_IMPAIRMENT, DelayLine, Impairment
 from .tlog import TlogWriter
 
-Address = Tuple[str, int]
+Address = tuple[str, int]
 MAVLinkMessage = mavlink2.MAVLink_message
 
 _MAX_DATAGRAM = 65535
@@ -59,7 +59,7 @@ class LinkStats:
 class _MavWriter:
     """File-like sink that pymavlink's ``MAVLink.send`` writes encoded packets into."""
 
-    def __init__(self, link: "UdpLink") -> None:
+    def __init__(self, link: UdpLink) -> None:
         self._link = link
 
     def write(self, buf: bytes) -> None:
@@ -72,15 +72,15 @@ class UdpLink:
     def __init__(
         self,
         bind: Address = ("127.0.0.1", 0),
-        remote: Optional[Address] = None,
+        remote: Address | None = None,
         *,
         source_system: int,
         source_component: int,
         outbound: Impairment = NO_IMPAIRMENT,
         inbound: Impairment = NO_IMPAIRMENT,
-        follow_sender: Union[bool, str] = "first",
-        tlog: Optional[TlogWriter] = None,
-        rng: Optional[random.Random] = None,
+        follow_sender: bool | str = "first",
+        tlog: TlogWriter | None = None,
+        rng: random.Random | None = None,
         clock: Callable[[], float] = time.monotonic,
         name: str = "",
         batch_bytes: int = 0,
@@ -93,14 +93,13 @@ class UdpLink:
         except OSError:
             self._sock.close()
             raise
-        self.remote: Optional[Address] = remote
+        self.remote: Address | None = remote
         if follow_sender is True:
             follow_sender = "last"
         elif follow_sender is False:
             follow_sender = "never"
         if follow_sender not in ("first", "last", "never"):
-            raise ValueError(f"follow_sender must be 'first', 'last' or 'never', "
-                             f"not {follow_sender!r}")
+            raise ValueError(f"follow_sender must be 'first', 'last' or 'never', not {follow_sender!r}")
         self.follow_sender: str = follow_sender
         self._peer_locked = False  # "first": a sender has been adopted
         self.tlog = tlog
@@ -112,8 +111,7 @@ class UdpLink:
         self._send_lock = threading.RLock()
         self._batch_bytes = int(batch_bytes)
         self._pending = bytearray()
-        self.mav = mavlink2.MAVLink(_MavWriter(self), srcSystem=source_system,
-                                    srcComponent=source_component)
+        self.mav = mavlink2.MAVLink(_MavWriter(self), srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True
         self._closed = False
 
@@ -131,9 +129,14 @@ class UdpLink:
         return self._sock.fileno()
 
     # ------------------------------------------------------------------ signing
-    def enable_signing(self, secret_key: bytes, link_id: int = 0, sign_outgoing: bool = True,
-                       allow_unsigned: Optional[Callable[[object, int], bool]] = None,
-                       initial_timestamp: Optional[int] = None) -> None:
+    def enable_signing(
+        self,
+        secret_key: bytes,
+        link_id: int = 0,
+        sign_outgoing: bool = True,
+        allow_unsigned: Callable[[object, int], bool] | None = None,
+        initial_timestamp: int | None = None,
+    ) -> None:
         """Switch on MAVLink 2 signing for this link (32-byte key)."""
         if len(secret_key) != 32:
             raise ValueError("MAVLink 2 signing keys are 32 bytes")
@@ -147,8 +150,7 @@ class UdpLink:
         signing.sign_outgoing = sign_outgoing
         signing.allow_unsigned_callback = allow_unsigned
 
-    def set_impairment(self, outbound: Optional[Impairment] = None,
-                       inbound: Optional[Impairment] = None) -> None:
+    def set_impairment(self, outbound: Impairment | None = None, inbound: Impairment | None = None) -> None:
         """Change the impairment of either direction while running (e.g. loss=1.0: a cut link)."""
         with self._send_lock:
             if outbound is not None:
@@ -206,10 +208,10 @@ class UdpLink:
             self.stats.send_errors += 1
 
     # ------------------------------------------------------------------ receiving
-    def receive(self) -> List[MAVLinkMessage]:
+    def receive(self) -> list[MAVLinkMessage]:
         """Drain the socket; return the messages that are due (impairment permitting)."""
         now = self._clock()
-        out: List[MAVLinkMessage] = []
+        out: list[MAVLinkMessage] = []
         while True:
             try:
                 data, addr = self._sock.recvfrom(_MAX_DATAGRAM)
@@ -229,22 +231,21 @@ class UdpLink:
         return out
 
     def _track_sender(self, addr: Address) -> None:
-        if self.follow_sender == "last" or (self.follow_sender == "first"
-                                            and not self._peer_locked):
+        if self.follow_sender == "last" or (self.follow_sender == "first" and not self._peer_locked):
             self.remote = addr
             self._peer_locked = True
 
-    def service(self) -> List[MAVLinkMessage]:
+    def service(self) -> list[MAVLinkMessage]:
         """Release delayed datagrams of both directions; return inbound messages now due."""
         now = self._clock()
         for packet in self._out.pop_due(now):
             self._sendto(packet)
-        out: List[MAVLinkMessage] = []
+        out: list[MAVLinkMessage] = []
         for data in self._in.pop_due(now):
             out.extend(self._decode(data))
         return out
 
-    def next_deadline(self) -> Optional[float]:
+    def next_deadline(self) -> float | None:
         """Clock time of the next delayed datagram, if any is queued."""
         a, b = self._out.next_release(), self._in.next_release()
         if a is None:
@@ -253,7 +254,7 @@ class UdpLink:
             return a
         return min(a, b)
 
-    def _decode(self, data: bytes) -> List[MAVLinkMessage]:
+    def _decode(self, data: bytes) -> list[MAVLinkMessage]:
         # A datagram may carry several packets (PX4, ArduPilot and this simulator batch):
         # the tlog gets one record per decoded message, which is what tlog readers expect.
         try:
@@ -294,7 +295,7 @@ class UdpLink:
             self._closed = True
             self._sock.close()
 
-    def __enter__(self) -> "UdpLink":
+    def __enter__(self) -> UdpLink:
         return self
 
     def __exit__(self, *exc: object) -> None:

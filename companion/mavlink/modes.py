@@ -23,7 +23,7 @@ from pymavlink import mavutil
 
 def _enum_from_prefix(name: str, prefix: str) -> type:
     """An IntEnum of pymavlink's ``PREFIX_NAME = value`` constants, named without the prefix."""
-    members = {key[len(prefix):]: getattr(mavutil, key) for key in dir(mavutil) if key.startswith(prefix)}
+    members = {key[len(prefix) :]: getattr(mavutil, key) for key in dir(mavutil) if key.startswith(prefix)}
     return IntEnum(name, members)
 
 
@@ -71,12 +71,12 @@ class Px4Mode:
         return main.name
 
     @classmethod
-    def from_custom_mode(cls, custom_mode: int) -> "Px4Mode":
+    def from_custom_mode(cls, custom_mode: int) -> Px4Mode:
         main, sub = px4_decode_custom_mode(custom_mode)
         return cls(main, sub if main == Px4MainMode.AUTO else 0)
 
     @classmethod
-    def from_name(cls, name: str) -> "Px4Mode":
+    def from_name(cls, name: str) -> Px4Mode:
         """Inverse of :attr:`name` (case-insensitive); raises KeyError for unknown names."""
         key = name.strip().upper()
         if key.startswith("AUTO."):
@@ -97,7 +97,9 @@ PX4_MISSION = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.MISSION)
 
 #: ArduPilot Copter flight-mode numbers (HEARTBEAT.custom_mode, DO_SET_MODE param2), from
 #: pymavlink's ``mode_mapping_acm`` (STABILIZE 0, ..., GUIDED 4, LOITER 5, LAND 9, BRAKE 17, ...).
-CopterMode = IntEnum("CopterMode", {name: number for number, name in sorted(mavutil.mode_mapping_acm.items())})
+CopterMode = IntEnum(
+    "CopterMode", {name: number for number, name in sorted(mavutil.mode_mapping_acm.items())}
+)
 
 
 def copter_mode_name(number: int) -> str:

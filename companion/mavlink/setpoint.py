@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import IntFlag
-from typing import Any, Tuple
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -28,15 +28,20 @@ MAV_FRAME_BODY_NED = mavlink2.MAV_FRAME_BODY_NED
 MAV_FRAME_BODY_OFFSET_NED = mavlink2.MAV_FRAME_BODY_OFFSET_NED
 
 NAN = float("nan")
-Vec3 = Tuple[float, float, float]
+Vec3 = tuple[float, float, float]
 
 _PREFIX = "POSITION_TARGET_TYPEMASK_"
 #: POSITION_TARGET_TYPEMASK (a set bit means the field is ignored), from pymavlink's generated
 #: constants: X_IGNORE .. AZ_IGNORE, FORCE_SET (afx..afz are a force: PX4 and ArduPilot
 #: multicopters ignore such setpoints), YAW_IGNORE, YAW_RATE_IGNORE.
-PositionTargetTypeMask = IntFlag("PositionTargetTypeMask", {
-    key[len(_PREFIX):]: getattr(mavlink2, key) for key in dir(mavlink2)
-    if key.startswith(_PREFIX) and key != _PREFIX + "ENUM_END"})
+PositionTargetTypeMask = IntFlag(
+    "PositionTargetTypeMask",
+    {
+        key[len(_PREFIX) :]: getattr(mavlink2, key)
+        for key in dir(mavlink2)
+        if key.startswith(_PREFIX) and key != _PREFIX + "ENUM_END"
+    },
+)
 
 M = PositionTargetTypeMask
 
@@ -64,9 +69,11 @@ class LocalSetpoint:
 def type_mask_for(sp: LocalSetpoint) -> int:
     """The type_mask that describes which fields of ``sp`` are finite (used)."""
     mask = 0
-    bits = ((sp.position, (M.X_IGNORE, M.Y_IGNORE, M.Z_IGNORE)),
-            (sp.velocity, (M.VX_IGNORE, M.VY_IGNORE, M.VZ_IGNORE)),
-            (sp.acceleration, (M.AX_IGNORE, M.AY_IGNORE, M.AZ_IGNORE)))
+    bits = (
+        (sp.position, (M.X_IGNORE, M.Y_IGNORE, M.Z_IGNORE)),
+        (sp.velocity, (M.VX_IGNORE, M.VY_IGNORE, M.VZ_IGNORE)),
+        (sp.acceleration, (M.AX_IGNORE, M.AY_IGNORE, M.AZ_IGNORE)),
+    )
     for values, flags in bits:
         for value, flag in zip(values, flags):
             if not math.isfinite(value):
@@ -107,8 +114,7 @@ class SetpointLimits:
     max_distance: float = MAX_SETPOINT_DISTANCE_M
 
 
-def setpoint_problem(position: Any, velocity: Any, acceleration: Any,
-                     limits: SetpointLimits) -> "str | None":
+def setpoint_problem(position: Any, velocity: Any, acceleration: Any, limits: SetpointLimits) -> str | None:
     """Why this setpoint must not be sent (None if it may). ``acceleration`` is kinematic.
 
     Limits that are not finite, positive numbers refuse every setpoint: a NaN or infinite bound
@@ -142,6 +148,8 @@ def setpoint_problem(position: Any, velocity: Any, acceleration: Any,
         return f"speed {speed:.3f} m/s exceeds max_speed {limits.max_speed:g} m/s"
     thrust = math.sqrt(acc[0] ** 2 + acc[1] ** 2 + (acc[2] - limits.gravity) ** 2)
     if thrust > limits.max_thrust_accel * (1 + LIMIT_SLACK):
-        return (f"specific thrust |a - g| = {thrust:.3f} m/s^2 exceeds max_thrust_accel "
-                f"{limits.max_thrust_accel:g} m/s^2")
+        return (
+            f"specific thrust |a - g| = {thrust:.3f} m/s^2 exceeds max_thrust_accel "
+            f"{limits.max_thrust_accel:g} m/s^2"
+        )
     return None

@@ -10,7 +10,7 @@ import struct
 import threading
 import time
 from pathlib import Path
-from typing import BinaryIO, Optional, Union
+from typing import BinaryIO
 
 _STAMP = struct.Struct(">Q")
 
@@ -18,14 +18,14 @@ _STAMP = struct.Struct(">Q")
 class TlogWriter:
     """Append-only .tlog writer, safe to share between links and threads."""
 
-    def __init__(self, path: Union[str, Path]) -> None:
+    def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: Optional[BinaryIO] = open(self.path, "ab")
+        self._file: BinaryIO | None = open(self.path, "ab")
         self._lock = threading.Lock()
         self.records = 0
 
-    def write(self, packet: bytes, unix_time: Optional[float] = None) -> None:
+    def write(self, packet: bytes, unix_time: float | None = None) -> None:
         stamp = int((time.time() if unix_time is None else unix_time) * 1e6)
         with self._lock:
             if self._file is None:
@@ -45,7 +45,7 @@ class TlogWriter:
                 self._file.close()
                 self._file = None
 
-    def __enter__(self) -> "TlogWriter":
+    def __enter__(self) -> TlogWriter:
         return self
 
     def __exit__(self, *exc: object) -> None:

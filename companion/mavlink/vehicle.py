@@ -29,15 +29,20 @@ import logging
 import threading
 import time
 from collections import Counter, deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Deque, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from .connection import MavConnection
-from .setpoint import (MASK_TRAJECTORY, MAV_FRAME_LOCAL_NED, MAX_SETPOINT_DISTANCE_M, SetpointLimits,
-                       setpoint_problem)
+from .setpoint import (
+    MASK_TRAJECTORY,
+    MAV_FRAME_LOCAL_NED,
+    MAX_SETPOINT_DISTANCE_M,
+    SetpointLimits,
+    setpoint_problem,
+)
 
 log = logging.getLogger("companion.mavlink")
 
@@ -60,8 +65,15 @@ MAX_RELATIVE_ALTITUDE_M = 18000.0
 #: MavConnection): an autopilot streams at tens of Hz, and it is lost long before this.
 UDP_CLIENT_TIMEOUT_S = 5.0
 #: Heartbeats of these types are never an autopilot's.
-NOT_AUTOPILOT_TYPES = frozenset({mav.MAV_TYPE_GCS, mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_TYPE_GIMBAL,
-                                 mav.MAV_TYPE_ADSB, mav.MAV_TYPE_CAMERA})
+NOT_AUTOPILOT_TYPES = frozenset(
+    {
+        mav.MAV_TYPE_GCS,
+        mav.MAV_TYPE_ONBOARD_CONTROLLER,
+        mav.MAV_TYPE_GIMBAL,
+        mav.MAV_TYPE_ADSB,
+        mav.MAV_TYPE_CAMERA,
+    }
+)
 
 
 def _enum_values(name: str) -> frozenset:
@@ -72,7 +84,7 @@ LANDED_STATES = _enum_values("MAV_LANDED_STATE")
 MAV_RESULTS = _enum_values("MAV_RESULT")
 
 
-def _geo_problem(lat_e7: int, lon_e7: int, alt_mm: int) -> Optional[str]:
+def _geo_problem(lat_e7: int, lon_e7: int, alt_mm: int) -> str | None:
     """Why a (degE7, degE7, mm AMSL) position is not a usable one, or None."""
     if not (-90e7 <= lat_e7 <= 90e7 and -180e7 <= lon_e7 <= 180e7):
         return "latitude/longitude out of range"  # INT32_MAX (0x7fffffff: "unknown") included
@@ -92,25 +104,25 @@ COMMAND_ATTEMPTS = 4
 class Telemetry:
     """The latest of everything the daemon needs from one autopilot (vehicle local NED)."""
 
-    system_id: Optional[int] = None
-    autopilot: Optional[int] = None  # HEARTBEAT.autopilot and .type of the first heartbeat taken:
-    vehicle_type: Optional[int] = None  # an autopilot never changes them; a heartbeat that does is refused
+    system_id: int | None = None
+    autopilot: int | None = None  # HEARTBEAT.autopilot and .type of the first heartbeat taken:
+    vehicle_type: int | None = None  # an autopilot never changes them; a heartbeat that does is refused
     last_message: float = 0.0  # time.monotonic()
     base_mode: int = 0
     custom_mode: int = 0
     system_status: int = 0
     heartbeats: int = 0
-    position: Optional[np.ndarray] = None  # LOCAL_POSITION_NED, m
-    velocity: Optional[np.ndarray] = None  # m/s
+    position: np.ndarray | None = None  # LOCAL_POSITION_NED, m
+    velocity: np.ndarray | None = None  # m/s
     position_time: float = 0.0  # monotonic receive time
     position_boot_ms: int = 0
-    altitude_amsl: Optional[float] = None  # GLOBAL_POSITION_INT.alt, m
-    altitude_above_home: Optional[float] = None  # GLOBAL_POSITION_INT.relative_alt, m
-    origin: Optional[Tuple[float, float, float]] = None  # GPS_GLOBAL_ORIGIN (lat, lon deg, alt m AMSL)
-    home: Optional[Tuple[float, float, float]] = None  # HOME_POSITION (lat, lon deg, alt m AMSL)
+    altitude_amsl: float | None = None  # GLOBAL_POSITION_INT.alt, m
+    altitude_above_home: float | None = None  # GLOBAL_POSITION_INT.relative_alt, m
+    origin: tuple[float, float, float] | None = None  # GPS_GLOBAL_ORIGIN (lat, lon deg, alt m AMSL)
+    home: tuple[float, float, float] | None = None  # HOME_POSITION (lat, lon deg, alt m AMSL)
     landed_state: int = mav.MAV_LANDED_STATE_UNDEFINED
     sensors_health: int = 0
-    statustexts: Deque[Tuple[float, int, str]] = field(default_factory=lambda: deque(maxlen=50))
+    statustexts: deque[tuple[float, int, str]] = field(default_factory=lambda: deque(maxlen=50))
 
     @property
     def armed(self) -> bool:
@@ -126,10 +138,10 @@ class Telemetry:
 @dataclass
 class PendingCommand:
     command: int
-    params: Tuple[float, ...]
+    params: tuple[float, ...]
     sent_at: float
     attempts: int = 1
-    result: Optional[int] = None  # MAV_RESULT once acknowledged
+    result: int | None = None  # MAV_RESULT once acknowledged
     progress: int = 0
 
     @property
@@ -142,14 +154,25 @@ class PendingCommand:
 
     @property
     def timed_out(self) -> bool:
-        return self.result is None and self.attempts >= COMMAND_ATTEMPTS and \
-            time.monotonic() - self.sent_at > COMMAND_RETRY_S
+        return (
+            self.result is None
+            and self.attempts >= COMMAND_ATTEMPTS
+            and time.monotonic() - self.sent_at > COMMAND_RETRY_S
+        )
 
     def describe(self) -> str:
-        name = mav.enums["MAV_CMD"][self.command].name if self.command in mav.enums["MAV_CMD"] else str(self.command)
+        name = (
+            mav.enums["MAV_CMD"][self.command].name
+            if self.command in mav.enums["MAV_CMD"]
+            else str(self.command)
+        )
         if self.result is None:
             return f"{name}: no answer after {self.attempts} attempts"
-        result = mav.enums["MAV_RESULT"][self.result].name if self.result in mav.enums["MAV_RESULT"] else str(self.result)
+        result = (
+            mav.enums["MAV_RESULT"][self.result].name
+            if self.result in mav.enums["MAV_RESULT"]
+            else str(self.result)
+        )
         return f"{name}: {result}"
 
 
@@ -160,22 +183,35 @@ class SetpointRefused(ValueError):
 class VehicleLink:
     """Telemetry, commands and setpoints of one autopilot over one connection."""
 
-    def __init__(self, name: str, url: str, *, source_system: int, source_component: int,
-                 system_id: Optional[int] = None, tlog=None) -> None:
+    def __init__(
+        self,
+        name: str,
+        url: str,
+        *,
+        source_system: int,
+        source_component: int,
+        system_id: int | None = None,
+        tlog=None,
+    ) -> None:
         self.name = name
         self.telemetry = Telemetry(system_id=system_id)
         self.lock = threading.Lock()
-        self._commands: Dict[int, PendingCommand] = {}
+        self._commands: dict[int, PendingCommand] = {}
         self.setpoints_sent = 0
         self.setpoints_refused = 0
         #: Telemetry refused as implausible, by kind ("LOCAL_POSITION_NED: not finite", ...).
         self.refused: Counter = Counter()
-        self.connection = MavConnection(url, source_system=source_system,
-                                        source_component=source_component,
-                                        on_message=self._handle, tlog=tlog, name=name,
-                                        udp_client_timeout_s=UDP_CLIENT_TIMEOUT_S)
+        self.connection = MavConnection(
+            url,
+            source_system=source_system,
+            source_component=source_component,
+            on_message=self._handle,
+            tlog=tlog,
+            name=name,
+            udp_client_timeout_s=UDP_CLIENT_TIMEOUT_S,
+        )
 
-    def start(self) -> "VehicleLink":
+    def start(self) -> VehicleLink:
         self.connection.start()
         return self
 
@@ -183,7 +219,7 @@ class VehicleLink:
         self.connection.close()
 
     @property
-    def system_id(self) -> Optional[int]:
+    def system_id(self) -> int | None:
         return self.telemetry.system_id
 
     def snapshot(self) -> Telemetry:
@@ -205,8 +241,11 @@ class VehicleLink:
             tel = self.telemetry
             if tel.system_id is None:
                 # Not configured: adopt the first autopilot heartbeat (not a GCS, not ourselves).
-                if mtype == "HEARTBEAT" and src_component == AUTOPILOT_COMPONENT and \
-                        _heartbeat_problem(tel, msg) is None:
+                if (
+                    mtype == "HEARTBEAT"
+                    and src_component == AUTOPILOT_COMPONENT
+                    and _heartbeat_problem(tel, msg) is None
+                ):
                     tel.system_id = src_system
                 else:
                     return
@@ -224,12 +263,16 @@ class VehicleLink:
     def _refuse(self, kind: str, msg) -> None:
         self.refused[kind] += 1
         if self.refused[kind] == 1:
-            log.warning("%s: refused %s: %s (treated as no data; counted, further ones not logged)",
-                        self.name, kind, str(msg)[:200])
+            log.warning(
+                "%s: refused %s: %s (treated as no data; counted, further ones not logged)",
+                self.name,
+                kind,
+                str(msg)[:200],
+            )
 
     # Handlers run under self.lock; each returns None, or why the message was refused (a fixed
     # text per kind: the refusal counters stay small whatever arrives).
-    def _on_heartbeat(self, tel: Telemetry, msg, now: float) -> Optional[str]:
+    def _on_heartbeat(self, tel: Telemetry, msg, now: float) -> str | None:
         problem = _heartbeat_problem(tel, msg)
         if problem is not None:
             return problem
@@ -241,7 +284,7 @@ class VehicleLink:
         tel.heartbeats += 1
         return None
 
-    def _on_local_position(self, tel: Telemetry, msg, now: float) -> Optional[str]:
+    def _on_local_position(self, tel: Telemetry, msg, now: float) -> str | None:
         p = np.array([msg.x, msg.y, msg.z], dtype=float)
         v = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
@@ -255,7 +298,7 @@ class VehicleLink:
         tel.position_boot_ms = int(msg.time_boot_ms)
         return None
 
-    def _on_global_position(self, tel: Telemetry, msg, now: float) -> Optional[str]:
+    def _on_global_position(self, tel: Telemetry, msg, now: float) -> str | None:
         problem = _geo_problem(msg.lat, msg.lon, msg.alt)
         if problem is not None:
             return problem
@@ -265,7 +308,7 @@ class VehicleLink:
         tel.altitude_above_home = msg.relative_alt / 1000.0
         return None
 
-    def _on_origin(self, tel: Telemetry, msg, now: float) -> Optional[str]:
+    def _on_origin(self, tel: Telemetry, msg, now: float) -> str | None:
         # Never a frame origin unless it is a place on Earth: the plan is shifted through it.
         problem = _geo_problem(msg.latitude, msg.longitude, msg.altitude)
         if problem is not None:
@@ -273,30 +316,30 @@ class VehicleLink:
         tel.origin = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
         return None
 
-    def _on_home(self, tel: Telemetry, msg, now: float) -> Optional[str]:
+    def _on_home(self, tel: Telemetry, msg, now: float) -> str | None:
         problem = _geo_problem(msg.latitude, msg.longitude, msg.altitude)
         if problem is not None:
             return problem
         tel.home = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
         return None
 
-    def _on_extended_sys_state(self, tel: Telemetry, msg, now: float) -> Optional[str]:
+    def _on_extended_sys_state(self, tel: Telemetry, msg, now: float) -> str | None:
         if int(msg.landed_state) not in LANDED_STATES:
             return "unknown landed_state"
         tel.landed_state = int(msg.landed_state)
         return None
 
-    def _on_sys_status(self, tel: Telemetry, msg, now: float) -> Optional[str]:
+    def _on_sys_status(self, tel: Telemetry, msg, now: float) -> str | None:
         # Every bit of this uint32 mask is a defined MAV_SYS_STATUS_SENSOR flag: any value is
         # expressible, there is nothing to refuse.
         tel.sensors_health = int(msg.onboard_control_sensors_health)
         return None
 
-    def _on_statustext(self, tel: Telemetry, msg, now: float) -> Optional[str]:
+    def _on_statustext(self, tel: Telemetry, msg, now: float) -> str | None:
         tel.statustexts.append((now, int(msg.severity), str(msg.text)))  # bounded deque
         return None
 
-    def _on_command_ack(self, tel: Telemetry, msg, now: float) -> Optional[str]:
+    def _on_command_ack(self, tel: Telemetry, msg, now: float) -> str | None:
         # On a link shared with a ground station, an ACK addressed to someone else is not ours.
         target = getattr(msg, "target_system", 0)
         if target not in (0, self.connection.mav.srcSystem):
@@ -326,8 +369,11 @@ class VehicleLink:
 
     def _send_command(self, pending: PendingCommand, confirmation: int) -> None:
         target = self.telemetry.system_id or 0
-        self.connection.send(self.connection.mav.command_long_encode(
-            target, AUTOPILOT_COMPONENT, pending.command, confirmation, *pending.params))
+        self.connection.send(
+            self.connection.mav.command_long_encode(
+                target, AUTOPILOT_COMPONENT, pending.command, confirmation, *pending.params
+            )
+        )
 
     def cancel_pending(self) -> None:
         """Stop retrying every unacknowledged command (their handles then time out)."""
@@ -340,8 +386,11 @@ class VehicleLink:
         """Re-send unacknowledged commands (call every executor tick)."""
         now = time.monotonic()
         with self.lock:
-            due = [c for c in self._commands.values()
-                   if c.result is None and c.attempts < COMMAND_ATTEMPTS and now - c.sent_at > COMMAND_RETRY_S]
+            due = [
+                c
+                for c in self._commands.values()
+                if c.result is None and c.attempts < COMMAND_ATTEMPTS and now - c.sent_at > COMMAND_RETRY_S
+            ]
             for c in due:
                 c.attempts += 1
                 c.sent_at = now
@@ -362,8 +411,9 @@ class VehicleLink:
         return self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1,))
 
     # ------------------------------------------------------------------ setpoints
-    def send_setpoint(self, position: np.ndarray, velocity: np.ndarray,
-                      acceleration: np.ndarray, limits: SetpointLimits) -> None:
+    def send_setpoint(
+        self, position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray, limits: SetpointLimits
+    ) -> None:
         """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED (this vehicle's local frame).
 
         ``acceleration`` is KINEMATIC (0 at hover): for a plan, ``thrust_accel + g``.
@@ -375,13 +425,23 @@ class VehicleLink:
             raise SetpointRefused(f"{self.name}: setpoint refused: {problem}")
         target = self.telemetry.system_id or 0
         boot_ms = int(time.monotonic() * 1000) & 0xFFFFFFFF
-        self.connection.send(self.connection.mav.set_position_target_local_ned_encode(
-            boot_ms, target, AUTOPILOT_COMPONENT, MAV_FRAME_LOCAL_NED, MASK_TRAJECTORY,
-            *(float(x) for x in position), *(float(x) for x in velocity),
-            *(float(x) for x in acceleration), 0.0, 0.0))  # yaw (ignored), yaw rate 0: hold heading
+        self.connection.send(
+            self.connection.mav.set_position_target_local_ned_encode(
+                boot_ms,
+                target,
+                AUTOPILOT_COMPONENT,
+                MAV_FRAME_LOCAL_NED,
+                MASK_TRAJECTORY,
+                *(float(x) for x in position),
+                *(float(x) for x in velocity),
+                *(float(x) for x in acceleration),
+                0.0,
+                0.0,
+            )
+        )  # yaw (ignored), yaw rate 0: hold heading
         self.setpoints_sent += 1
 
-    def statustexts_since(self, since: float) -> List[str]:
+    def statustexts_since(self, since: float) -> list[str]:
         with self.lock:
             return [text for t, _, text in self.telemetry.statustexts if t >= since]
 
@@ -399,7 +459,7 @@ _HANDLERS = {
 }
 
 
-def _heartbeat_problem(tel: Telemetry, msg) -> Optional[str]:
+def _heartbeat_problem(tel: Telemetry, msg) -> str | None:
     """Why a HEARTBEAT from the autopilot's ids is not its heartbeat, or None."""
     if msg.autopilot == mav.MAV_AUTOPILOT_INVALID or msg.type in NOT_AUTOPILOT_TYPES:
         return "not an autopilot's"

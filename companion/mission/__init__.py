@@ -1,10 +1,10 @@
 """Missions: the schema, loading and validation of mission files, and frame conversions.
 
-    from companion.mission import load_mission, MissionError
-    try:
-        mission = load_mission("mission_configs/rod_around_pillar.yaml")
-    except MissionError as err:
-        print(err)  # one "FILE:LINE: FIELD: REASON" line per problem
+from companion.mission import load_mission, MissionError
+try:
+    mission = load_mission("mission_configs/rod_around_pillar.yaml")
+except MissionError as err:
+    print(err)  # one "FILE:LINE: FIELD: REASON" line per problem
 """
 
 from .errors import MissionError, Problem

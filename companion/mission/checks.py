@@ -10,7 +10,8 @@ that need it are skipped, so one mistake is reported once.
 from __future__ import annotations
 
 import math
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -24,11 +25,11 @@ from .schema import LIMITS, OPTIONAL_LIMITS
 from .yaml12 import clip, quote
 
 
-def _build_vehicles(raw: Dict[str, Any], rd: Reader) -> List[Tuple[int, Vehicle]]:
+def _build_vehicles(raw: dict[str, Any], rd: Reader) -> list[tuple[int, Vehicle]]:
     """Vehicles with their limits resolved; reports unset limits and too-fast boundary states."""
     defaults = raw.get("defaults", {})
     shared = defaults.get("limits", {}) if valid(defaults) else INVALID
-    built: List[Tuple[int, Vehicle]] = []
+    built: list[tuple[int, Vehicle]] = []
     for i, entry in enumerate(raw["vehicles"] if valid(raw.get("vehicles", INVALID)) else []):
         if not valid(entry):
             continue
@@ -51,7 +52,7 @@ def _build_vehicles(raw: Dict[str, Any], rd: Reader) -> List[Tuple[int, Vehicle]
 
 def _resolve_limits(own: Any, shared: Any, rd: Reader, path: str) -> Any:
     """A vehicle's Limits: its own keys, else defaults.limits; INVALID if any is unavailable."""
-    values: Dict[str, Any] = {}
+    values: dict[str, Any] = {}
     for name in LIMITS.names():
         value = own.get(name, ABSENT) if valid(own) else INVALID
         if value is ABSENT:
@@ -60,7 +61,8 @@ def _resolve_limits(own: Any, shared: Any, rd: Reader, path: str) -> Any:
             value = None
         if value is ABSENT:
             rd.report(
-                rd.line_of(f"{path}.limits"), f"{path}.limits.{name}",
+                rd.line_of(f"{path}.limits"),
+                f"{path}.limits.{name}",
                 "not set: give it in this vehicle's limits or in defaults.limits",
             )
             value = INVALID
@@ -70,9 +72,9 @@ def _resolve_limits(own: Any, shared: Any, rd: Reader, path: str) -> Any:
     return Limits(**values)
 
 
-def _check_names(raw: Dict[str, Any], rd: Reader) -> Dict[str, int]:
+def _check_names(raw: dict[str, Any], rd: Reader) -> dict[str, int]:
     """First index of every vehicle name given; reports duplicates."""
-    first: Dict[str, int] = {}
+    first: dict[str, int] = {}
     for i, entry in enumerate(raw["vehicles"] if valid(raw.get("vehicles", INVALID)) else []):
         if not valid(entry) or not valid(entry.get("name", INVALID)):
             continue
@@ -89,11 +91,11 @@ def _check_names(raw: Dict[str, Any], rd: Reader) -> Dict[str, int]:
 
 
 def _check_links(
-    links: Sequence[Any], declared: Dict[str, int], vehicles: Dict[str, Vehicle], rd: Reader
-) -> List[Tuple[int, Link]]:
+    links: Sequence[Any], declared: dict[str, int], vehicles: dict[str, Vehicle], rd: Reader
+) -> list[tuple[int, Link]]:
     """Links naming known, distinct vehicles, once each; checks them against start and goal."""
-    good: List[Tuple[int, Link]] = []
-    seen: Dict[frozenset, int] = {}
+    good: list[tuple[int, Link]] = []
+    seen: dict[frozenset, int] = {}
     for k, link in enumerate(links):
         if not valid(link):
             continue
@@ -122,7 +124,7 @@ def _check_links(
     return good
 
 
-def _check_rod_geometry(link: Link, path: str, vehicles: Dict[str, Vehicle], rd: Reader) -> None:
+def _check_rod_geometry(link: Link, path: str, vehicles: dict[str, Vehicle], rd: Reader) -> None:
     """At start and goal the endpoints must be a rod length apart and within the slope bound."""
     a, b = (vehicles[n] for n in link.between)
     tolerance = ROD_LENGTH_TOLERANCE_REL * link.length + ROD_LENGTH_TOLERANCE_ABS
@@ -148,7 +150,7 @@ def _check_rod_geometry(link: Link, path: str, vehicles: Dict[str, Vehicle], rd:
                 )
 
 
-def _horizontal_distance_inside(p: np.ndarray, cylinder: Cylinder) -> Optional[float]:
+def _horizontal_distance_inside(p: np.ndarray, cylinder: Cylinder) -> float | None:
     """Horizontal distance from ``p`` to the axis if ``p`` is in the keep-out, else None."""
     if not in_height_band(p[2], cylinder.z_range):
         return None
@@ -159,16 +161,15 @@ def _horizontal_distance_inside(p: np.ndarray, cylinder: Cylinder) -> Optional[f
 def _segment_clearance(pa: np.ndarray, pb: np.ndarray, cylinder: Cylinder) -> float:
     """Least horizontal distance from the axis to the part of segment pa-pb within the
     cylinder's vertical extent; +inf if no part of the segment is within it. Exact."""
-    distance = band_segment_distance(pa[None, :], pb[None, :], np.array(cylinder.center),
-                                     cylinder.z_range)
+    distance = band_segment_distance(pa[None, :], pb[None, :], np.array(cylinder.center), cylinder.z_range)
     return float(distance[0])
 
 
 def _check_obstacles(
-    vehicles: List[Tuple[int, Vehicle]],
-    by_name: Dict[str, Vehicle],
-    links: List[Tuple[int, Link]],
-    obstacles: List[Tuple[int, Cylinder]],
+    vehicles: list[tuple[int, Vehicle]],
+    by_name: dict[str, Vehicle],
+    links: list[tuple[int, Link]],
+    obstacles: list[tuple[int, Cylinder]],
     rd: Reader,
 ) -> None:
     """Start positions, and the rods between them, must be outside every keep-out.
@@ -211,19 +212,19 @@ def _check_obstacles(
 
 
 def _check_separation(
-    vehicles: List[Tuple[int, Vehicle]], links: List[Tuple[int, Link]], separation: float,
+    vehicles: list[tuple[int, Vehicle]],
+    links: list[tuple[int, Link]],
+    separation: float,
     rd: Reader,
 ) -> None:
     """Vehicles not joined by a rod must be ``separation`` apart at start and at goal."""
     linked = {frozenset(link.between) for _, link in links}
     for m, (i, a) in enumerate(vehicles):
-        for j, b in vehicles[m + 1:]:
+        for j, b in vehicles[m + 1 :]:
             if frozenset((a.name, b.name)) in linked:
                 continue
             for end in ("start", "goal"):
-                d = float(np.linalg.norm(
-                    np.subtract(getattr(a, end).position, getattr(b, end).position)
-                ))
+                d = float(np.linalg.norm(np.subtract(getattr(a, end).position, getattr(b, end).position)))
                 if d < separation:
                     rd.report_at(
                         f"vehicles[{j}].{end}.position",
@@ -232,14 +233,12 @@ def _check_separation(
                     )
 
 
-
-
-def check_mission(raw: Dict[str, Any], rd: Reader) -> Optional[Mission]:
+def check_mission(raw: dict[str, Any], rd: Reader) -> Mission | None:
     """Pass 2 over the values read by SCHEMA; the Mission if nothing at all was wrong."""
     declared = _check_names(raw, rd)
     vehicles = _build_vehicles(raw, rd)
     # Only the first vehicle of a duplicated name takes part in the geometric checks.
-    by_name: Dict[str, Vehicle] = {}
+    by_name: dict[str, Vehicle] = {}
     for i, v in vehicles:
         if declared.get(v.name) == i:
             by_name[v.name] = v

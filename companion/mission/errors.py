@@ -9,8 +9,8 @@ The loader collects all the problems it can find in one pass and raises a single
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Iterable, Optional, Tuple
 
 
 def printable(text: str) -> str:
@@ -32,7 +32,7 @@ class Problem:
     """
 
     file: str
-    line: Optional[int]
+    line: int | None
     field: str
     reason: str
 
@@ -45,7 +45,7 @@ class Problem:
 class MissionError(Exception):
     """A mission file that cannot be used, with every :class:`Problem` found in it."""
 
-    problems: Tuple[Problem, ...]
+    problems: tuple[Problem, ...]
 
     def __init__(self, problems: Iterable[Problem]) -> None:
         self.problems = tuple(problems)
@@ -54,7 +54,7 @@ class MissionError(Exception):
         super().__init__(self.__str__())
 
     @classmethod
-    def single(cls, file: str, line: Optional[int], field: str, reason: str) -> "MissionError":
+    def single(cls, file: str, line: int | None, field: str, reason: str) -> MissionError:
         """A MissionError with a single problem."""
         return cls([Problem(file, line, field, reason)])
 

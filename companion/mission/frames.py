@@ -128,9 +128,7 @@ def mission_to_vehicle_rotation(mission_origin: GeoPoint, vehicle_origin: GeoPoi
     return ecef_to_ned_rotation(vehicle_origin) @ ecef_to_ned_rotation(mission_origin).T
 
 
-def mission_to_vehicle_ned(
-    p: np.ndarray, mission_origin: GeoPoint, vehicle_origin: GeoPoint
-) -> np.ndarray:
+def mission_to_vehicle_ned(p: np.ndarray, mission_origin: GeoPoint, vehicle_origin: GeoPoint) -> np.ndarray:
     """Mission-frame NED position(s) ``p`` (shape (..., 3)) in the vehicle's NED frame, exactly.
 
     Goes mission NED -> ECEF -> vehicle NED: ``R_v @ (R_m.T @ p + ecef_m - ecef_v)``. Swap the

@@ -17,8 +17,6 @@ It imports nothing from the rest of the loader.
 
 from __future__ import annotations
 
-from typing import Tuple
-
 #: Bytes. Real missions are 1-5 KiB and the largest these limits allow ~20 KiB; PyYAML composes
 #: 0.13-0.3 MiB/s on a slow 2-core machine, so this bounds validation to about 2 s (measured: a
 #: 256 KiB file of keys or aliases). Checked on the file's size before it is read, so a huge
@@ -42,7 +40,7 @@ MAX_VEHICLE_NODES = 6400
 #: (vehicles^2 / 2 pairs), one non-convex constraint per pair per node.
 MAX_SEPARATION_PAIR_NODES = 4000
 #: Estimated bytes to canonicalise the largest coupled group's subproblem (subproblem_estimate).
-MAX_SUBPROBLEM_BYTES = 1536 * 1024 ** 2
+MAX_SUBPROBLEM_BYTES = 1536 * 1024**2
 #: SCvx iterations: the planner may resume SCvx up to 6 more times (lambda escalations and dense
 #: refinement rounds), so this caps planning at a few thousand subproblem solves.
 MAX_ITERATIONS = 200
@@ -89,8 +87,9 @@ ROD_LENGTH_TOLERANCE_REL = 1e-3
 ROD_LENGTH_TOLERANCE_ABS = 1e-6
 
 
-def subproblem_estimate(vehicles: int, rods: int, pairs: int, obstacles: int, nodes: int,
-                        free_time: bool) -> Tuple[int, int, float]:
+def subproblem_estimate(
+    vehicles: int, rods: int, pairs: int, obstacles: int, nodes: int, free_time: bool
+) -> tuple[int, int, float]:
     """(variables, parameters, bytes) of one coupled group's convex subproblem as cvxpy
     canonicalises it (DPP: every Jacobian entry, datum and reference value is a Parameter).
 

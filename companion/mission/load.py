@@ -27,8 +27,9 @@ from __future__ import annotations
 
 import os
 import stat
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable, Dict, Optional, Union
+from typing import Any
 
 import yaml
 
@@ -87,8 +88,7 @@ from .model import (  # noqa: F401 - re-exported
     ScvxSettings,
     Vehicle,
 )
-from .reader import ABSENT, INVALID  # noqa: F401 - re-exported
-from .reader import DOCUMENT, Reader, TooManyProblems, line
+from .reader import ABSENT, DOCUMENT, INVALID, Reader, TooManyProblems, line  # noqa: F401 - re-exported
 from .resources import least_flight_time as _least_flight_time  # noqa: F401 - tests use it
 from .schema import (  # noqa: F401 - re-exported: the table and its checks, as before the split
     ABOVE_GRAVITY,
@@ -169,12 +169,15 @@ _FILE = "<file>"  # field name for problems reading the file
 
 
 def _too_large(size: int) -> str:
-    return (f"{size} bytes, more than the limit of {MAX_FILE_BYTES // 1024} KiB on a mission "
-            f"file (real missions are a few KiB)")
+    return (
+        f"{size} bytes, more than the limit of {MAX_FILE_BYTES // 1024} KiB on a mission "
+        f"file (real missions are a few KiB)"
+    )
 
 
-def _read_text(path: Union[str, Path], source: str) -> str:
+def _read_text(path: str | Path, source: str) -> str:
     """The text of a file, or MissionError: never reads more than MAX_FILE_BYTES + 1 bytes."""
+
     def fail(reason: str) -> MissionError:
         return MissionError.single(source, None, _FILE, reason)
 
@@ -196,17 +199,25 @@ def _read_text(path: Union[str, Path], source: str) -> str:
     except (OSError, ValueError) as exc:  # ValueError: a NUL in the path
         raise fail(f"cannot read: {getattr(exc, 'strerror', None) or exc}") from None
     if len(data) > MAX_FILE_BYTES:
-        raise fail(f"more than {MAX_FILE_BYTES} bytes, the limit on a mission file "
-                   f"(real missions are a few KiB)")
+        raise fail(
+            f"more than {MAX_FILE_BYTES} bytes, the limit on a mission file (real missions are a few KiB)"
+        )
     try:
         return data.decode("utf-8-sig")  # -sig: tolerate a UTF-8 BOM
     except UnicodeDecodeError as exc:
-        raise fail(f"not UTF-8 text ({exc.reason} at byte {exc.start}: "
-                   f"{data[exc.start:exc.start + 1]!r}); is it a binary file?") from None
+        raise fail(
+            f"not UTF-8 text ({exc.reason} at byte {exc.start}: "
+            f"{data[exc.start : exc.start + 1]!r}); is it a binary file?"
+        ) from None
 
 
-def _compose(text: str, rd: Reader, schema: "Record" = None, what: str = "a mission",
-             needs: str = "name, origin and vehicles") -> Optional[yaml.Node]:
+def _compose(
+    text: str,
+    rd: Reader,
+    schema: Record = None,
+    what: str = "a mission",
+    needs: str = "name, origin and vehicles",
+) -> yaml.Node | None:
     """The YAML node tree (YAML 1.2 scalars), or None after reporting why there is none."""
     schema = SCHEMA if schema is None else schema
     if len(text) > MAX_FILE_BYTES or len(text.encode("utf-8", "surrogatepass")) > MAX_FILE_BYTES:
@@ -217,8 +228,12 @@ def _compose(text: str, rd: Reader, schema: "Record" = None, what: str = "a miss
     except yaml.reader.ReaderError as exc:  # a control character or NUL anywhere in the text
         char = exc.character if isinstance(exc.character, str) else chr(exc.character)
         at = text.count("\n", 0, max(exc.position, 0)) + 1
-        rd.report(at, DOCUMENT, f"the character {char!r} (U+{ord(char):04X}) is not allowed "
-                                f"in a YAML file: control characters must be escaped")
+        rd.report(
+            at,
+            DOCUMENT,
+            f"the character {char!r} (U+{ord(char):04X}) is not allowed "
+            f"in a YAML file: control characters must be escaped",
+        )
         return None
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
@@ -241,7 +256,8 @@ def _compose(text: str, rd: Reader, schema: "Record" = None, what: str = "a miss
         return None
     if not isinstance(root, yaml.MappingNode):
         rd.report(
-            line(root), DOCUMENT,
+            line(root),
+            DOCUMENT,
             f"{what} must be a mapping with keys {', '.join(schema.names())}, got {what_is(root)}",
         )
         return None
@@ -269,7 +285,7 @@ def parse_mission(text: str, source: str = "<string>") -> Mission:
     return mission
 
 
-def load_mission(path: Union[str, Path]) -> Mission:
+def load_mission(path: str | Path) -> Mission:
     """Read and validate the mission file at ``path``; ``Mission.source`` is ``str(path)``.
 
     The file's size is checked before it is read (MAX_FILE_BYTES)."""
@@ -277,9 +293,13 @@ def load_mission(path: Union[str, Path]) -> Mission:
     return parse_mission(_read_text(path, source), source)
 
 
-def read_document(path: Union[str, Path], schema: Record, what: str, needs: str,
-                  check: Optional[Callable[[Dict[str, Any], Callable[[str, str], None]], None]] = None
-                  ) -> Dict[str, Any]:
+def read_document(
+    path: str | Path,
+    schema: Record,
+    what: str,
+    needs: str,
+    check: Callable[[dict[str, Any], Callable[[str, str], None]], None] | None = None,
+) -> dict[str, Any]:
     """Read any YAML file against a schema table with this module's rules and messages (the
     daemon's config uses it): the dict of values read, or :class:`MissionError` listing every
     problem as ``FILE:LINE: FIELD: REASON``. ``what``/``needs`` name the document in messages.
@@ -289,7 +309,7 @@ def read_document(path: Union[str, Path], schema: Record, what: str, needs: str,
     source = str(path)
     text = _read_text(path, source)
     rd = Reader(source)
-    raw: Dict[str, Any] = {}
+    raw: dict[str, Any] = {}
     try:
         root = _compose(text, rd, schema, what, needs)
         if root is not None:

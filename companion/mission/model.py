@@ -7,12 +7,11 @@ These dataclasses carry already-validated values: the loader is the only place t
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import List, Optional, Tuple
 
 from companion.constants import GRAVITY, GeoPoint  # noqa: F401 - re-exported: their one home
 from companion.scvx.settings import ScvxSettings  # re-exported: the mission's `planner.scvx` block
 
-Vec3 = Tuple[float, float, float]
+Vec3 = tuple[float, float, float]
 
 
 @dataclass(frozen=True)
@@ -21,7 +20,7 @@ class Limits:
     max_thrust_accel: float  # m/s^2, bound on |a| (specific thrust); always > GRAVITY
     #: deg, bound on the thrust's angle from vertical (the autopilot's own tilt limit: PX4
     #: MPC_TILTMAX_AIR, ArduPilot ANGLE_MAX); None = no bound (the seed's model).
-    max_tilt_deg: Optional[float] = None
+    max_tilt_deg: float | None = None
 
 
 @dataclass(frozen=True)
@@ -32,9 +31,9 @@ class BoundaryState:
 
 @dataclass(frozen=True)
 class PlannerSettings:
-    final_time: Optional[float] = None  # None = free final time (minimum time); else seconds
+    final_time: float | None = None  # None = free final time (minimum time); else seconds
     nodes: int = 40
-    time_guess: Optional[float] = None  # s; None = computed from the mission
+    time_guess: float | None = None  # s; None = computed from the mission
     scvx: ScvxSettings = field(default_factory=ScvxSettings)
 
 
@@ -50,9 +49,9 @@ class Vehicle:
 class Link:
     """A rigid rod: |p_a - p_b| = length at every node; |z_a - z_b| <= length*sin(max_slope)."""
 
-    between: Tuple[str, str]
+    between: tuple[str, str]
     length: float  # m
-    max_slope_deg: Optional[float] = None  # None = no slope bound
+    max_slope_deg: float | None = None  # None = no slope bound
 
 
 @dataclass(frozen=True)
@@ -64,10 +63,10 @@ class Cylinder:
     radius + margin from the axis wherever they are inside the vertical extent.
     """
 
-    center: Tuple[float, float]
+    center: tuple[float, float]
     radius: float
     margin: float = 0.0
-    z_range: Optional[Tuple[float, float]] = None
+    z_range: tuple[float, float] | None = None
 
     @property
     def keep_out(self) -> float:
@@ -79,20 +78,22 @@ class Mission:
     name: str
     origin: GeoPoint
     planner: PlannerSettings
-    vehicles: Tuple[Vehicle, ...]
-    links: Tuple[Link, ...] = ()
-    obstacles: Tuple[Cylinder, ...] = ()
-    separation: Optional[float] = None  # m; None = no separation constraint
-    source: Optional[str] = None  # the file it was read from, for messages
+    vehicles: tuple[Vehicle, ...]
+    links: tuple[Link, ...] = ()
+    obstacles: tuple[Cylinder, ...] = ()
+    separation: float | None = None  # m; None = no separation constraint
+    source: str | None = None  # the file it was read from, for messages
 
-    def separated_pairs(self) -> List[Tuple[str, str]]:
+    def separated_pairs(self) -> list[tuple[str, str]]:
         """The pairs the separation applies to: every two vehicles not joined by a rod (none
         without a separation)."""
         if self.separation is None:
             return []
         linked = {frozenset(link.between) for link in self.links}
         names = [v.name for v in self.vehicles]
-        return [(a, b) for i, a in enumerate(names) for b in names[i + 1:] if frozenset((a, b)) not in linked]
+        return [
+            (a, b) for i, a in enumerate(names) for b in names[i + 1 :] if frozenset((a, b)) not in linked
+        ]
 
     def vehicle(self, name: str) -> Vehicle:
         for v in self.vehicles:

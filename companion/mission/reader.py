@@ -11,8 +11,9 @@ missions.
 from __future__ import annotations
 
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any
 
 import yaml
 
@@ -58,14 +59,13 @@ class Reader:
     """Collects problems and remembers the line of every node read, by field path."""
 
     source: str
-    problems: List[Problem] = field(default_factory=list)
-    lines: Dict[str, int] = field(default_factory=dict)
+    problems: list[Problem] = field(default_factory=list)
+    lines: dict[str, int] = field(default_factory=dict)
 
-    def report(self, line: Optional[int], path: str, reason: str) -> None:
+    def report(self, line: int | None, path: str, reason: str) -> None:
         # Escaped here too, not only in Problem.__str__: callers that read .reason or .field
         # (the daemon's STATUSTEXT) get no raw control character from the file either.
-        self.problems.append(Problem(self.source, line, printable(path or DOCUMENT),
-                                     printable(reason)))
+        self.problems.append(Problem(self.source, line, printable(path or DOCUMENT), printable(reason)))
         if len(self.problems) >= MAX_PROBLEMS:
             raise TooManyProblems()
 
@@ -73,7 +73,7 @@ class Reader:
         """Report on ``path`` at its line, or the nearest enclosing node's if it was defaulted."""
         self.report(self.line_of(path), path, reason)
 
-    def line_of(self, path: str) -> Optional[int]:
+    def line_of(self, path: str) -> int | None:
         while True:
             if path in self.lines:
                 return self.lines[path]
@@ -85,8 +85,11 @@ class Reader:
         # Sorted by line so the list reads top to bottom; stable, so same-line order is kept.
         problems = sorted(self.problems, key=lambda p: p.line or 0)
         if len(problems) >= MAX_PROBLEMS:
-            problems.append(Problem(self.source, None, DOCUMENT,
-                                    f"stopped after {MAX_PROBLEMS} problems; fix these first"))
+            problems.append(
+                Problem(
+                    self.source, None, DOCUMENT, f"stopped after {MAX_PROBLEMS} problems; fix these first"
+                )
+            )
         return MissionError(problems)
 
 

@@ -10,7 +10,8 @@ when they pass (one clear reason per mission).
 from __future__ import annotations
 
 import math
-from typing import Any, Dict, List, Sequence, Tuple
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -29,8 +30,8 @@ from .limits import (
 from .model import GRAVITY, Link, PlannerSettings, Vehicle
 from .reader import INVALID, Reader, num, show, valid
 
-def _double_integrator_time(dist: float, u0: float, uf: float, acc: float, dec: float,
-                            vmax: float) -> float:
+
+def _double_integrator_time(dist: float, u0: float, uf: float, acc: float, dec: float, vmax: float) -> float:
     """A lower bound on the time to move ``dist`` > 0 along a line from speed ``u0`` to ``uf``
     with acceleration in [-dec, acc] and |speed| <= vmax: the accelerate-cruise-brake profile,
     which is the minimum time when it exists; else just dist / vmax."""
@@ -63,18 +64,18 @@ def least_flight_time(v: Vehicle) -> float:
     if dist > 0:
         u = d / dist
         ug = float(u[2]) * GRAVITY  # gravity is +z (down) in NED
-        best = max(best, _double_integrator_time(dist, float(u @ v0), float(u @ vf),
-                                                 amax + ug, amax - ug, vmax))
+        best = max(
+            best, _double_integrator_time(dist, float(u @ v0), float(u @ vf), amax + ug, amax - ug, vmax)
+        )
     horizontal = float(np.hypot(d[0], d[1]))
     if horizontal > 0 and v.limits.max_tilt_deg is not None:
         h = np.array([d[0], d[1], 0.0]) / horizontal
         ah = amax * math.sin(math.radians(v.limits.max_tilt_deg))
-        best = max(best, _double_integrator_time(horizontal, float(h @ v0), float(h @ vf), ah, ah,
-                                                 vmax))
+        best = max(best, _double_integrator_time(horizontal, float(h @ v0), float(h @ vf), ah, ah, vmax))
     return best
 
 
-def _coupled_groups(names: Sequence[str], links: Sequence[Link], separation: bool) -> List[List[str]]:
+def _coupled_groups(names: Sequence[str], links: Sequence[Link], separation: bool) -> list[list[str]]:
     """Vehicles sharing one SCvx problem, as plan/planner.py coupled_groups forms them (the same
     graph routine): joined by rods, and all of them together when a separation is set."""
     index = {n: k for k, n in enumerate(names)}
@@ -89,8 +90,9 @@ def _names(names: Sequence[str], most: int = 4) -> str:
     return shown + (f" and {len(names) - most} more" if len(names) > most else "")
 
 
-def check_resources(raw: Dict[str, Any], vehicles: List[Tuple[int, Vehicle]],
-                    links: List[Tuple[int, Link]], rd: Reader) -> None:
+def check_resources(
+    raw: dict[str, Any], vehicles: list[tuple[int, Vehicle]], links: list[tuple[int, Link]], rd: Reader
+) -> None:
     """The limits that depend on several fields (constants in limits.py): what `plan` would
     allocate and how long it would run. Single counts first; the subproblem estimate, which
     combines them, only when they pass (one clear reason per mission)."""
@@ -103,42 +105,47 @@ def check_resources(raw: Dict[str, Any], vehicles: List[Tuple[int, Vehicle]],
     fits = _check_counts(k, n, links, separation is not None, rd)
     horizon, flights_fit = _horizon(planner, vehicles, rd)
     fits = fits and flights_fit
-    groups = _coupled_groups([v.name for _, v in vehicles], [link for _, link in links],
-                             separation is not None)
+    groups = _coupled_groups(
+        [v.name for _, v in vehicles], [link for _, link in links], separation is not None
+    )
     samples = dense_samples(k, horizon, n, len(groups))
     if fits and samples > MAX_DENSE_SAMPLES:
         fits = False
-        rd.report_at("planner.final_time",
-                     f"{k} vehicles flying {num(horizon)} s need {num(samples)} samples to "
-                     f"verify the plan at {DENSE_RATE_HZ:g} Hz, more than the limit of "
-                     f"{MAX_DENSE_SAMPLES}: shorten the flight or use fewer vehicles")
+        rd.report_at(
+            "planner.final_time",
+            f"{k} vehicles flying {num(horizon)} s need {num(samples)} samples to "
+            f"verify the plan at {DENSE_RATE_HZ:g} Hz, more than the limit of "
+            f"{MAX_DENSE_SAMPLES}: shorten the flight or use fewer vehicles",
+        )
     if not fits:
         return
     _check_subproblems(groups, links, separation is not None, len(raw_obstacles), planner, rd)
 
 
-def _check_counts(k: int, n: int, links: List[Tuple[int, Link]], separated: bool,
-                  rd: Reader) -> bool:
+def _check_counts(k: int, n: int, links: list[tuple[int, Link]], separated: bool, rd: Reader) -> bool:
     """Vehicles x nodes and separation pairs x nodes against their limits; True if both fit."""
     fits = True
     if k * n > MAX_VEHICLE_NODES:
         fits = False
-        rd.report_at("planner.nodes",
-                     f"{k} vehicles x {n} nodes = {k * n}, more than the limit of "
-                     f"{MAX_VEHICLE_NODES} (plan size and planning time): use fewer nodes")
+        rd.report_at(
+            "planner.nodes",
+            f"{k} vehicles x {n} nodes = {k * n}, more than the limit of "
+            f"{MAX_VEHICLE_NODES} (plan size and planning time): use fewer nodes",
+        )
     linked = {frozenset(link.between) for _, link in links}
     pairs = k * (k - 1) // 2 - len(linked) if separated else 0
     if pairs * n > MAX_SEPARATION_PAIR_NODES:
         fits = False
-        rd.report_at("separation",
-                     f"separation constrains every pair of vehicles not joined by a rod at every "
-                     f"node: {pairs} pairs x {n} nodes = {pairs * n}, more than the limit of "
-                     f"{MAX_SEPARATION_PAIR_NODES}: use fewer vehicles or nodes, or split the fleet")
+        rd.report_at(
+            "separation",
+            f"separation constrains every pair of vehicles not joined by a rod at every "
+            f"node: {pairs} pairs x {n} nodes = {pairs * n}, more than the limit of "
+            f"{MAX_SEPARATION_PAIR_NODES}: use fewer vehicles or nodes, or split the fleet",
+        )
     return fits
 
 
-def _horizon(planner: PlannerSettings, vehicles: List[Tuple[int, Vehicle]],
-             rd: Reader) -> Tuple[float, bool]:
+def _horizon(planner: PlannerSettings, vehicles: list[tuple[int, Vehicle]], rd: Reader) -> tuple[float, bool]:
     """(seconds the plans span, whether every flight fits MAX_FLIGHT_TIME_S): the fixed final
     time, or for a free one the least time any flight can take (reporting those too long)."""
     if planner.final_time is not None:
@@ -154,26 +161,35 @@ def _horizon(planner: PlannerSettings, vehicles: List[Tuple[int, Vehicle]],
                 f"the flight from start to goal takes at least {num(least)} s at max_speed = "
                 f"{show(v.limits.max_speed)} m/s and max_thrust_accel = "
                 f"{show(v.limits.max_thrust_accel)} m/s^2, more than the limit of "
-                f"{MAX_FLIGHT_TIME_S:g} s on a flight")
+                f"{MAX_FLIGHT_TIME_S:g} s on a flight",
+            )
     return horizon, fits
 
 
-def _check_subproblems(groups: List[List[str]], links: List[Tuple[int, Link]], separated: bool,
-                       obstacles: int, planner: PlannerSettings, rd: Reader) -> None:
+def _check_subproblems(
+    groups: list[list[str]],
+    links: list[tuple[int, Link]],
+    separated: bool,
+    obstacles: int,
+    planner: PlannerSettings,
+    rd: Reader,
+) -> None:
     """Each coupled group's subproblem against MAX_SUBPROBLEM_BYTES; reports the first too big."""
     n = planner.nodes
     for group in groups:
         members = set(group)
         rods = sum(1 for _, link in links if link.between[0] in members)
         group_pairs = len(group) * (len(group) - 1) // 2 - rods if separated else 0
-        _, _, size = subproblem_estimate(len(group), rods, group_pairs, obstacles, n,
-                                         planner.final_time is None)
+        _, _, size = subproblem_estimate(
+            len(group), rods, group_pairs, obstacles, n, planner.final_time is None
+        )
         if size > MAX_SUBPROBLEM_BYTES:
             rd.report_at(
                 "planner.nodes",
                 f"planning {_names(group)} ({len(group)} coupled vehicle(s), {rods} rod(s), "
                 f"{group_pairs} separation pair(s), {obstacles} obstacle(s), {n} nodes) needs about "
-                f"{size / 2 ** 20:.0f} MiB to build its convex subproblem, more than the limit of "
-                f"{MAX_SUBPROBLEM_BYTES / 2 ** 20:.0f} MiB: use fewer nodes, obstacles or coupled "
-                f"vehicles")
+                f"{size / 2**20:.0f} MiB to build its convex subproblem, more than the limit of "
+                f"{MAX_SUBPROBLEM_BYTES / 2**20:.0f} MiB: use fewer nodes, obstacles or coupled "
+                f"vehicles",
+            )
             return

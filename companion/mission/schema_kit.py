@@ -24,8 +24,9 @@ from __future__ import annotations
 import difflib
 import math
 import re
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Any
 
 import yaml
 
@@ -52,7 +53,7 @@ class Check:
 
     doc: str
     ok: Callable[[Any], bool]
-    why: Optional[Callable[[Any], str]] = None  # custom reason; default "<value> must be <doc>"
+    why: Callable[[Any], str] | None = None  # custom reason; default "<value> must be <doc>"
 
     def reason(self, value: Any) -> str:
         return self.why(value) if self.why else f"{show(value)} must be {self.doc}"
@@ -70,21 +71,29 @@ def in_range(lo: float, hi: float, unit: str = "", why: str = "", lo_open: bool 
     """``lo <= x <= hi`` (``lo < x`` with ``lo_open``); ``why`` is added to the message."""
     doc = f"in {'(' if lo_open else '['}{lo:g}, {hi:g}]" + (f" {unit}" if unit else "")
     because = f" ({why})" if why else ""
-    return Check(doc, lambda x: (x > lo if lo_open else x >= lo) and x <= hi,
-                 lambda x: f"{show(x)} must be {doc}{because}")
+    return Check(
+        doc,
+        lambda x: (x > lo if lo_open else x >= lo) and x <= hi,
+        lambda x: f"{show(x)} must be {doc}{because}",
+    )
 
 
 def norm_at_most(hi: float, unit: str, doc: str, quantity: str, why: str) -> Check:
     """A vector whose Euclidean norm is at most ``hi`` (math.hypot: no overflow for 1e300)."""
-    return Check(f"{doc} <= {hi:g} {unit}", lambda v: math.hypot(*v) <= hi,
-                 lambda v: f"{vec(v)}: {quantity} {num(math.hypot(*v))} {unit} is more than "
-                           f"{hi:g} {unit} ({why})")
+    return Check(
+        f"{doc} <= {hi:g} {unit}",
+        lambda v: math.hypot(*v) <= hi,
+        lambda v: f"{vec(v)}: {quantity} {num(math.hypot(*v))} {unit} is more than {hi:g} {unit} ({why})",
+    )
 
 
 def all_of(*checks: Check) -> Check:
     """Every one of ``checks``; the message is the first failing one's."""
-    return Check(", ".join(c.doc for c in checks), lambda x: all(c.ok(x) for c in checks),
-                 lambda x: next(c.reason(x) for c in checks if not c.ok(x)))
+    return Check(
+        ", ".join(c.doc for c in checks),
+        lambda x: all(c.ok(x) for c in checks),
+        lambda x: next(c.reason(x) for c in checks if not c.ok(x)),
+    )
 
 
 POSITIVE = greater(0)
@@ -108,12 +117,12 @@ class RecordCheck:
     """
 
     doc: str
-    names: Tuple[str, ...]
-    test: Callable[[Dict[str, Any]], List[Tuple[Tuple[str, ...], str]]]
+    names: tuple[str, ...]
+    test: Callable[[dict[str, Any]], list[tuple[tuple[str, ...], str]]]
 
 
 def strictly_increasing(*names: str) -> RecordCheck:
-    def test(v: Dict[str, Any]) -> List[Tuple[Tuple[str, ...], str]]:
+    def test(v: dict[str, Any]) -> list[tuple[tuple[str, ...], str]]:
         return [
             ((b, a), f"{a} = {show(v[a])} must be < {b} = {show(v[b])}")
             for a, b in zip(names, names[1:])
@@ -124,7 +133,7 @@ def strictly_increasing(*names: str) -> RecordCheck:
 
 
 def not_below(high: str, low: str) -> RecordCheck:
-    def test(v: Dict[str, Any]) -> List[Tuple[Tuple[str, ...], str]]:
+    def test(v: dict[str, Any]) -> list[tuple[tuple[str, ...], str]]:
         if v[high] >= v[low]:
             return []
         return [((high, low), f"{high} = {show(v[high])} must be >= {low} = {show(v[low])}")]
@@ -149,9 +158,7 @@ def read_node(kind: Kind, node: yaml.Node, rd: Reader, path: str) -> Any:
     """Read ``node`` as ``kind``, remembering its line; empty values are always an error."""
     rd.lines[path] = line(node)
     if yaml12.is_null(node):
-        rd.report(
-            line(node), path, "empty value: give a value, or leave the key out for its default"
-        )
+        rd.report(line(node), path, "empty value: give a value, or leave the key out for its default")
         return INVALID
     return kind.read(node, rd, path)
 
@@ -208,7 +215,7 @@ class Integer(Kind):
         return INVALID
 
 
-def _unprintable(text: str) -> Optional[str]:
+def _unprintable(text: str) -> str | None:
     """The first non-printable character of ``text`` (controls, ANSI escapes, bidi overrides,
     zero-width characters, line separators...), or None. Spaces are printable."""
     return next((c for c in text if not c.isprintable()), None)
@@ -226,8 +233,12 @@ class Text(Kind):
         if isinstance(node, yaml.ScalarNode) and node.tag == STR:
             bad = _unprintable(node.value)
             if bad is not None:
-                rd.report(line(node), path, f"{quote(node.value)} contains the non-printable "
-                                            f"character {bad!r}: text must be printable")
+                rd.report(
+                    line(node),
+                    path,
+                    f"{quote(node.value)} contains the non-printable "
+                    f"character {bad!r}: text must be printable",
+                )
                 return INVALID
             return node.value
         hint = " (quote it to use it as text)" if isinstance(node, yaml.ScalarNode) else ""
@@ -239,13 +250,13 @@ class Text(Kind):
 class Choice(Kind):
     """One of a few words. Integers are matched by their text, so ``1`` and ``"1"`` are equal."""
 
-    options: Tuple[str, ...]
+    options: tuple[str, ...]
 
     def describe(self) -> str:
         return "one of " + ", ".join(f"`{o}`" for o in self.options)
 
     def read(self, node: yaml.Node, rd: Reader, path: str) -> Any:
-        text: Optional[str] = None
+        text: str | None = None
         if isinstance(node, yaml.ScalarNode) and node.tag in (STR, INT):
             try:
                 text = str(scalar_value(node))
@@ -253,8 +264,7 @@ class Choice(Kind):
                 text = None
         if text in self.options:
             return text
-        rd.report(line(node), path,
-                  f"must be one of {', '.join(self.options)}; got {what_is(node)}")
+        rd.report(line(node), path, f"must be one of {', '.join(self.options)}; got {what_is(node)}")
         return INVALID
 
 
@@ -293,12 +303,12 @@ class Seq(Kind):
             return INVALID
         if len(node.value) != self.length:
             rd.report(
-                line(node), path,
+                line(node),
+                path,
                 f"expected {self.length} values {self.describe()}, got {len(node.value)}",
             )
             return INVALID
-        values = tuple(read_node(self.item, n, rd, f"{path}[{i}]")
-                       for i, n in enumerate(node.value))
+        values = tuple(read_node(self.item, n, rd, f"{path}[{i}]") for i, n in enumerate(node.value))
         return INVALID if any(v is INVALID for v in values) else values
 
 
@@ -321,8 +331,9 @@ class ListOf(Kind):
             rd.report(line(node), path, f"expected a list, got {what_is(node)}")
             return INVALID
         if len(node.value) > self.max_items:
-            rd.report(line(node), path,
-                      f"{len(node.value)} {self.what}, more than the limit of {self.max_items}")
+            rd.report(
+                line(node), path, f"{len(node.value)} {self.what}, more than the limit of {self.max_items}"
+            )
             return INVALID
         return [read_node(self.item, n, rd, f"{path}[{i}]") for i, n in enumerate(node.value)]
 
@@ -335,7 +346,7 @@ class Field:
     kind: Kind
     required: bool = False
     default: Any = ABSENT  # value when the key is left out; ABSENT = stays absent
-    check: Optional[Check] = None
+    check: Check | None = None
     doc: str = ""
 
     def read(self, node: yaml.Node, rd: Reader, path: str) -> Any:
@@ -353,25 +364,26 @@ class Record(Kind):
     """A mapping with known keys. With ``make``, read as ``make(**values)`` when all are valid;
     without, as a dict of the values present (INVALID for bad ones)."""
 
-    fields: Tuple[Field, ...]
-    make: Optional[Callable[..., Any]] = None
-    checks: Tuple[RecordCheck, ...] = ()
+    fields: tuple[Field, ...]
+    make: Callable[..., Any] | None = None
+    checks: tuple[RecordCheck, ...] = ()
 
     def describe(self) -> str:
         return "mapping"
 
-    def names(self) -> List[str]:
+    def names(self) -> list[str]:
         return [f.name for f in self.fields]
 
     def read(self, node: yaml.Node, rd: Reader, path: str) -> Any:
         if not isinstance(node, yaml.MappingNode):
             rd.report(
-                line(node), path,
+                line(node),
+                path,
                 f"expected a mapping with keys {', '.join(self.names())}, got {what_is(node)}",
             )
             return INVALID
         given = self._keys(node, rd, path)
-        values: Dict[str, Any] = {}
+        values: dict[str, Any] = {}
         for f in self.fields:
             sub = join(path, f.name)
             if f.name in given:
@@ -388,11 +400,11 @@ class Record(Kind):
             return INVALID
         return self.make(**values)
 
-    def _keys(self, node: yaml.MappingNode, rd: Reader, path: str) -> Dict[str, yaml.Node]:
+    def _keys(self, node: yaml.MappingNode, rd: Reader, path: str) -> dict[str, yaml.Node]:
         """The value node of each known key; reports unknown, duplicate and non-text keys."""
         known = self.names()
-        given: Dict[str, yaml.Node] = {}
-        first_line: Dict[str, int] = {}
+        given: dict[str, yaml.Node] = {}
+        first_line: dict[str, int] = {}
         for key_node, value_node in node.value:
             at = line(key_node)
             if not isinstance(key_node, yaml.ScalarNode):
@@ -412,7 +424,7 @@ class Record(Kind):
         return given
 
     def _cross_check(
-        self, values: Dict[str, Any], given: Dict[str, yaml.Node], rd: Reader, path: str
+        self, values: dict[str, Any], given: dict[str, yaml.Node], rd: Reader, path: str
     ) -> None:
         for check in self.checks:
             if not all(n in values and values[n] is not INVALID for n in check.names):

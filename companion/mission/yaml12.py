@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 import re
-from typing import Any, Union
+from typing import Any
 
 import yaml
 
@@ -77,13 +77,14 @@ class Yaml12Loader(yaml.SafeLoader):
         return super().resolve(kind, value, implicit)
 
 
-def _core_int(text: str) -> Union[int, float]:
+def _core_int(text: str) -> int | float:
     """An integer by the core schema; +-inf (a float) when beyond any finite double."""
     sign, digits = (-1, text[1:]) if text[:1] == "-" else (1, text.lstrip("+"))
     if _LEADING_ZERO.fullmatch(text):
         raise ValueError(
             f"{clip(text)}: an integer with a leading zero is ambiguous (YAML 1.1 reads it as "
-            f"octal, YAML 1.2 as decimal): write it without the zero, or as 0o... for octal")
+            f"octal, YAML 1.2 as decimal): write it without the zero, or as 0o... for octal"
+        )
     for pattern, base, skip in ((_CORE_INT8, 8, 2), (_CORE_INT16, 16, 2), (_CORE_INT10, 10, 0)):
         if pattern.fullmatch(text):
             body = digits[skip:]
@@ -135,8 +136,10 @@ def _yaml11_hint(node: yaml.Node) -> str:
         return ""
     old = _YAML11.resolve(yaml.ScalarNode, node.value, (True, False))
     if old in (INT, FLOAT):
-        return (" (a YAML 1.1 number form, e.g. 1:30 or 1_000; mission files are YAML 1.2, "
-                "where it is text: write a plain decimal number)")
+        return (
+            " (a YAML 1.1 number form, e.g. 1:30 or 1_000; mission files are YAML 1.2, "
+            "where it is text: write a plain decimal number)"
+        )
     if old == BOOL:
         return " (a YAML 1.1 boolean; mission files are YAML 1.2: use true or false)"
     return ""

@@ -33,39 +33,46 @@ def _rows(a: np.ndarray) -> list:
 
 def plan_to_dict(plan: Plan) -> dict:
     history = [dict(row, group=",".join(g.vehicles)) for g in plan.groups for row in g.history]
-    return _finite({
-        "mission": plan.mission,
-        "final_time": float(plan.final_time),
-        "converged": plan.converged,
-        "feasible": plan.feasible,
-        "status": plan.status,
-        "reasons": plan.reasons,
-        "scvx": {
-            "iterations": plan.iterations,
-            "plan_time_s": float(plan.plan_time_s),
-            "history": history,
-            "groups": [
-                {"vehicles": g.vehicles, "converged": g.converged, "reason": g.reason,
-                 "iterations": g.iterations, "plan_time_s": float(g.plan_time_s)}
-                for g in plan.groups
-            ],
-        },
-        "verification": {
-            "feasible": plan.verification.feasible,
-            "margins": {k: float(v) for k, v in plan.verification.margins.items()},
-            "violations": plan.verification.violations,
-        },
-        "vehicles": {
-            name: {
-                "t": [float(v) for v in tr.t],
-                "position": _rows(tr.position),
-                "velocity": _rows(tr.velocity),
-                "thrust_accel": _rows(tr.thrust_accel),
-                "accel_setpoint": _rows(tr.accel_setpoint),
-            }
-            for name, tr in plan.trajectories.items()
-        },
-    })
+    return _finite(
+        {
+            "mission": plan.mission,
+            "final_time": float(plan.final_time),
+            "converged": plan.converged,
+            "feasible": plan.feasible,
+            "status": plan.status,
+            "reasons": plan.reasons,
+            "scvx": {
+                "iterations": plan.iterations,
+                "plan_time_s": float(plan.plan_time_s),
+                "history": history,
+                "groups": [
+                    {
+                        "vehicles": g.vehicles,
+                        "converged": g.converged,
+                        "reason": g.reason,
+                        "iterations": g.iterations,
+                        "plan_time_s": float(g.plan_time_s),
+                    }
+                    for g in plan.groups
+                ],
+            },
+            "verification": {
+                "feasible": plan.verification.feasible,
+                "margins": {k: float(v) for k, v in plan.verification.margins.items()},
+                "violations": plan.verification.violations,
+            },
+            "vehicles": {
+                name: {
+                    "t": [float(v) for v in tr.t],
+                    "position": _rows(tr.position),
+                    "velocity": _rows(tr.velocity),
+                    "thrust_accel": _rows(tr.thrust_accel),
+                    "accel_setpoint": _rows(tr.accel_setpoint),
+                }
+                for name, tr in plan.trajectories.items()
+            },
+        }
+    )
 
 
 def plan_to_json(plan: Plan) -> str:

@@ -9,34 +9,49 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 
 from companion.mission.limits import DENSE_RATE_HZ
 from companion.mission.model import Mission, Vehicle
 from companion.plan.trajectory import VehicleTrajectory
-from companion.plan.verify import (REFINE_BELOW_M, Tolerances, Verification, check_times, continuous_minimum,
-                                   obstacle_margin, rod_obstacle_margin, separation_margin, verify)
+from companion.plan.verify import (
+    REFINE_BELOW_M,
+    Tolerances,
+    Verification,
+    check_times,
+    continuous_minimum,
+    obstacle_margin,
+    rod_obstacle_margin,
+    separation_margin,
+    verify,
+)
 from companion.scvx import solver as scvx
 from companion.scvx.graph import connected_components
 from companion.scvx.problems.couplings import CylinderSpec, RodSpec, SeparationSpec
-from companion.scvx.problems.trajectory import G_NED, TrajectoryProblem, TrajectorySpec, VehicleSpec, time_estimate
+from companion.scvx.problems.trajectory import (
+    G_NED,
+    TrajectoryProblem,
+    TrajectorySpec,
+    VehicleSpec,
+    time_estimate,
+)
 
 ProgressCallback = Callable[[str, scvx.IterationRecord, float], None]  # group, record, cost in SI
 
 
 @dataclass
 class GroupPlan:
-    vehicles: List[str]
+    vehicles: list[str]
     converged: bool
     reason: str
     iterations: int
-    history: List[dict]
+    history: list[dict]
     plan_time_s: float
     # positions of every SCvx iterate (accepted or not), for the iteration plot
-    iterate_positions: List[Dict[str, np.ndarray]] = field(default_factory=list)
+    iterate_positions: list[dict[str, np.ndarray]] = field(default_factory=list)
     #: the final SCvx point meets the non-linear constraints at the nodes (False: SCvx
     #: converged to an infeasible point, the seed's warning; the reason says so)
     feasible_point: bool = True
@@ -46,8 +61,8 @@ class GroupPlan:
 class Plan:
     mission: str
     free_time: bool
-    trajectories: Dict[str, VehicleTrajectory]
-    groups: List[GroupPlan]
+    trajectories: dict[str, VehicleTrajectory]
+    groups: list[GroupPlan]
     verification: Verification
     plan_time_s: float
 
@@ -69,19 +84,23 @@ class Plan:
 
     @property
     def status(self) -> str:
-        """"feasible" (fly it), "not_converged" (SCvx stopped without converging) or
+        """ "feasible" (fly it), "not_converged" (SCvx stopped without converging) or
         "infeasible" (converged, but the plan misses the true constraints: reasons say where)."""
         if self.feasible:
             return "feasible"
         return "infeasible" if self.converged else "not_converged"
 
     @property
-    def reasons(self) -> List[str]:
-        out = [f"{', '.join(g.vehicles)}: {g.reason}" for g in self.groups if not (g.converged and g.feasible_point)]
+    def reasons(self) -> list[str]:
+        out = [
+            f"{', '.join(g.vehicles)}: {g.reason}"
+            for g in self.groups
+            if not (g.converged and g.feasible_point)
+        ]
         return out + self.verification.violations
 
 
-def coupled_groups(mission: Mission) -> List[List[Vehicle]]:
+def coupled_groups(mission: Mission) -> list[list[Vehicle]]:
     """Connected components of the coupling graph (rods; separation couples every pair)."""
     index = {v.name: k for k, v in enumerate(mission.vehicles)}
     edges = [(index[link.between[0]], index[link.between[1]]) for link in mission.links]
@@ -105,12 +124,15 @@ def vehicle_spec(v: Vehicle) -> VehicleSpec:
 def _is_stationary(vehicles: Sequence[Vehicle]) -> bool:
     return all(
         np.allclose(v.start.position, v.goal.position, rtol=0.0, atol=1e-9)
-        and not np.any(v.start.velocity) and not np.any(v.goal.velocity)
+        and not np.any(v.start.velocity)
+        and not np.any(v.goal.velocity)
         for v in vehicles
     )
 
 
-def _hover_plan(vehicles: Sequence[Vehicle], nodes: int, final_time: Optional[float]) -> Dict[str, VehicleTrajectory]:
+def _hover_plan(
+    vehicles: Sequence[Vehicle], nodes: int, final_time: float | None
+) -> dict[str, VehicleTrajectory]:
     """Every vehicle already at its goal, at rest: it hovers (a = -g) for the fixed final time,
     or for no time at all when the final time is free (minimum time is zero)."""
     t = np.linspace(0.0, final_time or 0.0, nodes)
@@ -118,7 +140,9 @@ def _hover_plan(vehicles: Sequence[Vehicle], nodes: int, final_time: Optional[fl
     for v in vehicles:
         p = np.tile(np.array(v.start.position, float), (nodes, 1))
         p[-1] = v.goal.position  # "at the goal" is within 1e-9 m: end there exactly
-        out[v.name] = VehicleTrajectory(v.name, t.copy(), p, np.zeros((nodes, 3)), np.tile(-G_NED, (nodes, 1)))
+        out[v.name] = VehicleTrajectory(
+            v.name, t.copy(), p, np.zeros((nodes, 3)), np.tile(-G_NED, (nodes, 1))
+        )
     return out
 
 
@@ -130,7 +154,7 @@ def _hover_plan(vehicles: Sequence[Vehicle], nodes: int, final_time: Optional[fl
 STATE_TRUST_FACTOR = 1.0
 
 
-def _hint(time_guess: Optional[float], vehicles: Sequence[Vehicle]) -> Optional[float]:
+def _hint(time_guess: float | None, vehicles: Sequence[Vehicle]) -> float | None:
     """The final-time hint as the first guess's flight time: never slower than the physical
     estimate (time_estimate, the time-optimal straight flight of the slowest vehicle). A slower
     guess hovers, and its first steps go into shrinking the time: measured, a hint of 10 s for
@@ -148,16 +172,24 @@ def build_problem(mission: Mission, vehicles: Sequence[Vehicle]) -> TrajectoryPr
     planner = mission.planner
     index = {v.name: k for k, v in enumerate(vehicles)}
     rods = [
-        RodSpec(index[link.between[0]], index[link.between[1]], link.length,
-                None if link.max_slope_deg is None else link.length * math.sin(math.radians(link.max_slope_deg)))
-        for link in mission.links if link.between[0] in index
+        RodSpec(
+            index[link.between[0]],
+            index[link.between[1]],
+            link.length,
+            None if link.max_slope_deg is None else link.length * math.sin(math.radians(link.max_slope_deg)),
+        )
+        for link in mission.links
+        if link.between[0] in index
     ]
     linked = {frozenset((r.i, r.j)) for r in rods}
     separations = []
     if mission.separation is not None:
-        separations = [SeparationSpec(i, j, mission.separation)
-                       for i in range(len(vehicles)) for j in range(i + 1, len(vehicles))
-                       if frozenset((i, j)) not in linked]
+        separations = [
+            SeparationSpec(i, j, mission.separation)
+            for i in range(len(vehicles))
+            for j in range(i + 1, len(vehicles))
+            if frozenset((i, j)) not in linked
+        ]
     cylinders = [CylinderSpec(tuple(ob.center), ob.keep_out, ob.z_range) for ob in mission.obstacles]
     tol = Tolerances()  # what verify() will check: SCvx's "feasible" means the same
     spec = TrajectorySpec(
@@ -178,7 +210,9 @@ def build_problem(mission: Mission, vehicles: Sequence[Vehicle]) -> TrajectoryPr
     return TrajectoryProblem(spec)
 
 
-def trajectories_from(problem: TrajectoryProblem, z: np.ndarray, vehicles: Sequence[Vehicle]) -> Dict[str, VehicleTrajectory]:
+def trajectories_from(
+    problem: TrajectoryProblem, z: np.ndarray, vehicles: Sequence[Vehicle]
+) -> dict[str, VehicleTrajectory]:
     x = problem.unpack(z)
     out = {}
     for k, v in enumerate(vehicles):
@@ -191,7 +225,10 @@ def trajectories_from(problem: TrajectoryProblem, z: np.ndarray, vehicles: Seque
         if problem.layout.free_time:
             flown = _flown(p, vel, a, x["dt"])
             # kept unless it takes speed, thrust or tilt past a tenth of the verifier's slack
-            if _limit_excess(v, *flown[1:]) <= max(_limit_excess(v, vel, a), 0.0) + 0.1 * Tolerances().limit_rel:
+            if (
+                _limit_excess(v, *flown[1:])
+                <= max(_limit_excess(v, vel, a), 0.0) + 0.1 * Tolerances().limit_rel
+            ):
                 p, vel, a = flown
         out[v.name] = VehicleTrajectory(v.name, x["t"].copy(), p, vel, a)
     return out
@@ -205,8 +242,13 @@ FLOWN_DRIFT = 1e-6
 def _limit_excess(v: Vehicle, vel: np.ndarray, a: np.ndarray) -> float:
     """How far the worst of speed, thrust and tilt is beyond its limit (relative; < 0: inside)."""
     lim = v.limits
-    out = max(float(np.linalg.norm(vel, axis=1).max()) / lim.max_speed,
-              float(np.linalg.norm(a, axis=1).max()) / lim.max_thrust_accel) - 1.0
+    out = (
+        max(
+            float(np.linalg.norm(vel, axis=1).max()) / lim.max_speed,
+            float(np.linalg.norm(a, axis=1).max()) / lim.max_thrust_accel,
+        )
+        - 1.0
+    )
     if lim.max_tilt_deg is not None:
         tilt = np.degrees(np.arctan2(np.linalg.norm(a[:, :2], axis=1), -a[:, 2]))
         out = max(out, float(tilt.max()) / lim.max_tilt_deg - 1.0)
@@ -262,17 +304,19 @@ def _flown(p: np.ndarray, v: np.ndarray, a: np.ndarray, dt: float):
     return pos, vel, thrust
 
 
-def plan_mission(mission: Mission, on_iteration: Optional[ProgressCallback] = None) -> Plan:
+def plan_mission(mission: Mission, on_iteration: ProgressCallback | None = None) -> Plan:
     start = time.perf_counter()
-    trajectories: Dict[str, VehicleTrajectory] = {}
-    groups: List[GroupPlan] = []
+    trajectories: dict[str, VehicleTrajectory] = {}
+    groups: list[GroupPlan] = []
     settings = mission.planner.scvx
     for vehicles in coupled_groups(mission):
         names = [v.name for v in vehicles]
         t0 = time.perf_counter()
         if _is_stationary(vehicles):
             trajectories.update(_hover_plan(vehicles, mission.planner.nodes, mission.planner.final_time))
-            groups.append(GroupPlan(names, True, "already at the goal: hover plan", 0, [], time.perf_counter() - t0))
+            groups.append(
+                GroupPlan(names, True, "already at the goal: hover plan", 0, [], time.perf_counter() - t0)
+            )
             continue
         problem = build_problem(mission, vehicles)
         label = ",".join(names)
@@ -289,11 +333,28 @@ def plan_mission(mission: Mission, on_iteration: Optional[ProgressCallback] = No
         result, history, iterates = _solve_with_dense_refinement(problem, settings, vehicles, report, scale)
         trajectories.update(trajectories_from(problem, result.z, vehicles))
         positions = [{v.name: p for v, p in zip(vehicles, problem.unpack(z)["p"])} for z in iterates]
-        groups.append(GroupPlan(names, result.converged, result.reason, len(history), history,
-                                time.perf_counter() - t0, positions, feasible_point=result.feasible))
+        groups.append(
+            GroupPlan(
+                names,
+                result.converged,
+                result.reason,
+                len(history),
+                history,
+                time.perf_counter() - t0,
+                positions,
+                feasible_point=result.feasible,
+            )
+        )
     ordered = {v.name: trajectories[v.name] for v in mission.vehicles}
     verification = verify(mission, ordered)
-    return Plan(mission.name, mission.planner.final_time is None, ordered, groups, verification, time.perf_counter() - start)
+    return Plan(
+        mission.name,
+        mission.planner.final_time is None,
+        ordered,
+        groups,
+        verification,
+        time.perf_counter() - start,
+    )
 
 
 #: Rounds of "inflate the node constraints by what the dense check found, re-solve".
@@ -335,21 +396,32 @@ def _solve_with_dense_refinement(problem, settings, vehicles, report, scale):
             if not any(deficit > 0 for _, deficit, _ in deficits) or rounds >= DENSE_REFINEMENT_ROUNDS:
                 break
             rounds += 1
-            inflations = [max(term.inflation + 1.5 * deficit, 1.25 * dip) + 1e-4 for term, deficit, dip in deficits]
+            inflations = [
+                max(term.inflation + 1.5 * deficit, 1.25 * dip) + 1e-4 for term, deficit, dip in deficits
+            ]
             # 50 % over the deficit; and never less than the dip between the nodes, or a fast
             # crossing between two slack nodes is closed by 1.5^-rounds only. A bound inflated
             # by half its own size is no longer a repair of a chord (nodes too coarse for this
             # flight, e.g. a chord spanning a pillar): stop, verification reports it.
-            if any(inflation > MAX_INFLATION * _size(term) for (term, _, _), inflation in zip(deficits, inflations)):
+            if any(
+                inflation > MAX_INFLATION * _size(term)
+                for (term, _, _), inflation in zip(deficits, inflations)
+            ):
                 break
             for (term, _, _), inflation in zip(deficits, inflations):
                 term.inflation = inflation
         # the converged point satisfies every convex constraint: judge its first step normally
-        resumed = dataclasses.replace(settings, trust_region=settings.trust_region / 4, initial_guess_feasible=True,
-                                      virtual_control_weight=weight)
+        resumed = dataclasses.replace(
+            settings,
+            trust_region=settings.trust_region / 4,
+            initial_guess_feasible=True,
+            virtual_control_weight=weight,
+        )
         result = scvx.solve(problem, resumed, z0=result.z, subproblem=sub, on_iteration=report)
-        history += [dict(_history_entry(rec, scale), iteration=len(history) + n + 1)
-                    for n, rec in enumerate(result.history)]
+        history += [
+            dict(_history_entry(rec, scale), iteration=len(history) + n + 1)
+            for n, rec in enumerate(result.history)
+        ]
         iterates += result.iterates
     return result, history, iterates
 
@@ -359,7 +431,7 @@ def _size(term) -> float:
     return term.sep.distance if hasattr(term, "sep") else term.cyl.keep_out
 
 
-def _dense_deficits(problem: TrajectoryProblem, trajectories: Dict[str, VehicleTrajectory]) -> list:
+def _dense_deficits(problem: TrajectoryProblem, trajectories: dict[str, VehicleTrajectory]) -> list:
     """(term, metres short, dip) for each inequality term violated between the nodes, measured
     exactly as verify() measures it (continuous in time), and (term, 0, dip) for each term clear
     by less than its dip (the re-plan that repairs the others may well cut it: it is inflated
@@ -375,7 +447,7 @@ def _dense_deficits(problem: TrajectoryProblem, trajectories: Dict[str, VehicleT
         if not np.isfinite(gap):
             return None
         i = int(np.clip(np.searchsorted(nodes, at), 1, nodes.size - 1))
-        ends = margin(nodes[i - 1:i + 1])
+        ends = margin(nodes[i - 1 : i + 1])
         dip = max(float(ends.min()) - gap if np.isfinite(ends).all() else 0.0, 0.0)
         if gap < 0:
             out.append((term, -gap, dip))
@@ -388,7 +460,11 @@ def _dense_deficits(problem: TrajectoryProblem, trajectories: Dict[str, VehicleT
         tr = tracks[term.k]
         short = judge(term, obstacle_margin(tr, term.cyl.center, term.cyl.keep_out, term.cyl.z_range), tr.t)
         if short is not None:  # the chords' own rows need only the deficit
-            out += [(path, short, 0.0) for path in problem.path_keep_out_terms if path.k == term.k and path.cyl is term.cyl]
+            out += [
+                (path, short, 0.0)
+                for path in problem.path_keep_out_terms
+                if path.k == term.k and path.cyl is term.cyl
+            ]
     for term in problem.rod_keep_out_terms:
         a, b = tracks[term.rod.i], tracks[term.rod.j]
         judge(term, rod_obstacle_margin(a, b, term.cyl.center, term.cyl.keep_out, term.cyl.z_range), a.t)
@@ -400,6 +476,7 @@ def _dense_deficits(problem: TrajectoryProblem, trajectories: Dict[str, VehicleT
 
 def _history_entry(rec: scvx.IterationRecord, cost_scale: float) -> dict:
     """One row of the plan JSON's history; cost in SI (seconds for minimum time)."""
+
     def num(x: float):
         return None if x is None or not math.isfinite(x) else float(x)
 

@@ -14,8 +14,8 @@ The kinematic acceleration (the MAVLink acceleration setpoint) is ``thrust_accel
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Iterable
 
 import numpy as np
 
@@ -58,8 +58,13 @@ class VehicleTrajectory:
         t = np.clip(asked, self.t[0], self.t[-1])
         if self.t[-1] <= self.t[0]:  # zero-duration plan: the vehicle holds its start
             n = t.size
-            return Sample(t, np.tile(self.position[0], (n, 1)), np.tile(self.velocity[0], (n, 1)),
-                          np.tile(-G_NED, (n, 1)), np.zeros((n, 3)))
+            return Sample(
+                t,
+                np.tile(self.position[0], (n, 1)),
+                np.tile(self.velocity[0], (n, 1)),
+                np.tile(-G_NED, (n, 1)),
+                np.zeros((n, 3)),
+            )
         # interval index i in 1..N-1 with t[i-1] <= t <= t[i]
         i = np.clip(np.searchsorted(self.t, t, side="right"), 1, self.t.size - 1)
         s = (t - self.t[i - 1])[:, None]
@@ -73,7 +78,9 @@ class VehicleTrajectory:
         return Sample(t, p, v, a, acc)
 
 
-def dense_times(trajectories: Iterable[VehicleTrajectory], rate_hz: float, per_interval: int = 0) -> np.ndarray:
+def dense_times(
+    trajectories: Iterable[VehicleTrajectory], rate_hz: float, per_interval: int = 0
+) -> np.ndarray:
     """A grid at rate_hz over the longest plan, plus every node time and the end (never empty);
     with ``per_interval`` > 0 also that many points inside every interval of every plan (a
     grid that resolves short intervals however short the plan)."""

@@ -15,15 +15,20 @@ golden-section search, so a chord that dips into a keep-out between two samples 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable, Dict, List, Tuple
 
 import numpy as np
 
 from companion.mission.limits import DENSE_RATE_HZ, DENSE_SAMPLES_PER_INTERVAL
 from companion.mission.model import Mission
 from companion.plan.trajectory import VehicleTrajectory, dense_times
-from companion.scvx.geometry import band_segment_distance, clip_segments_to_band, in_height_band, segment_point_distance
+from companion.scvx.geometry import (
+    band_segment_distance,
+    clip_segments_to_band,
+    in_height_band,
+    segment_point_distance,
+)
 from companion.scvx.problems.trajectory import G_NED
 
 
@@ -41,8 +46,8 @@ class Tolerances:
 @dataclass
 class Verification:
     feasible: bool
-    margins: Dict[str, float] = field(default_factory=dict)
-    violations: List[str] = field(default_factory=list)
+    margins: dict[str, float] = field(default_factory=dict)
+    violations: list[str] = field(default_factory=list)
 
 
 def _m(x: float) -> str:
@@ -52,8 +57,8 @@ def _m(x: float) -> str:
 
 class _Checker:
     def __init__(self) -> None:
-        self.margins: Dict[str, float] = {}
-        self.violations: List[str] = []
+        self.margins: dict[str, float] = {}
+        self.violations: list[str] = []
 
     def worst(self, key: str, value: float, smaller_is_worse: bool = True) -> None:
         old = self.margins.get(key)
@@ -83,8 +88,9 @@ def check_times(trajectories, rate_hz: float) -> np.ndarray:
     return dense_times(list(trajectories), rate_hz, per_interval=SAMPLES_PER_INTERVAL)
 
 
-def continuous_minimum(f: Callable[[np.ndarray], np.ndarray], times: np.ndarray,
-                       refine_below: float = math.inf) -> Tuple[float, float]:
+def continuous_minimum(
+    f: Callable[[np.ndarray], np.ndarray], times: np.ndarray, refine_below: float = math.inf
+) -> tuple[float, float]:
     """(min, where) of f over [times[0], times[-1]]: the sampled minimum, with every local
     minimum of the samples below ``refine_below`` refined by golden-section search over its two
     neighbouring grid steps (a plateau once, at its start; the MAX_REFINED lowest if there are
@@ -114,8 +120,12 @@ def continuous_minimum(f: Callable[[np.ndarray], np.ndarray], times: np.ndarray,
         a = np.where(lower, a, c)
         new = np.where(lower, b - r * (b - a), a + r * (b - a))
         f_new = np.asarray(f(new), float)
-        c, d, fc, fd = (np.where(lower, new, d), np.where(lower, c, new),
-                        np.where(lower, f_new, fd), np.where(lower, fc, f_new))
+        c, d, fc, fd = (
+            np.where(lower, new, d),
+            np.where(lower, c, new),
+            np.where(lower, f_new, fd),
+            np.where(lower, fc, f_new),
+        )
     for x, fx in ((c, fc), (d, fd)):
         j = int(np.argmin(fx))
         if fx[j] < best:
@@ -123,35 +133,51 @@ def continuous_minimum(f: Callable[[np.ndarray], np.ndarray], times: np.ndarray,
     return best, at
 
 
-def obstacle_margin(tr: VehicleTrajectory, center, keep_out: float, z_range) -> Callable[[np.ndarray], np.ndarray]:
+def obstacle_margin(
+    tr: VehicleTrajectory, center, keep_out: float, z_range
+) -> Callable[[np.ndarray], np.ndarray]:
     """t -> horizontal distance to the axis minus keep_out, where the vehicle is inside the
     height band (+inf elsewhere)."""
     centre = np.asarray(center, float)
 
     def margin(t):
         p = tr.sample(t).position
-        return np.where(in_height_band(p[:, 2], z_range), np.linalg.norm(p[:, :2] - centre, axis=1) - keep_out, math.inf)
+        return np.where(
+            in_height_band(p[:, 2], z_range), np.linalg.norm(p[:, :2] - centre, axis=1) - keep_out, math.inf
+        )
+
     return margin
 
 
-def rod_obstacle_margin(tr_a: VehicleTrajectory, tr_b: VehicleTrajectory, center, keep_out: float,
-                        z_range) -> Callable[[np.ndarray], np.ndarray]:
+def rod_obstacle_margin(
+    tr_a: VehicleTrajectory, tr_b: VehicleTrajectory, center, keep_out: float, z_range
+) -> Callable[[np.ndarray], np.ndarray]:
     """The same for the rod, the segment between two vehicles (its part inside the band)."""
     centre = np.asarray(center, float)
 
     def margin(t):
-        return band_segment_distance(tr_a.sample(t).position, tr_b.sample(t).position, centre, z_range) - keep_out
+        return (
+            band_segment_distance(tr_a.sample(t).position, tr_b.sample(t).position, centre, z_range)
+            - keep_out
+        )
+
     return margin
 
 
-def separation_margin(tr_a: VehicleTrajectory, tr_b: VehicleTrajectory, distance: float) -> Callable[[np.ndarray], np.ndarray]:
+def separation_margin(
+    tr_a: VehicleTrajectory, tr_b: VehicleTrajectory, distance: float
+) -> Callable[[np.ndarray], np.ndarray]:
     """t -> distance between two vehicles minus the separation."""
+
     def margin(t):
         return np.linalg.norm(tr_a.sample(t).position - tr_b.sample(t).position, axis=1) - distance
+
     return margin
 
 
-def verify(mission: Mission, trajectories: Dict[str, VehicleTrajectory], tol: Tolerances = Tolerances()) -> Verification:
+def verify(
+    mission: Mission, trajectories: dict[str, VehicleTrajectory], tol: Tolerances = Tolerances()
+) -> Verification:
     c = _Checker()
     for v in mission.vehicles:
         _check_vehicle(c, v, trajectories[v.name], tol)
@@ -163,17 +189,21 @@ def verify(mission: Mission, trajectories: Dict[str, VehicleTrajectory], tol: To
     _check_links(c, mission, nodes, "nodes", tol)
     _check_separation(c, mission, nodes, "nodes", tol)
     _check_obstacles_continuous(c, mission, trajectories, times, tol)
-    _check_links(c, mission, {name: tr.sample(times).position for name, tr in trajectories.items()}, "dense", tol)
+    _check_links(
+        c, mission, {name: tr.sample(times).position for name, tr in trajectories.items()}, "dense", tol
+    )
     _check_separation_continuous(c, mission, trajectories, times, tol)
     return Verification(not c.violations, c.margins, c.violations)
 
 
-def _check_obstacles_continuous(c: _Checker, mission: Mission, tracks: Dict[str, VehicleTrajectory],
-                                times: np.ndarray, tol: Tolerances) -> None:
+def _check_obstacles_continuous(
+    c: _Checker, mission: Mission, tracks: dict[str, VehicleTrajectory], times: np.ndarray, tol: Tolerances
+) -> None:
     for j, ob in enumerate(mission.obstacles):
         for name, tr in tracks.items():
-            clearance, _ = continuous_minimum(obstacle_margin(tr, ob.center, ob.keep_out, ob.z_range), times,
-                                              REFINE_BELOW_M)
+            clearance, _ = continuous_minimum(
+                obstacle_margin(tr, ob.center, ob.keep_out, ob.z_range), times, REFINE_BELOW_M
+            )
             if not math.isfinite(clearance):
                 continue
             c.worst("obstacle_clearance_dense_m", clearance)
@@ -182,7 +212,10 @@ def _check_obstacles_continuous(c: _Checker, mission: Mission, tracks: Dict[str,
         for link in mission.links:
             a, b = link.between
             clearance, _ = continuous_minimum(
-                rod_obstacle_margin(tracks[a], tracks[b], ob.center, ob.keep_out, ob.z_range), times, REFINE_BELOW_M)
+                rod_obstacle_margin(tracks[a], tracks[b], ob.center, ob.keep_out, ob.z_range),
+                times,
+                REFINE_BELOW_M,
+            )
             if not math.isfinite(clearance):
                 continue
             c.worst("rod_obstacle_clearance_dense_m", clearance)
@@ -190,11 +223,13 @@ def _check_obstacles_continuous(c: _Checker, mission: Mission, tracks: Dict[str,
                 c.fail(f"rod {a}-{b} enters obstacle {j} keep-out by {_m(-clearance)} m (dense)")
 
 
-def _check_separation_continuous(c: _Checker, mission: Mission, tracks: Dict[str, VehicleTrajectory],
-                                 times: np.ndarray, tol: Tolerances) -> None:
+def _check_separation_continuous(
+    c: _Checker, mission: Mission, tracks: dict[str, VehicleTrajectory], times: np.ndarray, tol: Tolerances
+) -> None:
     for a, b in mission.separated_pairs():
-        margin, _ = continuous_minimum(separation_margin(tracks[a], tracks[b], mission.separation), times,
-                                       REFINE_BELOW_M)
+        margin, _ = continuous_minimum(
+            separation_margin(tracks[a], tracks[b], mission.separation), times, REFINE_BELOW_M
+        )
         c.worst("separation_margin_dense_m", margin)
         if margin < -tol.clearance_m:
             c.fail(f"{a} and {b} closer than separation {mission.separation:g} m by {_m(-margin)} m (dense)")
@@ -224,16 +259,27 @@ def _check_vehicle(c: _Checker, v, tr: VehicleTrajectory, tol: Tolerances) -> No
         c.worst("tilt_margin_deg", v.limits.max_tilt_deg - tilt)
         if tilt > v.limits.max_tilt_deg * (1 + tol.limit_rel):
             c.fail(f"{v.name}: thrust tilt {tilt:.4f} deg exceeds max_tilt_deg {v.limits.max_tilt_deg:g}")
-    bc = max(np.abs(p[0] - v.start.position).max(), np.abs(vel[0] - v.start.velocity).max(),
-             np.abs(p[-1] - v.goal.position).max(), np.abs(vel[-1] - v.goal.velocity).max())
+    bc = max(
+        np.abs(p[0] - v.start.position).max(),
+        np.abs(vel[0] - v.start.velocity).max(),
+        np.abs(p[-1] - v.goal.position).max(),
+        np.abs(vel[-1] - v.goal.velocity).max(),
+    )
     c.worst("boundary_error", bc, smaller_is_worse=False)
     if bc > 0:
         c.fail(f"{v.name}: boundary conditions off by {bc:.2e}")
-    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(vel)) and np.all(np.isfinite(a)) and np.all(np.isfinite(t))):
+    if not (
+        np.all(np.isfinite(p))
+        and np.all(np.isfinite(vel))
+        and np.all(np.isfinite(a))
+        and np.all(np.isfinite(t))
+    ):
         c.fail(f"{v.name}: non-finite values in the trajectory")
 
 
-def _check_obstacles(c: _Checker, mission: Mission, pos: Dict[str, np.ndarray], where: str, tol: Tolerances) -> None:
+def _check_obstacles(
+    c: _Checker, mission: Mission, pos: dict[str, np.ndarray], where: str, tol: Tolerances
+) -> None:
     for j, ob in enumerate(mission.obstacles):
         centre = np.array(ob.center, float)
         for name, p in pos.items():
@@ -255,7 +301,9 @@ def _check_obstacles(c: _Checker, mission: Mission, pos: Dict[str, np.ndarray], 
                 c.fail(f"rod {a}-{b} enters obstacle {j} keep-out by {_m(-clearance)} m ({where})")
 
 
-def _check_links(c: _Checker, mission: Mission, pos: Dict[str, np.ndarray], where: str, tol: Tolerances) -> None:
+def _check_links(
+    c: _Checker, mission: Mission, pos: dict[str, np.ndarray], where: str, tol: Tolerances
+) -> None:
     rel = tol.rod_node_rel if where == "nodes" else tol.rod_dense_rel
     for link in mission.links:
         a, b = link.between
@@ -269,12 +317,18 @@ def _check_links(c: _Checker, mission: Mission, pos: Dict[str, np.ndarray], wher
             slope_margin = (allowed - np.abs(diff[:, 2])).min()
             c.worst("rod_slope_margin_m", slope_margin)
             if slope_margin < -tol.clearance_m:
-                c.fail(f"rod {a}-{b} exceeds max_slope_deg {link.max_slope_deg:g} by {-slope_margin:.4f} m of height")
+                c.fail(
+                    f"rod {a}-{b} exceeds max_slope_deg {link.max_slope_deg:g} by {-slope_margin:.4f} m of height"
+                )
 
 
-def _check_separation(c: _Checker, mission: Mission, pos: Dict[str, np.ndarray], where: str, tol: Tolerances) -> None:
+def _check_separation(
+    c: _Checker, mission: Mission, pos: dict[str, np.ndarray], where: str, tol: Tolerances
+) -> None:
     for a, b in mission.separated_pairs():
         margin = (np.linalg.norm(pos[a] - pos[b], axis=1) - mission.separation).min()
         c.worst(f"separation_margin_{where}_m", margin)
         if margin < -tol.clearance_m:
-            c.fail(f"{a} and {b} closer than separation {mission.separation:g} m by {_m(-margin)} m ({where})")
+            c.fail(
+                f"{a} and {b} closer than separation {mission.separation:g} m by {_m(-margin)} m ({where})"
+            )

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from typing import Iterable, List, Tuple
+from collections.abc import Iterable
 
 
-def connected_components(n: int, edges: Iterable[Tuple[int, int]]) -> List[List[int]]:
+def connected_components(n: int, edges: Iterable[tuple[int, int]]) -> list[list[int]]:
     """Components of the graph on nodes 0..n-1, each sorted, in order of their first node."""
     parent = list(range(n))
 
@@ -17,7 +17,7 @@ def connected_components(n: int, edges: Iterable[Tuple[int, int]]) -> List[List[
 
     for a, b in edges:
         parent[root(a)] = root(b)
-    groups: dict[int, List[int]] = {}
+    groups: dict[int, list[int]] = {}
     for i in range(n):
         groups.setdefault(root(i), []).append(i)
     return list(groups.values())

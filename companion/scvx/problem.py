@@ -24,8 +24,8 @@ the trust-region update or the solver.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Hashable
 from dataclasses import dataclass, field
-from typing import Dict, Hashable, List, Optional
 
 import cvxpy as cp
 import numpy as np
@@ -45,15 +45,15 @@ class SparsityPattern:
     rows: np.ndarray  # int, shape (nnz,)
     cols: np.ndarray  # int, shape (nnz,)
     n_rows: int
-    shared: Optional[np.ndarray] = None  # int, shape (nnz,): group id or -1
-    coef: Optional[np.ndarray] = None  # float, shape (nnz,): constant factor of shared entries
+    shared: np.ndarray | None = None  # int, shape (nnz,): group id or -1
+    coef: np.ndarray | None = None  # float, shape (nnz,): constant factor of shared entries
 
     @property
     def n_shared(self) -> int:
         return 0 if self.shared is None or self.shared.size == 0 else int(self.shared.max()) + 1
 
     @staticmethod
-    def empty() -> "SparsityPattern":
+    def empty() -> SparsityPattern:
         return SparsityPattern(np.zeros(0, dtype=int), np.zeros(0, dtype=int), 0)
 
     @property
@@ -67,10 +67,10 @@ class Evaluation:
 
     values: np.ndarray  # shape (n_rows,)
     jacobian: np.ndarray  # shape (nnz,), every entry (shared ones included)
-    shared: Optional[np.ndarray] = None  # shape (n_shared,): the group scalars
+    shared: np.ndarray | None = None  # shape (n_shared,): the group scalars
 
     @staticmethod
-    def empty() -> "Evaluation":
+    def empty() -> Evaluation:
         return Evaluation(np.zeros(0), np.zeros(0))
 
 
@@ -102,28 +102,36 @@ class AffineRows:
         return int(self.const.size)
 
     @staticmethod
-    def of(index, coef=1.0, const=0.0) -> "AffineRows":
+    def of(index, coef=1.0, const=0.0) -> AffineRows:
         """Row r = coef[r] * z[index[r]] + const[r] (index flattened; coef, const broadcast)."""
         index = np.asarray(index, dtype=int).ravel()
         m = index.size
-        return AffineRows(np.arange(m), index, np.broadcast_to(np.asarray(coef, float), (m,)).copy(),
-                          np.broadcast_to(np.asarray(const, float), (m,)).copy())
+        return AffineRows(
+            np.arange(m),
+            index,
+            np.broadcast_to(np.asarray(coef, float), (m,)).copy(),
+            np.broadcast_to(np.asarray(const, float), (m,)).copy(),
+        )
 
     @staticmethod
-    def constant(const) -> "AffineRows":
+    def constant(const) -> AffineRows:
         const = np.asarray(const, float).ravel()
         return AffineRows(np.zeros(0, int), np.zeros(0, int), np.zeros(0), const.copy())
 
-    def __add__(self, other: "AffineRows") -> "AffineRows":
+    def __add__(self, other: AffineRows) -> AffineRows:
         if other.n_rows != self.n_rows:
             raise ValueError("adding affine rows of different lengths")
-        return AffineRows(np.r_[self.rows, other.rows], np.r_[self.cols, other.cols],
-                          np.r_[self.vals, other.vals], self.const + other.const)
+        return AffineRows(
+            np.r_[self.rows, other.rows],
+            np.r_[self.cols, other.cols],
+            np.r_[self.vals, other.vals],
+            self.const + other.const,
+        )
 
-    def __neg__(self) -> "AffineRows":
+    def __neg__(self) -> AffineRows:
         return AffineRows(self.rows, self.cols, -self.vals, -self.const)
 
-    def __sub__(self, other: "AffineRows") -> "AffineRows":
+    def __sub__(self, other: AffineRows) -> AffineRows:
         return self + (-other)
 
 
@@ -149,10 +157,10 @@ class ConvexDescription:
     """
 
     cost_linear: AffineRows
-    zero: List[AffineRows] = field(default_factory=list)
-    nonneg: List[AffineRows] = field(default_factory=list)
-    norm_bounds: List[tuple] = field(default_factory=list)  # (NormRows, AffineRows with .count rows)
-    cost_norms: List[tuple] = field(default_factory=list)  # (NormRows, weight: float)
+    zero: list[AffineRows] = field(default_factory=list)
+    nonneg: list[AffineRows] = field(default_factory=list)
+    norm_bounds: list[tuple] = field(default_factory=list)  # (NormRows, AffineRows with .count rows)
+    cost_norms: list[tuple] = field(default_factory=list)  # (NormRows, weight: float)
 
 
 @dataclass
@@ -173,7 +181,7 @@ class ScvxProblem(ABC):
         """The same cost, evaluated numerically."""
 
     @abstractmethod
-    def convex_constraints(self, z: cp.Variable, data: Dict[str, cp.Parameter]) -> List[cp.Constraint]:
+    def convex_constraints(self, z: cp.Variable, data: dict[str, cp.Parameter]) -> list[cp.Constraint]:
         """Constraints imposed exactly in every subproblem (bounds, boundary conditions...).
 
         ``data`` holds one cvxpy Parameter per entry of :meth:`data`, already valued: use them
@@ -181,17 +189,17 @@ class ScvxProblem(ABC):
         subproblem canonicalised once can serve every problem with the same structure_key.
         """
 
-    def data(self) -> Dict[str, np.ndarray]:
+    def data(self) -> dict[str, np.ndarray]:
         """This instance's numbers that enter the convex constraints (name -> array)."""
         return {}
 
-    def convex_description(self) -> Optional[ConvexDescription]:
+    def convex_description(self) -> ConvexDescription | None:
         """The same convex cost and constraints as sparse affine rows and cones, for solver paths
         that skip cvxpy; positions fixed by the structure_key, values from this instance.
         None (the default): the problem is only described in cvxpy."""
         return None
 
-    def structure_key(self) -> Optional[Hashable]:
+    def structure_key(self) -> Hashable | None:
         """Problems with equal keys have identical subproblem structure (variables, patterns,
         shared coefficients, trust groups); only data() and the linearisation differ.
         None: never share a subproblem."""
@@ -208,7 +216,7 @@ class ScvxProblem(ABC):
 
     # --- algorithm hints -----------------------------------------------------------------
     @abstractmethod
-    def trust_groups(self) -> List[TrustGroup]:
+    def trust_groups(self) -> list[TrustGroup]:
         """The trust-region blocks."""
 
     @abstractmethod
@@ -219,7 +227,7 @@ class ScvxProblem(ABC):
         """lambda sized to this problem's scaling (exact-penalty threshold with margin)."""
         return 10.0
 
-    def feasibility_tolerances(self) -> Optional[tuple]:
+    def feasibility_tolerances(self) -> tuple | None:
         """Per-row tolerances (eq, ineq), scaled units, within which a point counts as meeting
         the non-convex constraints (|h| <= eq, s <= ineq): what the problem's users will
         check, so that "converged" means it. None: the settings' scalar tolerance for all."""

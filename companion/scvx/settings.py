@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional, Tuple
 
 TRUST_REGION_NORMS = ("1", "2", "inf")
 
@@ -21,7 +20,7 @@ class ScvxSettings:
     """
 
     trust_region: float = 1.0  # initial radius
-    virtual_control_weight: Optional[float] = None  # lambda; None = the problem's own sizing
+    virtual_control_weight: float | None = None  # lambda; None = the problem's own sizing
     tolerance: float = 1e-4  # converged when predicted decrease < tolerance (scaled cost units)
     max_iterations: int = 50
     trust_region_norm: str = "inf"  # per-block norm of the step: "1", "2" or "inf"
@@ -50,7 +49,7 @@ class ScvxSettings:
     restoration: bool = True
     # Trust groups held fixed in a restoration step (the trajectory problem's time step: with it
     # fixed the dynamics are linear, so the step meets them exactly).
-    frozen_groups: Tuple[str, ...] = ("time",)
+    frozen_groups: tuple[str, ...] = ("time",)
     # A rejected step that lowers the cost, whose violation x lambda is within filter_ratio x
     # that gain and that no earlier (violation, cost) pair dominates, is taken without its
     # restoration, at most filter_steps times per solve (0: never).

@@ -63,8 +63,8 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable, List, Optional, Tuple
 
 import numpy as np
 
@@ -72,8 +72,16 @@ from companion.scvx.problem import Evaluation, ScvxProblem
 from companion.scvx.settings import ScvxSettings
 from companion.scvx.subproblem import ConvexSubproblem, SubproblemSolution, subproblem_for
 
-__all__ = ["ConvexSubproblem", "subproblem_for", "IterationRecord", "ScvxResult", "ScvxState", "ScvxEngine",
-           "merit", "solve"]
+__all__ = [
+    "ConvexSubproblem",
+    "subproblem_for",
+    "IterationRecord",
+    "ScvxResult",
+    "ScvxState",
+    "ScvxEngine",
+    "merit",
+    "solve",
+]
 
 
 @dataclass(frozen=True)
@@ -108,13 +116,13 @@ class ScvxResult:
     converged: bool
     reason: str
     iterations: int
-    history: List[IterationRecord] = field(default_factory=list)
+    history: list[IterationRecord] = field(default_factory=list)
     max_violation: float = math.inf  # max non-linear violation at z, scaled units
     #: z meets the non-linear constraints within the problem's tolerances (max violation /
     #: tolerance <= 1, see ScvxProblem.feasibility_tolerances)
     feasible: bool = False
     wall_time_s: float = 0.0
-    iterates: List[np.ndarray] = field(default_factory=list)  # each subproblem's solution
+    iterates: list[np.ndarray] = field(default_factory=list)  # each subproblem's solution
 
 
 #: A point whose worst violation is within this many times its tolerance is left to the next
@@ -122,8 +130,12 @@ class ScvxResult:
 NEAR_FEASIBLE = 10.0
 
 
-def merit(problem: ScvxProblem, z: np.ndarray, weight: float,
-          evaluations: Optional[tuple[Evaluation, Evaluation]] = None) -> tuple[float, float]:
+def merit(
+    problem: ScvxProblem,
+    z: np.ndarray,
+    weight: float,
+    evaluations: tuple[Evaluation, Evaluation] | None = None,
+) -> tuple[float, float]:
     """J(z) and the max non-linear violation at z (from ``evaluations`` at z, if given)."""
     eq, ineq = evaluations if evaluations is not None else (problem.equalities(z), problem.inequalities(z))
     defects, excess = np.abs(eq.values), np.maximum(ineq.values, 0.0)
@@ -134,7 +146,7 @@ def merit(problem: ScvxProblem, z: np.ndarray, weight: float,
 IterationCallback = Callable[[IterationRecord], None]
 
 
-def violation_ratio(eq: np.ndarray, ineq: np.ndarray, tolerances: Optional[tuple], scalar: float) -> float:
+def violation_ratio(eq: np.ndarray, ineq: np.ndarray, tolerances: tuple | None, scalar: float) -> float:
     """max over rows of violation / tolerance (<= 1: within tolerance); ``eq``, ``ineq`` are
     the rows' values h(z), s(z), or the virtual control of a subproblem solution."""
     eq_tol, in_tol = tolerances if tolerances is not None else (scalar, scalar)
@@ -152,7 +164,7 @@ class _Pending:
 
     purpose: str
     z: np.ndarray
-    evaluation: Tuple[Evaluation, Evaluation]
+    evaluation: tuple[Evaluation, Evaluation]
     predicted: float  # the trial's predicted decrease (J(zr) - L(z*))
     rho: float  # the trial's rho
     step: float  # the trial's step length (fraction of the radius)
@@ -167,7 +179,7 @@ class ScvxState:
     #: the reference point: the last accepted one (the lowest merit so far, but after a step
     #: taken by the filter)
     z_ref: np.ndarray
-    ref_eval: Tuple[Evaluation, Evaluation]  # h, s and their Jacobians at z_ref
+    ref_eval: tuple[Evaluation, Evaluation]  # h, s and their Jacobians at z_ref
     j_ref: float  # J(z_ref)
     viol_ref: float  # max non-linear violation at z_ref
     radius: float
@@ -179,16 +191,16 @@ class ScvxState:
     iterations: int = 0  # subproblem solves so far
     failures: int = 0  # consecutive failed solves
     polishes: int = 0
-    pending: Optional[_Pending] = None  # a restoration step to take next
+    pending: _Pending | None = None  # a restoration step to take next
     failed_finishes: int = 0  # finishing restorations that did not meet the constraints
     #: (violation, cost) of the references that filter-taken steps left behind
-    filter: List[Tuple[float, float]] = field(default_factory=list)
+    filter: list[tuple[float, float]] = field(default_factory=list)
     filtered: int = 0  # steps taken by the filter
     done: bool = False
     converged: bool = False
     reason: str = ""
-    history: List[IterationRecord] = field(default_factory=list)
-    iterates: List[np.ndarray] = field(default_factory=list)
+    history: list[IterationRecord] = field(default_factory=list)
+    iterates: list[np.ndarray] = field(default_factory=list)
     elapsed_s: float = 0.0  # time spent in step() so far
     last_step_s: float = 0.0  # wall time of the last step()
     longest_step_s: float = 0.0  # of the longest step() (run's deadline test)
@@ -203,8 +215,13 @@ class ScvxEngine:
     (the reference: the last accepted one); ``converged`` is False until the loop ends so.
     """
 
-    def __init__(self, problem: ScvxProblem, settings: ScvxSettings = ScvxSettings(),
-                 subproblem: Optional[ConvexSubproblem] = None, on_iteration: Optional[IterationCallback] = None):
+    def __init__(
+        self,
+        problem: ScvxProblem,
+        settings: ScvxSettings = ScvxSettings(),
+        subproblem: ConvexSubproblem | None = None,
+        on_iteration: IterationCallback | None = None,
+    ):
         self.problem = problem
         self.settings = settings
         self.sub = subproblem or subproblem_for(problem, norm=settings.trust_region_norm)
@@ -213,7 +230,7 @@ class ScvxEngine:
         self._groups = problem.trust_groups()
 
     # --- state ---------------------------------------------------------------------------
-    def start(self, z0: Optional[np.ndarray] = None) -> ScvxState:
+    def start(self, z0: np.ndarray | None = None) -> ScvxState:
         """The state before the first solve, from z0 (default: the problem's initial guess)."""
         problem, settings = self.problem, self.settings
         weight = settings.virtual_control_weight or problem.virtual_control_weight()
@@ -225,8 +242,16 @@ class ScvxEngine:
         convex = problem.equality_pattern.n_rows + problem.inequality_pattern.n_rows == 0
         # A problem with nothing to linearise is solved exactly in one go: no trust region.
         radius = 1e6 if convex else settings.trust_region
-        return ScvxState(z_ref=z_ref, ref_eval=ref_eval, j_ref=j_ref, viol_ref=viol_ref, radius=radius,
-                         weight=weight, judged=settings.initial_guess_feasible, convex=convex)
+        return ScvxState(
+            z_ref=z_ref,
+            ref_eval=ref_eval,
+            j_ref=j_ref,
+            viol_ref=viol_ref,
+            radius=radius,
+            weight=weight,
+            judged=settings.initial_guess_feasible,
+            convex=convex,
+        )
 
     def result(self, state: ScvxState) -> ScvxResult:
         """The state's reference as a result; ``converged`` only once the loop has ended so."""
@@ -244,8 +269,9 @@ class ScvxEngine:
             iterates=list(state.iterates),
         )
 
-    def run(self, state: ScvxState, deadline: Optional[float] = None,
-            abort: Optional[Callable[[], bool]] = None) -> ScvxResult:
+    def run(
+        self, state: ScvxState, deadline: float | None = None, abort: Callable[[], bool] | None = None
+    ) -> ScvxResult:
         """Step until done; or until ``abort()`` is true; or until one more step (as long as
         the longest so far) would end after ``deadline`` (a ``time.monotonic()`` time). Then
         the result; the state can be run again to resume."""
@@ -260,7 +286,7 @@ class ScvxEngine:
         return self.result(state)
 
     # --- one step ------------------------------------------------------------------------
-    def step(self, state: ScvxState) -> Optional[IterationRecord]:
+    def step(self, state: ScvxState) -> IterationRecord | None:
         """One subproblem solve and its update of ``state``; the record (None when done)."""
         if state.done:
             return None
@@ -309,8 +335,20 @@ class ScvxEngine:
         kind = "polish" if state.polishes else "step"
 
         def record(rho, accepted):
-            rec = _record(k, sol, problem.cost(sol.z), j_new, predicted, actual, viol_new, radius, rho, accepted,
-                          kind=kind, step=used)
+            rec = _record(
+                k,
+                sol,
+                problem.cost(sol.z),
+                j_new,
+                predicted,
+                actual,
+                viol_new,
+                radius,
+                rho,
+                accepted,
+                kind=kind,
+                step=used,
+            )
             self._emit(state, rec)
             return rec
 
@@ -332,7 +370,9 @@ class ScvxEngine:
             # when zr meets the constraints, meets them too).
             # (An inaccurate solve never declares convergence: its prediction is not trusted.)
             rho = actual / predicted if predicted > 0 else 1.0
-            accept = actual >= -s.tolerance and (self._ratio(new_eval) <= 1.0 or self._ratio(state.ref_eval) > 1.0)
+            accept = actual >= -s.tolerance and (
+                self._ratio(new_eval) <= 1.0 or self._ratio(state.ref_eval) > 1.0
+            )
             rec = record(rho, accept)
             if accept:
                 self._take(state, sol.z, new_eval, j_new, viol_new)
@@ -341,7 +381,11 @@ class ScvxEngine:
         rho = actual / predicted if predicted > 0 else -math.inf
         if inaccurate:
             pass  # judged as it is: no finish, no filter, no restoration from an untrusted solve
-        elif rho >= s.rho0 and state.failed_finishes < 2 and self._cost_converged(state, sol.z, used, predicted):
+        elif (
+            rho >= s.rho0
+            and state.failed_finishes < 2
+            and self._cost_converged(state, sol.z, used, predicted)
+        ):
             # The cost has converged (an acceptable step, not held back by the radius, that
             # changes it by less than the relative tolerance): done if z* meets the non-linear
             # constraints, else one restoration step from it to meet them.
@@ -354,8 +398,9 @@ class ScvxEngine:
                 # (nearer than that, the next step meets them as well, and a restoration's own
                 # residue is at the solver's precision: whether it passes is then the backend's
                 # arithmetic, not the method's)
-                state.pending = _Pending("finish", state.z_ref, state.ref_eval, predicted, rho, used,
-                                         radius * min(used, 1.0))
+                state.pending = _Pending(
+                    "finish", state.z_ref, state.ref_eval, predicted, rho, used, radius * min(used, 1.0)
+                )
             return rec
         elif rho < s.rho0 and self._filter_takes(state, sol.z, j_new):
             rec = record(rho, True)
@@ -367,12 +412,18 @@ class ScvxEngine:
         elif rho < s.rho0 and s.restoration and predicted > 0:
             # judged after its restoration (the next solve)
             rec = record(rho, False)
-            state.pending = _Pending("correct", sol.z, new_eval, predicted, rho, used, radius * min(used, 1.0))
+            state.pending = _Pending(
+                "correct", sol.z, new_eval, predicted, rho, used, radius * min(used, 1.0)
+            )
             return rec
         accept = rho >= s.rho0
         rec = record(rho, accept)
-        converged = (accept and not inaccurate and self._ratio(new_eval) <= 1.0
-                     and self._cost_converged(state, sol.z, used, predicted))
+        converged = (
+            accept
+            and not inaccurate
+            and self._ratio(new_eval) <= 1.0
+            and self._cost_converged(state, sol.z, used, predicted)
+        )
         if accept:
             self._take(state, sol.z, new_eval, j_new, viol_new)
         self._update_radius(state, rho, used)
@@ -411,12 +462,27 @@ class ScvxEngine:
         if pend.purpose == "finish":
             # the constraints met, at no more cost than the converged cost allows
             c_ref = problem.cost(state.z_ref)
-            accept = (good and self._ratio(new_eval) <= 1.0
-                      and problem.cost(sol.z) <= c_ref + s.tolerance + s.relative_tolerance * abs(c_ref))
+            accept = (
+                good
+                and self._ratio(new_eval) <= 1.0
+                and problem.cost(sol.z) <= c_ref + s.tolerance + s.relative_tolerance * abs(c_ref)
+            )
         else:
             accept = good and rho >= s.rho0
-        rec = _record(k, sol, problem.cost(sol.z) if finite else math.nan, j_new, pend.predicted, actual, viol_new,
-                      pend.radius, rho, accept, kind="restoration", step=used)
+        rec = _record(
+            k,
+            sol,
+            problem.cost(sol.z) if finite else math.nan,
+            j_new,
+            pend.predicted,
+            actual,
+            viol_new,
+            pend.radius,
+            rho,
+            accept,
+            kind="restoration",
+            step=used,
+        )
         self._emit(state, rec)
         if pend.purpose == "finish":
             if accept:
@@ -427,8 +493,9 @@ class ScvxEngine:
                 self._update_radius(state, -math.inf, pend.step)
             return rec
         if accept:
-            converged = (self._ratio(new_eval) <= 1.0
-                         and self._cost_converged(state, pend.z, pend.step, pend.predicted))
+            converged = self._ratio(new_eval) <= 1.0 and self._cost_converged(
+                state, pend.z, pend.step, pend.predicted
+            )
             self._take(state, sol.z, new_eval, j_new, viol_new)
             self._update_radius(state, rho, max(used, pend.step))
             if converged:  # the step and its restoration changed the cost by next to nothing
@@ -503,11 +570,17 @@ class ScvxEngine:
             reach = min(used, 1.0) if s.shrink_from_step and np.isfinite(used) else 1.0
             state.radius = max(state.radius * reach / s.shrink, s.min_trust_region)
             return
-        self._finish(state, True,
-                     f"converged to an infeasible point: non-linear constraints violated by up to "
-                     f"{left:.3g} x their tolerance"
-                     + (f" (a linearisation error left after {state.polishes} polishing steps)" if model_met
-                        else " (virtual control left)"))
+        self._finish(
+            state,
+            True,
+            f"converged to an infeasible point: non-linear constraints violated by up to "
+            f"{left:.3g} x their tolerance"
+            + (
+                f" (a linearisation error left after {state.polishes} polishing steps)"
+                if model_met
+                else " (virtual control left)"
+            ),
+        )
 
     # --- helpers -------------------------------------------------------------------------
     def _solve(self, z, evaluation, radius, weight, radius_factors=None) -> SubproblemSolution:
@@ -519,14 +592,15 @@ class ScvxEngine:
         return self.sub.solve(z, *evaluation, radius, weight, radius_factors=radius_factors)
 
     def _ratio(self, evaluation) -> float:
-        return violation_ratio(evaluation[0].values, evaluation[1].values, self.tolerances,
-                               self.settings.feasibility_tolerance)
+        return violation_ratio(
+            evaluation[0].values, evaluation[1].values, self.tolerances, self.settings.feasibility_tolerance
+        )
 
     def _step_length(self, z: np.ndarray, z_ref: np.ndarray, radius: float, groups=None) -> float:
         """max over trust blocks of |z - z_ref| (the trust-region norm) / (factor x radius)."""
         norm = self.settings.trust_region_norm
         worst = 0.0
-        for g in (self._groups if groups is None else groups):
+        for g in self._groups if groups is None else groups:
             if g.factor <= 0:
                 continue
             d = z[g.blocks] - z_ref[g.blocks]  # (n_blocks, block_size)
@@ -554,11 +628,11 @@ class ScvxEngine:
 def solve(
     problem: ScvxProblem,
     settings: ScvxSettings = ScvxSettings(),
-    z0: Optional[np.ndarray] = None,
-    subproblem: Optional[ConvexSubproblem] = None,
-    on_iteration: Optional[IterationCallback] = None,
-    deadline: Optional[float] = None,
-    abort: Optional[Callable[[], bool]] = None,
+    z0: np.ndarray | None = None,
+    subproblem: ConvexSubproblem | None = None,
+    on_iteration: IterationCallback | None = None,
+    deadline: float | None = None,
+    abort: Callable[[], bool] | None = None,
 ) -> ScvxResult:
     """Run SCvx from z0 (default: the problem's initial guess) until convergence or the limit
     (or the deadline / abort: see ScvxEngine.run)."""
@@ -566,8 +640,9 @@ def solve(
     return engine.run(engine.start(z0), deadline=deadline, abort=abort)
 
 
-def _record(k, sol, cost, j_new, predicted, actual, viol, radius, rho, accepted, kind="step",
-            step=math.nan) -> IterationRecord:
+def _record(
+    k, sol, cost, j_new, predicted, actual, viol, radius, rho, accepted, kind="step", step=math.nan
+) -> IterationRecord:
     vc = float(np.abs(sol.nu_eq).sum() + sol.nu_ineq.sum())
     return IterationRecord(
         iteration=k,

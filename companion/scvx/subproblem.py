@@ -27,22 +27,37 @@ import os
 import threading
 import weakref
 from collections import OrderedDict
-from typing import Iterator, Optional
+from collections.abc import Iterator
 
 from companion.scvx.convex.base import BACKENDS, BUILDS, ConvexBackend, SubproblemSolution
 from companion.scvx.convex.direct import DirectSubproblem
 from companion.scvx.convex.reference import SOLVER_OPTIONS, ConvexSubproblem
 from companion.scvx.problem import ScvxProblem
 
-__all__ = ["BACKENDS", "BUILDS", "CACHE_SIZE", "ConvexBackend", "ConvexSubproblem", "DEFAULT_BACKEND",
-           "DirectSubproblem", "SOLVER_OPTIONS", "SubproblemCache", "SubproblemSolution", "build",
-           "clear_cache", "current_backend", "default_cache", "subproblem_for", "use_backend"]
+__all__ = [
+    "BACKENDS",
+    "BUILDS",
+    "CACHE_SIZE",
+    "ConvexBackend",
+    "ConvexSubproblem",
+    "DEFAULT_BACKEND",
+    "DirectSubproblem",
+    "SOLVER_OPTIONS",
+    "SubproblemCache",
+    "SubproblemSolution",
+    "build",
+    "clear_cache",
+    "current_backend",
+    "default_cache",
+    "subproblem_for",
+    "use_backend",
+]
 
 DEFAULT_BACKEND = os.environ.get("COMPANION_SCVX_BACKEND", "direct")
 if DEFAULT_BACKEND not in BACKENDS:
     raise ValueError(f"COMPANION_SCVX_BACKEND={DEFAULT_BACKEND!r}: expected one of {BACKENDS}")
 
-_BACKEND: contextvars.ContextVar[Optional[str]] = contextvars.ContextVar("scvx_backend", default=None)
+_BACKEND: contextvars.ContextVar[str | None] = contextvars.ContextVar("scvx_backend", default=None)
 
 CACHE_SIZE = 8
 
@@ -64,8 +79,9 @@ def use_backend(name: str) -> Iterator[None]:
         _BACKEND.reset(token)
 
 
-def build(problem: ScvxProblem, norm: str = "inf", solver: str = "CLARABEL",
-          backend: Optional[str] = None) -> ConvexBackend:
+def build(
+    problem: ScvxProblem, norm: str = "inf", solver: str = "CLARABEL", backend: str | None = None
+) -> ConvexBackend:
     """A new subproblem for ``problem`` (no cache). ``direct`` falls back to the cvxpy reference
     for a problem without a convex description or a solver other than Clarabel."""
     backend = backend or current_backend()
@@ -86,15 +102,16 @@ class SubproblemCache:
     while they solve: hold one cache per planning thread.
     """
 
-    def __init__(self, size: int = CACHE_SIZE, backend: Optional[str] = None):
+    def __init__(self, size: int = CACHE_SIZE, backend: str | None = None):
         self.size = size
         self.backend = backend  # None: current_backend() at each call
-        self._items: "OrderedDict[tuple, ConvexBackend]" = OrderedDict()
+        self._items: OrderedDict[tuple, ConvexBackend] = OrderedDict()
         self._lock = threading.Lock()
         self.builds = 0
 
-    def subproblem_for(self, problem: ScvxProblem, norm: str = "inf", solver: str = "CLARABEL",
-                       backend: Optional[str] = None) -> ConvexBackend:
+    def subproblem_for(
+        self, problem: ScvxProblem, norm: str = "inf", solver: str = "CLARABEL", backend: str | None = None
+    ) -> ConvexBackend:
         """The subproblem for ``problem``: a cached one rebound to it, or a new one (then cached)."""
         backend = backend or self.backend or current_backend()
         key = problem.structure_key()
@@ -127,7 +144,7 @@ class SubproblemCache:
 
 
 _local = threading.local()
-_all_defaults: "weakref.WeakSet[SubproblemCache]" = weakref.WeakSet()
+_all_defaults: weakref.WeakSet[SubproblemCache] = weakref.WeakSet()
 _defaults_lock = threading.Lock()
 
 
@@ -141,8 +158,9 @@ def default_cache() -> SubproblemCache:
     return cache
 
 
-def subproblem_for(problem: ScvxProblem, norm: str = "inf", solver: str = "CLARABEL",
-                   backend: Optional[str] = None) -> ConvexBackend:
+def subproblem_for(
+    problem: ScvxProblem, norm: str = "inf", solver: str = "CLARABEL", backend: str | None = None
+) -> ConvexBackend:
     """The subproblem for ``problem`` from this thread's default cache."""
     return default_cache().subproblem_for(problem, norm=norm, solver=solver, backend=backend)
 

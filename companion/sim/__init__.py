@@ -14,14 +14,33 @@ Command line: ``companion sim`` (see :mod:`companion.sim.cli` and docs/sim.md).
 """
 
 from .environment import NoiseSpec, WindSpec
-from .fleet import (API_LOCAL_PORT_BASE, API_PORT_BASE, DEFAULT_HOME, GCS_LOCAL_PORT_BASE,
-                    GCS_PORT, FleetStats, SimFleet, VehicleSpec)
+from .fleet import (
+    API_LOCAL_PORT_BASE,
+    API_PORT_BASE,
+    DEFAULT_HOME,
+    GCS_LOCAL_PORT_BASE,
+    GCS_PORT,
+    FleetStats,
+    SimFleet,
+    VehicleSpec,
+)
 from .geo import GeoPoint
 from .physics import AirframeParams
 from .vehicle import SimVehicle, TruthState
 
 __all__ = [
-    "SimFleet", "VehicleSpec", "FleetStats", "TruthState", "SimVehicle", "GeoPoint",
-    "AirframeParams", "WindSpec", "NoiseSpec", "DEFAULT_HOME", "API_PORT_BASE",
-    "API_LOCAL_PORT_BASE", "GCS_PORT", "GCS_LOCAL_PORT_BASE",
+    "SimFleet",
+    "VehicleSpec",
+    "FleetStats",
+    "TruthState",
+    "SimVehicle",
+    "GeoPoint",
+    "AirframeParams",
+    "WindSpec",
+    "NoiseSpec",
+    "DEFAULT_HOME",
+    "API_PORT_BASE",
+    "API_LOCAL_PORT_BASE",
+    "GCS_PORT",
+    "GCS_LOCAL_PORT_BASE",
 ]

@@ -47,39 +47,62 @@ What a client sees (as with ArduCopter 4.6 / 4.7 SITL):
 from __future__ import annotations
 
 import math
-from typing import Dict, List, Optional, Sequence
+from collections.abc import Sequence
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.mavlink.modes import CopterMode, copter_mode_name
-from companion.mavlink.setpoint import MAV_FRAME_BODY_NED, MAV_FRAME_BODY_OFFSET_NED, \
-    MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_OFFSET_NED
+from companion.mavlink.setpoint import (
+    MAV_FRAME_BODY_NED,
+    MAV_FRAME_BODY_OFFSET_NED,
+    MAV_FRAME_LOCAL_NED,
+    MAV_FRAME_LOCAL_OFFSET_NED,
+)
 
-from .behaviours import (ArduPilotTakeoff, Behaviour, Estimate, ExternalSetpoint, GoTo, Hold,
-                         Idle, Land, ReturnToLaunch, RtlConfig, ShapedPosition, ShapeLimits)
+from . import telemetry
+from .behaviours import (
+    ArduPilotTakeoff,
+    Behaviour,
+    Estimate,
+    ExternalSetpoint,
+    GoTo,
+    Hold,
+    Idle,
+    Land,
+    ReturnToLaunch,
+    RtlConfig,
+    ShapedPosition,
+    ShapeLimits,
+)
 from .controller import ControlGains, Setpoint
 from .params import ParamDef, ParamEncoding, ParamType
 from .targets import RawTarget
-from . import telemetry
 from .vec3 import NAN_VEC, ZERO, Vec, add, finite, nan_to, rotate_yaw
+from .vehicle import (
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_FAILED,
+    MAV_RESULT_UNSUPPORTED,
+    SimVehicle,
+    VehicleLink,
+    param,
+)
 from .wire import f32, sat_f32
-from .vehicle import (MAV_RESULT_ACCEPTED, MAV_RESULT_FAILED,
-                      MAV_RESULT_UNSUPPORTED, SimVehicle, VehicleLink, param)
 
 M = mav
 C = CopterMode
 
 # ArduPilot's stream groups (GCS_MAVLink_Parameters.cpp STREAM_*_msgs) restricted to the
 # messages we generate. EXTENDED_SYS_STATE is in none of them.
-STREAM_GROUPS: Dict[int, List[int]] = {
-    M.MAV_DATA_STREAM_EXTENDED_STATUS: [M.MAVLINK_MSG_ID_SYS_STATUS,
-                                        M.MAVLINK_MSG_ID_GPS_RAW_INT],
-    M.MAV_DATA_STREAM_POSITION: [M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-                                 M.MAVLINK_MSG_ID_LOCAL_POSITION_NED],
+STREAM_GROUPS: dict[int, list[int]] = {
+    M.MAV_DATA_STREAM_EXTENDED_STATUS: [M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_GPS_RAW_INT],
+    M.MAV_DATA_STREAM_POSITION: [M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED],
     M.MAV_DATA_STREAM_EXTRA1: [M.MAVLINK_MSG_ID_ATTITUDE],
     M.MAV_DATA_STREAM_EXTRA2: [M.MAVLINK_MSG_ID_VFR_HUD],
-    M.MAV_DATA_STREAM_EXTRA3: [M.MAVLINK_MSG_ID_BATTERY_STATUS, M.MAVLINK_MSG_ID_SYSTEM_TIME,
-                               M.MAVLINK_MSG_ID_EKF_STATUS_REPORT],
+    M.MAV_DATA_STREAM_EXTRA3: [
+        M.MAVLINK_MSG_ID_BATTERY_STATUS,
+        M.MAVLINK_MSG_ID_SYSTEM_TIME,
+        M.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
+    ],
 }
 #: Copter's SRn_* defaults (AP_MAV_DEFAULT_STREAM_RATE_*, APM_BUILD_COPTER_OR_HELI): all 0,
 #: on every port and in SITL, so a fresh link streams nothing until the client asks.
@@ -88,7 +111,7 @@ TIMESYNC_INTERVAL = 10.0  # s, GCS_MAVLINK::_timesync_request.interval_ms
 
 R32, I8, I16, I32 = ParamType.REAL32, ParamType.INT8, ParamType.INT16, ParamType.INT32
 
-AP_PARAMS: List[ParamDef] = [
+AP_PARAMS: list[ParamDef] = [
     ParamDef("GUID_TIMEOUT", 3.0, R32, 0.1, 5.0, "guided target timeout, s"),
     ParamDef("WPNAV_SPEED", 1000.0, R32, 20.0, 2000.0, "cm/s"),
     ParamDef("WPNAV_SPEED_UP", 250.0, R32, 10.0, 1000.0, "cm/s"),
@@ -124,10 +147,20 @@ AP_PARAMS: List[ParamDef] = [
 ]
 
 # Modes that navigate (need a position estimate); others are pilot modes.
-_GPS_MODES = {C.GUIDED, C.LOITER, C.RTL, C.AUTO, C.POSHOLD, C.BRAKE, C.CIRCLE, C.SMART_RTL,
-              C.FOLLOW, C.ZIGZAG, C.AUTO_RTL}
-_SIMULATED_MODES = {C.STABILIZE, C.ALT_HOLD, C.GUIDED, C.LOITER, C.RTL, C.LAND, C.POSHOLD,
-                    C.BRAKE}
+_GPS_MODES = {
+    C.GUIDED,
+    C.LOITER,
+    C.RTL,
+    C.AUTO,
+    C.POSHOLD,
+    C.BRAKE,
+    C.CIRCLE,
+    C.SMART_RTL,
+    C.FOLLOW,
+    C.ZIGZAG,
+    C.AUTO_RTL,
+}
+_SIMULATED_MODES = {C.STABILIZE, C.ALT_HOLD, C.GUIDED, C.LOITER, C.RTL, C.LAND, C.POSHOLD, C.BRAKE}
 _NOT_ARMABLE = {C.RTL, C.LAND, C.AUTO, C.CIRCLE, C.SMART_RTL, C.AUTO_RTL}
 
 
@@ -135,15 +168,21 @@ def _advance(x: Vec, rate: Vec, dt: float) -> Vec:
     """x + rate * dt on the axes where both are finite (the others are left as they are),
     saturated to the float32 range: a huge acceleration target integrated every loop must
     not grow the target past what POSITION_TARGET_LOCAL_NED (float32) can carry."""
-    return tuple(sat_f32(a + r * dt) if a == a and r == r else a  # type: ignore[return-value]
-                 for a, r in zip(x, rate))
+    return tuple(
+        sat_f32(a + r * dt) if a == a and r == r else a  # type: ignore[return-value]
+        for a, r in zip(x, rate)
+    )
 
 
 #: GCS_MAVLINK_Copter::sane_vel_or_acc_vector: a velocity component above this (m/s) or NaN
 #: makes the target invalid.
 SANE_VELOCITY = 1000.0
-_TARGET_FRAMES = (MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_OFFSET_NED, MAV_FRAME_BODY_NED,
-                  MAV_FRAME_BODY_OFFSET_NED)
+_TARGET_FRAMES = (
+    MAV_FRAME_LOCAL_NED,
+    MAV_FRAME_LOCAL_OFFSET_NED,
+    MAV_FRAME_BODY_NED,
+    MAV_FRAME_BODY_OFFSET_NED,
+)
 _BODY_FRAMES = (MAV_FRAME_BODY_NED, MAV_FRAME_BODY_OFFSET_NED)
 
 
@@ -165,10 +204,10 @@ class _Guided(Behaviour):
 
     name = "guided"
 
-    def __init__(self, vehicle: "ArduPilotVehicle", external: ExternalSetpoint) -> None:
+    def __init__(self, vehicle: ArduPilotVehicle, external: ExternalSetpoint) -> None:
         self._v = vehicle
         self._ext = external
-        self._stopped: Optional[Setpoint] = None
+        self._stopped: Setpoint | None = None
         self._target_at = math.nan  # received_at of the target being advanced
         self._current: Setpoint = external.setpoint
 
@@ -182,16 +221,20 @@ class _Guided(Behaviour):
         if self._v.t - ext.received_at <= timeout:
             self._stopped = None
             out = sp
-            self._current = Setpoint(position=_advance(sp.position, sp.velocity, dt),
-                                     velocity=_advance(sp.velocity, sp.acceleration, dt),
-                                     acceleration=sp.acceleration, yaw=sp.yaw,
-                                     yaw_rate=sp.yaw_rate)
+            self._current = Setpoint(
+                position=_advance(sp.position, sp.velocity, dt),
+                velocity=_advance(sp.velocity, sp.acceleration, dt),
+                acceleration=sp.acceleration,
+                yaw=sp.yaw,
+                yaw_rate=sp.yaw_rate,
+            )
             return out
         if ext.has_position:
             # Velocity / acceleration zeroed: hold the (advanced) position target.
             if self._stopped is None:
-                self._stopped = Setpoint(position=nan_to(sp.position, est.position),
-                                         velocity=ZERO, yaw=sp.yaw)
+                self._stopped = Setpoint(
+                    position=nan_to(sp.position, est.position), velocity=ZERO, yaw=sp.yaw
+                )
             return self._stopped
         # No position in the target: brake to zero velocity, then hold where we stopped.
         if self._stopped is None:
@@ -234,24 +277,35 @@ class ArduPilotVehicle(SimVehicle):
     def control_gains(self) -> ControlGains:
         p = self.params
         return ControlGains(
-            pos_p_xy=p["PSC_POSXY_P"], pos_p_z=p["PSC_POSZ_P"], vel_p_xy=p["PSC_VELXY_P"],
-            vel_i_xy=p["PSC_VELXY_I"], vel_d_xy=p["PSC_VELXY_D"], vel_p_z=p["PSC_VELZ_P"],
-            vel_i_z=p["PSC_VELZ_I"], vel_d_z=0.0, vel_max_xy=max(p["WPNAV_SPEED"] / 100, 12.0),
+            pos_p_xy=p["PSC_POSXY_P"],
+            pos_p_z=p["PSC_POSZ_P"],
+            vel_p_xy=p["PSC_VELXY_P"],
+            vel_i_xy=p["PSC_VELXY_I"],
+            vel_d_xy=p["PSC_VELXY_D"],
+            vel_p_z=p["PSC_VELZ_P"],
+            vel_i_z=p["PSC_VELZ_I"],
+            vel_d_z=0.0,
+            vel_max_xy=max(p["WPNAV_SPEED"] / 100, 12.0),
             vel_max_up=max(p["WPNAV_SPEED_UP"] / 100.0, 3.0),
             vel_max_down=max(p["WPNAV_SPEED_DN"] / 100.0, 1.5),
-            tilt_max=math.radians(p["ANGLE_MAX"] / 100.0), thr_min=p["MOT_SPIN_MIN"],
-            thr_max=1.0, hover_thrust=p["MOT_THST_HOVER"])
+            tilt_max=math.radians(p["ANGLE_MAX"] / 100.0),
+            thr_min=p["MOT_SPIN_MIN"],
+            thr_max=1.0,
+            hover_thrust=p["MOT_THST_HOVER"],
+        )
 
-    def stream_rates(self, kind: str) -> Dict[int, float]:
-        rates: Dict[int, float] = {M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
-                                   M.MAVLINK_MSG_ID_HOME_POSITION: 0.0,
-                                   M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 0.0,
-                                   M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0.0,
-                                   M.MAVLINK_MSG_ID_ALTITUDE: 0.0,
-                                   M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: 0.0,
-                                   M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.0,
-                                   M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 0.0,
-                                   M.MAVLINK_MSG_ID_TIMESYNC: 1.0 / TIMESYNC_INTERVAL}
+    def stream_rates(self, kind: str) -> dict[int, float]:
+        rates: dict[int, float] = {
+            M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+            M.MAVLINK_MSG_ID_HOME_POSITION: 0.0,
+            M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 0.0,
+            M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0.0,
+            M.MAVLINK_MSG_ID_ALTITUDE: 0.0,
+            M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: 0.0,
+            M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.0,
+            M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 0.0,
+            M.MAVLINK_MSG_ID_TIMESYNC: 1.0 / TIMESYNC_INTERVAL,
+        }
         for group, ids in STREAM_GROUPS.items():
             for msg_id in ids:
                 rates[msg_id] = GROUP_RATES[group]
@@ -266,8 +320,11 @@ class ArduPilotVehicle(SimVehicle):
         return copter_mode_name(self.mode)
 
     def heartbeat_fields(self) -> tuple[int, int, int]:
-        base = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
-                | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED)
+        base = (
+            M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+            | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        )
         if self.mode in (C.GUIDED, C.AUTO, C.RTL, C.LAND, C.SMART_RTL):
             base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
         if self.mode in (C.AUTO, C.RTL, C.LAND, C.SMART_RTL):
@@ -280,14 +337,28 @@ class ArduPilotVehicle(SimVehicle):
         return base, int(self.mode), status
 
     def autopilot_version(self) -> mav.MAVLink_message:
-        caps = (M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
-                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+        caps = (
+            M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+            | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        )
         version = (4 << 24) | (7 << 16) | (0 << 8) | M.FIRMWARE_VERSION_TYPE_OFFICIAL
         return mav.MAVLink_autopilot_version_message(
-            caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x1209, 0x5740,
-            0x5349_4D00_0000_0000 | self.system_id, [0] * 18)
+            caps,
+            version,
+            0,
+            0,
+            0,
+            [0] * 8,
+            [0] * 8,
+            [0] * 8,
+            0x1209,
+            0x5740,
+            0x5349_4D00_0000_0000 | self.system_id,
+            [0] * 18,
+        )
 
     # ------------------------------------------------------------------ mode machine
     def _behaviour_for(self, mode: int) -> Behaviour:
@@ -295,22 +366,30 @@ class ArduPilotVehicle(SimVehicle):
         p = self.params
         if mode == C.LAND:
             high = p["LAND_SPEED_HIGH"] or p["WPNAV_SPEED_DN"]
-            return Land(est.position, est.yaw, p["LAND_SPEED"] / 100.0, high / 100.0,
-                        p["LAND_ALT_LOW"] / 100.0)
+            return Land(
+                est.position, est.yaw, p["LAND_SPEED"] / 100.0, high / 100.0, p["LAND_ALT_LOW"] / 100.0
+            )
         if mode == C.RTL:
             home = self.home_local if self.home_local is not None else est.position
             high = p["LAND_SPEED_HIGH"] or p["WPNAV_SPEED_DN"]
-            return ReturnToLaunch(est, home, RtlConfig(
-                return_height=p["RTL_ALT"] / 100.0,
-                cruise_speed=(p["RTL_SPEED"] or p["WPNAV_SPEED"]) / 100.0,
-                climb_speed=p["WPNAV_SPEED_UP"] / 100.0, land_speed=p["LAND_SPEED"] / 100.0,
-                fast_descent_speed=high / 100.0, slow_below=p["LAND_ALT_LOW"] / 100.0))
+            return ReturnToLaunch(
+                est,
+                home,
+                RtlConfig(
+                    return_height=p["RTL_ALT"] / 100.0,
+                    cruise_speed=(p["RTL_SPEED"] or p["WPNAV_SPEED"]) / 100.0,
+                    climb_speed=p["WPNAV_SPEED_UP"] / 100.0,
+                    land_speed=p["LAND_SPEED"] / 100.0,
+                    fast_descent_speed=high / 100.0,
+                    slow_below=p["LAND_ALT_LOW"] / 100.0,
+                ),
+            )
         # Every other simulated mode holds position (no RC: pilot sticks are centred).
         if self.landed:
             return Idle(est.position, est.yaw)
         return Hold(est.position, est.yaw)
 
-    def _mode_refusal(self, mode: int) -> Optional[str]:
+    def _mode_refusal(self, mode: int) -> str | None:
         try:
             mode = C(mode)
         except ValueError:
@@ -326,8 +405,9 @@ class ArduPilotVehicle(SimVehicle):
     def request_mode(self, mode: int, reason: str = "command") -> int:
         refusal = self._mode_refusal(mode)
         if refusal:
-            self.statustext(M.MAV_SEVERITY_WARNING, f"Mode change to {copter_mode_name(mode)}"
-                            f" failed: {refusal}"[:50])
+            self.statustext(
+                M.MAV_SEVERITY_WARNING, f"Mode change to {copter_mode_name(mode)} failed: {refusal}"[:50]
+            )
             self._log(f"mode change to {copter_mode_name(mode)} refused: {refusal}")
             return MAV_RESULT_FAILED
         if int(mode) == self.mode:
@@ -337,7 +417,7 @@ class ArduPilotVehicle(SimVehicle):
         self._set_mode(int(mode), reason)
         return MAV_RESULT_ACCEPTED
 
-    def _set_mode(self, mode: int, reason: str, behaviour: Optional[Behaviour] = None) -> None:
+    def _set_mode(self, mode: int, reason: str, behaviour: Behaviour | None = None) -> None:
         old = self.mode
         self.mode = mode
         self.behaviour = behaviour or self._behaviour_for(mode)
@@ -367,7 +447,7 @@ class ArduPilotVehicle(SimVehicle):
     def handle_set_mode_message(self, base_mode: int, custom_mode: int) -> int:
         return self.request_mode(int(custom_mode))
 
-    def arming_blockers(self) -> List[str]:
+    def arming_blockers(self) -> list[str]:
         blockers = []
         if self.params["ARMING_CHECK"] != 0:
             blockers = super().arming_blockers()
@@ -402,20 +482,26 @@ class ArduPilotVehicle(SimVehicle):
         # Spool-up still to go, then the throttle slew from 0 to hover (takeoff.cpp).
         spool_left = max(0.0, p["MOT_SPOOL_TIME"] - (self.t - self.armed_at))
         lift_delay = p["MOT_THST_HOVER"] * p["TKOFF_SLEW_TIME"]
-        self.behaviour = ArduPilotTakeoff(est.position, target_z, est.yaw, spool_left,
-                                          lift_delay, self._z_limits())
+        self.behaviour = ArduPilotTakeoff(
+            est.position, target_z, est.yaw, spool_left, lift_delay, self._z_limits()
+        )
         self._log(f"takeoff to {height:.1f} m")
         return MAV_RESULT_ACCEPTED
 
     def _z_limits(self) -> ShapeLimits:
         p = self.params
-        return ShapeLimits(speed=p["WPNAV_SPEED_UP"] / 100.0, accel=p["WPNAV_ACCEL_Z"] / 100.0,
-                           jerk=p["PSC_JERK_Z"], speed_down=p["WPNAV_SPEED_DN"] / 100.0)
+        return ShapeLimits(
+            speed=p["WPNAV_SPEED_UP"] / 100.0,
+            accel=p["WPNAV_ACCEL_Z"] / 100.0,
+            jerk=p["PSC_JERK_Z"],
+            speed_down=p["WPNAV_SPEED_DN"] / 100.0,
+        )
 
     def _xy_limits(self) -> ShapeLimits:
         p = self.params
-        return ShapeLimits(speed=p["WPNAV_SPEED"] / 100.0, accel=p["WPNAV_ACCEL"] / 100.0,
-                           jerk=p["PSC_JERK_XY"])
+        return ShapeLimits(
+            speed=p["WPNAV_SPEED"] / 100.0, accel=p["WPNAV_ACCEL"] / 100.0, jerk=p["PSC_JERK_XY"]
+        )
 
     def landed_state(self) -> int:
         """GCS_MAVLINK_Copter::landed_state(): land_complete, then is_landing(), then
@@ -429,8 +515,9 @@ class ArduPilotVehicle(SimVehicle):
         return M.MAV_LANDED_STATE_IN_AIR
 
     def _landing(self) -> bool:
-        return self.mode == C.LAND or (self.mode == C.RTL and isinstance(
-            self.behaviour, ReturnToLaunch) and self.behaviour.landing)
+        return self.mode == C.LAND or (
+            self.mode == C.RTL and isinstance(self.behaviour, ReturnToLaunch) and self.behaviour.landing
+        )
 
     # ------------------------------------------------------------------ guided targets
     def handle_position_target(self, target: RawTarget, frame: int) -> None:
@@ -480,8 +567,7 @@ class ArduPilotVehicle(SimVehicle):
                 return self._guided_stop("acceleration not finite")
         yaw = target.yaw if math.isfinite(target.yaw) else math.nan
         yaw_rate = target.yaw_rate if math.isfinite(target.yaw_rate) else math.nan
-        has_pos, has_vel, has_acc = (not target.pos_ignored, not target.vel_ignored,
-                                     not target.acc_ignored)
+        has_pos, has_vel, has_acc = (not target.pos_ignored, not target.vel_ignored, not target.acc_ignored)
         if has_pos and not has_vel and not has_acc:
             # Position-only target: AC_PosControl::input_pos_xyz shapes the move at WPNAV
             # speeds from the controller's current kinematic state; a re-sent target only
@@ -492,25 +578,22 @@ class ArduPilotVehicle(SimVehicle):
             if isinstance(self.behaviour, ShapedPosition):
                 self.behaviour.retarget(pos, yaw)
             else:
-                start = self.setpoint.position if finite(self.setpoint.position) \
-                    else est.position
-                start_vel = self.setpoint.velocity if finite(self.setpoint.velocity) \
-                    else est.velocity
-                self.behaviour = ShapedPosition(start, start_vel, pos, yaw,
-                                                self._xy_limits(), self._z_limits())
+                start = self.setpoint.position if finite(self.setpoint.position) else est.position
+                start_vel = self.setpoint.velocity if finite(self.setpoint.velocity) else est.velocity
+                self.behaviour = ShapedPosition(
+                    start, start_vel, pos, yaw, self._xy_limits(), self._z_limits()
+                )
             return
         if not (has_vel or (has_acc and not has_pos)):
             # position + acceleration without velocity, or nothing at all
-            return self._guided_stop("no valid combination of position, velocity, "
-                                     "acceleration")
+            return self._guided_stop("no valid combination of position, velocity, acceleration")
         self._set_external(pos, vel, acc, yaw, yaw_rate)
         if not isinstance(self.behaviour, _Guided):
             self.behaviour = _Guided(self, self.external)
 
     def _set_external(self, pos: Vec, vel: Vec, acc: Vec, yaw: float, yaw_rate: float) -> None:
         ext = self.external
-        ext.setpoint = Setpoint(position=pos, velocity=vel, acceleration=acc, yaw=yaw,
-                                yaw_rate=yaw_rate)
+        ext.setpoint = Setpoint(position=pos, velocity=vel, acceleration=acc, yaw=yaw, yaw_rate=yaw_rate)
         ext.received_at = self.t
         ext.has_position = finite(pos)
 
@@ -527,8 +610,9 @@ class ArduPilotVehicle(SimVehicle):
     # ------------------------------------------------------------------ stream requests
     def handle_other(self, msg, link: VehicleLink) -> None:
         if msg.get_type() == "REQUEST_DATA_STREAM" and msg.target_system == self.system_id:
-            groups = (list(STREAM_GROUPS) if msg.req_stream_id == M.MAV_DATA_STREAM_ALL
-                      else [msg.req_stream_id])
+            groups = (
+                list(STREAM_GROUPS) if msg.req_stream_id == M.MAV_DATA_STREAM_ALL else [msg.req_stream_id]
+            )
             for group in groups:
                 for msg_id in STREAM_GROUPS.get(group, []):
                     if msg.start_stop and msg.req_message_rate > 0:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Optional
 
 from companion.constants import GRAVITY
 
@@ -70,8 +69,15 @@ class GoTo(Behaviour):
 
     name = "goto"
 
-    def __init__(self, start: Vec, target: Vec, speed: float, yaw: float,
-                 vertical_speed: Optional[float] = None, accel: float = 2.0) -> None:
+    def __init__(
+        self,
+        start: Vec,
+        target: Vec,
+        speed: float,
+        yaw: float,
+        vertical_speed: float | None = None,
+        accel: float = 2.0,
+    ) -> None:
         self.target = vec(target)
         self._point = vec(start)
         self._speed = max(0.1, speed)
@@ -112,8 +118,7 @@ class Takeoff(GoTo):
 
     name = "takeoff"
 
-    def __init__(self, position: Vec, target_z: float, climb_speed: float,
-                 yaw: float) -> None:
+    def __init__(self, position: Vec, target_z: float, climb_speed: float, yaw: float) -> None:
         start = vec(position)
         super().__init__(start, (start[0], start[1], float(target_z)), climb_speed, yaw)
 
@@ -123,8 +128,9 @@ class Land(Behaviour):
 
     name = "land"
 
-    def __init__(self, position: Vec, yaw: float, land_speed: float,
-                 fast_speed: float, slow_below: float) -> None:
+    def __init__(
+        self, position: Vec, yaw: float, land_speed: float, fast_speed: float, slow_below: float
+    ) -> None:
         self._xy = (float(position[0]), float(position[1]))
         self._yaw = yaw
         self._land_speed = land_speed
@@ -136,8 +142,12 @@ class Land(Behaviour):
         speed = self._land_speed if height <= self._slow_below else self._fast_speed
         if est.landed:
             self.done = True
-        return Setpoint(position=(self._xy[0], self._xy[1], math.nan),
-                        velocity=(0.0, 0.0, speed), acceleration=NAN_VEC, yaw=self._yaw)
+        return Setpoint(
+            position=(self._xy[0], self._xy[1], math.nan),
+            velocity=(0.0, 0.0, speed),
+            acceleration=NAN_VEC,
+            yaw=self._yaw,
+        )
 
 
 @dataclass
@@ -173,8 +183,7 @@ class ReturnToLaunch(Behaviour):
                 self._phase_name = "return"
             elif self._phase_name == "return":
                 c = self._cfg
-                self._phase = Land(est.position, self._yaw, c.land_speed,
-                                   c.fast_descent_speed, c.slow_below)
+                self._phase = Land(est.position, self._yaw, c.land_speed, c.fast_descent_speed, c.slow_below)
                 self._phase_name = "land"
             else:
                 self.done = True
@@ -213,7 +222,7 @@ class ShapeLimits:
     speed: float  # horizontal: any direction; vertical: climbing
     accel: float
     jerk: float
-    speed_down: Optional[float] = None  # vertical only: descending (default = speed)
+    speed_down: float | None = None  # vertical only: descending (default = speed)
 
 
 class _Shaper:
@@ -249,8 +258,10 @@ class _Shaper:
             self.p[i] += self.v[i] * dt
 
     def stopped_at(self, target, tol: float = 0.02) -> bool:
-        return (math.sqrt(sum((target[i] - self.p[i]) ** 2 for i in range(len(self.p)))) < tol
-                and math.sqrt(sum(v * v for v in self.v)) < 0.05)
+        return (
+            math.sqrt(sum((target[i] - self.p[i]) ** 2 for i in range(len(self.p)))) < tol
+            and math.sqrt(sum(v * v for v in self.v)) < 0.05
+        )
 
 
 class ShapedPosition(Behaviour):
@@ -262,8 +273,9 @@ class ShapedPosition(Behaviour):
 
     name = "shaped_position"
 
-    def __init__(self, start: Vec, start_vel: Vec, target: Vec, yaw: float,
-                 xy: ShapeLimits, z: ShapeLimits) -> None:
+    def __init__(
+        self, start: Vec, start_vel: Vec, target: Vec, yaw: float, xy: ShapeLimits, z: ShapeLimits
+    ) -> None:
         self.target = vec(target)
         self.yaw = yaw
         self._xy = _Shaper(start[:2], start_vel[:2], (0.0, 0.0), xy)
@@ -278,8 +290,12 @@ class ShapedPosition(Behaviour):
         self._z.step(t[2:], dt)
         xy, z = self._xy, self._z
         self.done = xy.stopped_at(t[:2]) and z.stopped_at(t[2:])
-        return Setpoint(position=(xy.p[0], xy.p[1], z.p[0]), velocity=(xy.v[0], xy.v[1], z.v[0]),
-                        acceleration=(xy.a[0], xy.a[1], z.a[0]), yaw=self.yaw)
+        return Setpoint(
+            position=(xy.p[0], xy.p[1], z.p[0]),
+            velocity=(xy.v[0], xy.v[1], z.v[0]),
+            acceleration=(xy.a[0], xy.a[1], z.a[0]),
+            yaw=self.yaw,
+        )
 
 
 class ArduPilotTakeoff(Behaviour):
@@ -290,8 +306,9 @@ class ArduPilotTakeoff(Behaviour):
 
     name = "takeoff"
 
-    def __init__(self, position: Vec, target_z: float, yaw: float, spool_time: float,
-                 lift_delay: float, z: ShapeLimits) -> None:
+    def __init__(
+        self, position: Vec, target_z: float, yaw: float, spool_time: float, lift_delay: float, z: ShapeLimits
+    ) -> None:
         self.target = (float(position[0]), float(position[1]), float(target_z))
         self._yaw = yaw
         self._wait = spool_time + lift_delay
@@ -309,9 +326,12 @@ class ArduPilotTakeoff(Behaviour):
         climbed = (start - z.p[0]) >= 0.9 * (start - self.target[2])
         if climbed and abs(z.v[0]) < 0.1 * z.limits.speed:
             self.done = True
-        return Setpoint(position=(self.target[0], self.target[1], z.p[0]),
-                        velocity=(0.0, 0.0, z.v[0]), acceleration=(0.0, 0.0, z.a[0]),
-                        yaw=self._yaw)
+        return Setpoint(
+            position=(self.target[0], self.target[1], z.p[0]),
+            velocity=(0.0, 0.0, z.v[0]),
+            acceleration=(0.0, 0.0, z.a[0]),
+            yaw=self._yaw,
+        )
 
 
 class Px4Takeoff(GoTo):
@@ -324,8 +344,16 @@ class Px4Takeoff(GoTo):
 
     name = "takeoff"
 
-    def __init__(self, position: Vec, target_z: float, climb_speed: float, yaw: float,
-                 spoolup_left: float, ramp_time: float, vel_p_z: float) -> None:
+    def __init__(
+        self,
+        position: Vec,
+        target_z: float,
+        climb_speed: float,
+        yaw: float,
+        spoolup_left: float,
+        ramp_time: float,
+        vel_p_z: float,
+    ) -> None:
         start = vec(position)
         v0 = GRAVITY / max(vel_p_z, 0.01)  # |_takeoff_ramp_vz_init|
         if ramp_time > 0:
@@ -333,8 +361,7 @@ class Px4Takeoff(GoTo):
             delay = spoolup_left + v0 / slope  # until the upward limit passes zero
         else:
             slope, delay = 4.0, spoolup_left  # no ramp: MPC_ACC_UP_MAX-like
-        super().__init__(start, (start[0], start[1], float(target_z)), climb_speed, yaw,
-                         accel=slope)
+        super().__init__(start, (start[0], start[1], float(target_z)), climb_speed, yaw, accel=slope)
         self._delay = delay
 
     def setpoint(self, est: Estimate, dt: float) -> Setpoint:
@@ -343,8 +370,7 @@ class Px4Takeoff(GoTo):
             return Setpoint.hold(self._point, self._yaw)
         sp = super().setpoint(est, dt)
         # navigator: the takeoff is reached on altitude (NAV_MC_ALT_RAD), not on x/y.
-        self.done = self._point == self.target and \
-            abs(float(est.position[2]) - self.target[2]) < 0.3
+        self.done = self._point == self.target and abs(float(est.position[2]) - self.target[2]) < 0.3
         return sp
 
 
@@ -360,7 +386,7 @@ class Brake(Behaviour):
         self._v = list(est.velocity)
         self._yaw = est.yaw
         self._ax, self._az = accel_xy, accel_z
-        self._hold: Optional[Setpoint] = None
+        self._hold: Setpoint | None = None
 
     def setpoint(self, est: Estimate, dt: float) -> Setpoint:
         if self._hold is not None:
@@ -377,4 +403,3 @@ class Brake(Behaviour):
             self.done = True
             return self._hold
         return Setpoint(velocity=(vx, vy, vz), yaw=self._yaw)
-

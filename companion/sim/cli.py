@@ -17,13 +17,22 @@ import signal
 import sys
 import threading
 import time
-from typing import List, Optional, Sequence
+from collections.abc import Sequence
 
 from companion.mavlink.impairment import Impairment
 
 from .environment import NoiseSpec, WindSpec
-from .fleet import (API_LOCAL_PORT_BASE, API_PORT_BASE, DEFAULT_HOME, FLAVORS,
-                    GCS_LOCAL_PORT_BASE, GCS_PORT, SimFleet, VehicleSpec, mission_specs)
+from .fleet import (
+    API_LOCAL_PORT_BASE,
+    API_PORT_BASE,
+    DEFAULT_HOME,
+    FLAVORS,
+    GCS_LOCAL_PORT_BASE,
+    GCS_PORT,
+    SimFleet,
+    VehicleSpec,
+    mission_specs,
+)
 from .geo import GeoPoint
 
 
@@ -50,7 +59,7 @@ def _load_mission(path: str):
         raise BadMission(str(err)) from None  # already one escaped line per problem
 
 
-def _floats(text: str, n: Sequence[int], what: str) -> List[float]:
+def _floats(text: str, n: Sequence[int], what: str) -> list[float]:
     try:
         values = [float(x) for x in text.split(",")]
     except ValueError:
@@ -64,58 +73,102 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="companion sim",
         description="Simulated PX4 / ArduPilot quadcopters, one MAVLink UDP endpoint each. "
-                    "Runs until Ctrl-C / SIGTERM.")
+        "Runs until Ctrl-C / SIGTERM.",
+    )
     which = p.add_mutually_exclusive_group()
-    which.add_argument("--vehicles", type=int, default=None, metavar="N",
-                       help="number of vehicles (default 1), placed in a row")
-    which.add_argument("--mission", metavar="MISSION.yaml",
-                       help="one vehicle per mission vehicle, on the ground below its start")
-    p.add_argument("--flavor", default="px4",
-                   help="px4 or ardupilot; a comma list assigns flavors to vehicles in turn")
+    which.add_argument(
+        "--vehicles",
+        type=int,
+        default=None,
+        metavar="N",
+        help="number of vehicles (default 1), placed in a row",
+    )
+    which.add_argument(
+        "--mission",
+        metavar="MISSION.yaml",
+        help="one vehicle per mission vehicle, on the ground below its start",
+    )
+    p.add_argument(
+        "--flavor", default="px4", help="px4 or ardupilot; a comma list assigns flavors to vehicles in turn"
+    )
     ports = p.add_argument_group("ports (PX4 SITL convention)")
-    ports.add_argument("--base-port", type=int, default=API_PORT_BASE,
-                       help="vehicle i sends its API link to BASE+i (default %(default)s)")
-    ports.add_argument("--local-port-base", type=int, default=API_LOCAL_PORT_BASE,
-                       help="... from local port BASE+i; 0 = any (default %(default)s)")
-    ports.add_argument("--gcs-port", type=int, default=GCS_PORT,
-                       help="ground-station link target; 0 = none (default %(default)s)")
-    ports.add_argument("--gcs-local-port-base", type=int, default=GCS_LOCAL_PORT_BASE,
-                       help="local port base of the GCS links; 0 = any (default %(default)s)")
+    ports.add_argument(
+        "--base-port",
+        type=int,
+        default=API_PORT_BASE,
+        help="vehicle i sends its API link to BASE+i (default %(default)s)",
+    )
+    ports.add_argument(
+        "--local-port-base",
+        type=int,
+        default=API_LOCAL_PORT_BASE,
+        help="... from local port BASE+i; 0 = any (default %(default)s)",
+    )
+    ports.add_argument(
+        "--gcs-port",
+        type=int,
+        default=GCS_PORT,
+        help="ground-station link target; 0 = none (default %(default)s)",
+    )
+    ports.add_argument(
+        "--gcs-local-port-base",
+        type=int,
+        default=GCS_LOCAL_PORT_BASE,
+        help="local port base of the GCS links; 0 = any (default %(default)s)",
+    )
     ports.add_argument("--host", default="127.0.0.1", help="address the vehicles send to")
     ports.add_argument("--bind", default="127.0.0.1", help="address the vehicles bind to")
     place = p.add_argument_group("placement")
-    place.add_argument("--home", metavar="LAT,LON,ALT",
-                       help=f"home of vehicle 0 (default {DEFAULT_HOME.lat},{DEFAULT_HOME.lon},"
-                            f"{DEFAULT_HOME.alt}); others are --spacing m east of it")
+    place.add_argument(
+        "--home",
+        metavar="LAT,LON,ALT",
+        help=f"home of vehicle 0 (default {DEFAULT_HOME.lat},{DEFAULT_HOME.lon},"
+        f"{DEFAULT_HOME.alt}); others are --spacing m east of it",
+    )
     place.add_argument("--spacing", type=float, default=3.0, help="m between vehicles (east)")
     env = p.add_argument_group("environment and impairments")
     env.add_argument("--wind", metavar="N,E,D", help="mean wind velocity, m/s (NED)")
     env.add_argument("--gust", type=float, default=0.0, help="gust standard deviation, m/s")
-    env.add_argument("--noise", metavar="POS[,VEL]",
-                     help="navigation estimate error std: position m [, velocity m/s]")
+    env.add_argument(
+        "--noise", metavar="POS[,VEL]", help="navigation estimate error std: position m [, velocity m/s]"
+    )
     env.add_argument("--loss", type=float, default=0.0, help="packet loss probability per link")
     env.add_argument("--latency", type=float, default=0.0, help="one-way latency, s")
     env.add_argument("--jitter", type=float, default=0.0, help="latency std deviation, s")
     env.add_argument("--duplicate", type=float, default=0.0, help="probability a datagram arrives twice")
-    env.add_argument("--reorder", type=float, default=0.0,
-                     help="probability a datagram is held back 50 ms (later ones overtake it)")
-    env.add_argument("--gps-delay", type=float, default=0.0,
-                     help="seconds until GPS fix (no home / arming refused before)")
+    env.add_argument(
+        "--reorder",
+        type=float,
+        default=0.0,
+        help="probability a datagram is held back 50 ms (later ones overtake it)",
+    )
+    env.add_argument(
+        "--gps-delay", type=float, default=0.0, help="seconds until GPS fix (no home / arming refused before)"
+    )
     sim = p.add_argument_group("simulation")
     sim.add_argument("--speedup", type=float, default=1.0, help="x real time (default 1)")
     sim.add_argument("--physics-rate", type=float, default=250.0, help="Hz, >= 200")
-    sim.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
-                     help="set an autopilot parameter on every vehicle (repeatable)")
+    sim.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="set an autopilot parameter on every vehicle (repeatable)",
+    )
     sim.add_argument("--tlog", metavar="DIR", help="record every link to DIR/<name>_<link>.tlog")
     sim.add_argument("--seed", type=int, default=0)
-    sim.add_argument("--duration", type=float, default=None,
-                     help="stop after this many seconds (default: run until signalled)")
+    sim.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="stop after this many seconds (default: run until signalled)",
+    )
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     p.add_argument("-q", "--quiet", action="store_true", help="warnings only")
     return p
 
 
-def _specs_from_args(args: argparse.Namespace) -> tuple[List[VehicleSpec], Optional[GeoPoint]]:
+def _specs_from_args(args: argparse.Namespace) -> tuple[list[VehicleSpec], GeoPoint | None]:
     flavors = [f.strip().lower() for f in args.flavor.split(",") if f.strip()]
     for f in flavors:
         if f not in FLAVORS:
@@ -154,33 +207,54 @@ def _stop(fleet: SimFleet, log: logging.Logger) -> bool:
     return False
 
 
-def main(argv: Optional[List[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else
-                        logging.WARNING if args.quiet else logging.INFO,
-                        format="%(asctime)s %(levelname)s %(message)s", stream=sys.stderr)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO,
+        format="%(asctime)s %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
     try:
         specs, origin = _specs_from_args(args)
         home = DEFAULT_HOME
         if args.home:
             lat, lon, alt = _floats(args.home, (3,), "--home")
             home = GeoPoint(lat, lon, alt)
-        wind = WindSpec(mean=tuple(_floats(args.wind, (3,), "--wind")) if args.wind
-                        else (0.0, 0.0, 0.0), gust_std=args.gust)
+        wind = WindSpec(
+            mean=tuple(_floats(args.wind, (3,), "--wind")) if args.wind else (0.0, 0.0, 0.0),
+            gust_std=args.gust,
+        )
         noise = NoiseSpec()
         if args.noise:
             nv = _floats(args.noise, (1, 2), "--noise")
             noise = NoiseSpec(position_std=nv[0], velocity_std=nv[1] if len(nv) > 1 else 0.0)
-        impairment = Impairment(loss=args.loss, latency=args.latency, jitter=args.jitter,
-                                duplicate=args.duplicate, reorder=args.reorder)
+        impairment = Impairment(
+            loss=args.loss,
+            latency=args.latency,
+            jitter=args.jitter,
+            duplicate=args.duplicate,
+            reorder=args.reorder,
+        )
         fleet = SimFleet(
-            specs, physics_rate=args.physics_rate, speedup=args.speedup,
-            api_port_base=args.base_port, api_local_port_base=args.local_port_base or None,
-            gcs_port=args.gcs_port or None, gcs_local_port_base=args.gcs_local_port_base or None,
-            remote_host=args.host, bind_host=args.bind, wind=wind, noise=noise,
-            impairment=impairment, spacing=args.spacing, default_home=home,
-            mission_origin=origin, tlog_dir=args.tlog, seed=args.seed)
+            specs,
+            physics_rate=args.physics_rate,
+            speedup=args.speedup,
+            api_port_base=args.base_port,
+            api_local_port_base=args.local_port_base or None,
+            gcs_port=args.gcs_port or None,
+            gcs_local_port_base=args.gcs_local_port_base or None,
+            remote_host=args.host,
+            bind_host=args.bind,
+            wind=wind,
+            noise=noise,
+            impairment=impairment,
+            spacing=args.spacing,
+            default_home=home,
+            mission_origin=origin,
+            tlog_dir=args.tlog,
+            seed=args.seed,
+        )
     except BadMission as exc:
         print(exc, file=sys.stderr)
         return 2
@@ -188,8 +262,11 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f"companion sim: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
-        print(f"companion sim: cannot open UDP endpoints: {exc} (is another simulator or "
-              f"PX4 SITL running? try --local-port-base 0)", file=sys.stderr)
+        print(
+            f"companion sim: cannot open UDP endpoints: {exc} (is another simulator or "
+            f"PX4 SITL running? try --local-port-base 0)",
+            file=sys.stderr,
+        )
         return 1
 
     stop = threading.Event()
@@ -204,8 +281,12 @@ def main(argv: Optional[List[str]] = None) -> int:
         fleet.start()
         for line in fleet.describe():
             log.info("%s", line)
-        log.info("simulating %d vehicle(s) at %.0f Hz, %.3gx real time; Ctrl-C to stop",
-                 len(fleet.vehicles), args.physics_rate, args.speedup)
+        log.info(
+            "simulating %d vehicle(s) at %.0f Hz, %.3gx real time; Ctrl-C to stop",
+            len(fleet.vehicles),
+            args.physics_rate,
+            args.speedup,
+        )
         deadline = None if args.duration is None else time.monotonic() + args.duration
         while not stop.is_set() and fleet.running:
             if deadline is not None and time.monotonic() >= deadline:
@@ -218,12 +299,21 @@ def main(argv: Optional[List[str]] = None) -> int:
     if crashed:
         return 1
     st = fleet.stats
-    log.info("stopped after %.1f s: %d physics steps, worst step lateness %.1f ms, "
-             "fleet thread CPU %.0f%%", st.wall, st.steps, st.worst_lateness * 1e3,
-             100.0 * st.thread_cpu / max(st.wall, 1e-9))
+    log.info(
+        "stopped after %.1f s: %d physics steps, worst step lateness %.1f ms, fleet thread CPU %.0f%%",
+        st.wall,
+        st.steps,
+        st.worst_lateness * 1e3,
+        100.0 * st.thread_cpu / max(st.wall, 1e-9),
+    )
     if st.faults:  # isolated failures (each logged once when it first happened)
-        log.warning("isolated faults: handlers %s, telemetry %s, vehicle steps %s, links %s",
-                    st.handler_errors, st.telemetry_errors, st.step_errors, st.link_errors)
+        log.warning(
+            "isolated faults: handlers %s, telemetry %s, vehicle steps %s, links %s",
+            st.handler_errors,
+            st.telemetry_errors,
+            st.step_errors,
+            st.link_errors,
+        )
     return 0
 
 

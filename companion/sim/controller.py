@@ -43,7 +43,7 @@ class Setpoint:
     yaw_rate: float = _nan
 
     @classmethod
-    def hold(cls, position, yaw: float = _nan) -> "Setpoint":
+    def hold(cls, position, yaw: float = _nan) -> Setpoint:
         return cls(position=vec(position), velocity=ZERO, yaw=yaw)
 
 
@@ -160,8 +160,7 @@ class PositionController:
         kd = (g.vel_d_xy, g.vel_d_xy, g.vel_d_z)
         vi = self.vel_int
         af = self._acc_f
-        k_lp = 1.0 - math.exp(-2.0 * math.pi * g.vel_deriv_lp_hz * dt) \
-            if g.vel_deriv_lp_hz > 0 else 1.0
+        k_lp = 1.0 - math.exp(-2.0 * math.pi * g.vel_deriv_lp_hz * dt) if g.vel_deriv_lp_hz > 0 else 1.0
         for i in range(3):
             af[i] += k_lp * (acc[i] - af[i])
 
@@ -171,8 +170,7 @@ class PositionController:
         if vel_sp[0] == vel_sp[0] and vel_sp[1] == vel_sp[1]:
             p0x = vel_pos[0] if vel_pos[0] == vel_pos[0] else 0.0
             p0y = vel_pos[1] if vel_pos[1] == vel_pos[1] else 0.0
-            vel_sp[0], vel_sp[1] = _constrain_xy(p0x, p0y, vel_sp[0] - p0x, vel_sp[1] - p0y,
-                                                 g.vel_max_xy)
+            vel_sp[0], vel_sp[1] = _constrain_xy(p0x, p0y, vel_sp[0] - p0x, vel_sp[1] - p0y, g.vel_max_xy)
         if vel_sp[2] == vel_sp[2]:
             vel_sp[2] = min(max(vel_sp[2], -g.vel_max_up), g.vel_max_down)
 
@@ -197,8 +195,9 @@ class PositionController:
         collective = min(collective, -g.thr_min)
         tx, ty, tz = bx * collective, by * collective, bz * collective  # NED, tz < 0 = up
 
-        if (tz >= -g.thr_min and vel_err[2] == vel_err[2] and vel_err[2] >= 0.0) or \
-                (tz <= -g.thr_max and vel_err[2] == vel_err[2] and vel_err[2] <= 0.0):
+        if (tz >= -g.thr_min and vel_err[2] == vel_err[2] and vel_err[2] >= 0.0) or (
+            tz <= -g.thr_max and vel_err[2] == vel_err[2] and vel_err[2] <= 0.0
+        ):
             vel_err[2] = 0.0  # vertical anti-windup
         # Vertical priority, keeping a horizontal margin.
         txy = math.hypot(tx, ty)

@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import math
 import random
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import List, Optional, Sequence
 
-from .vec3 import Vec, ZERO
+from .vec3 import ZERO, Vec
 
 
 @dataclass(frozen=True)
@@ -35,13 +35,12 @@ class GaussMarkov:
     """3-vector first-order Gauss-Markov process (exact discretisation)."""
 
     def __init__(self, std: Sequence[float], tau: float, rng: random.Random) -> None:
-        self.std: List[float] = [float(s) for s in std]
+        self.std: list[float] = [float(s) for s in std]
         self.tau = float(tau)
         self._rng = rng
         self.active = any(s > 0.0 for s in self.std)
         # Start in the stationary distribution.
-        self.value: Vec = tuple(s * rng.gauss(0.0, 1.0) for s in self.std) if self.active \
-            else ZERO  # type: ignore[assignment]
+        self.value: Vec = tuple(s * rng.gauss(0.0, 1.0) for s in self.std) if self.active else ZERO  # type: ignore[assignment]
         self._dt = -1.0
         self._phi = self._q = 0.0
 
@@ -53,13 +52,15 @@ class GaussMarkov:
                 self._q = math.sqrt(max(0.0, 1.0 - self._phi * self._phi))
             g = self._rng.gauss
             phi, q = self._phi, self._q
-            self.value = tuple(phi * v + q * s * g(0.0, 1.0)  # type: ignore[assignment]
-                               for v, s in zip(self.value, self.std))
+            self.value = tuple(
+                phi * v + q * s * g(0.0, 1.0)  # type: ignore[assignment]
+                for v, s in zip(self.value, self.std)
+            )
         return self.value
 
 
 class Wind:
-    def __init__(self, spec: WindSpec, rng: Optional[random.Random] = None) -> None:
+    def __init__(self, spec: WindSpec, rng: random.Random | None = None) -> None:
         self.mean: Vec = tuple(float(c) for c in spec.mean)  # type: ignore[assignment]
         g = spec.gust_std
         self._gust = GaussMarkov((g, g, g / 3.0), spec.gust_tau, rng or random.Random())
@@ -76,7 +77,7 @@ class Wind:
 class NavNoise:
     """Error of the navigation solution the autopilot flies on and reports."""
 
-    def __init__(self, spec: NoiseSpec, rng: Optional[random.Random] = None) -> None:
+    def __init__(self, spec: NoiseSpec, rng: random.Random | None = None) -> None:
         rng = rng or random.Random()
         p, v = spec.position_std, spec.velocity_std
         self._pos = GaussMarkov((p, p, p), spec.position_tau, rng)

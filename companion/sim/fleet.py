@@ -32,9 +32,10 @@ import selectors
 import socket
 import threading
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, TypeVar, Union
+from typing import Any, TypeVar
 
 from companion.mavlink.impairment import NO_IMPAIRMENT, Impairment
 from companion.mavlink.link import UdpLink
@@ -65,23 +66,23 @@ T = TypeVar("T")
 class VehicleSpec:
     """What to simulate for one vehicle; unset fields take the fleet's defaults."""
 
-    name: Optional[str] = None
+    name: str | None = None
     flavor: str = "px4"
-    home: Optional[GeoPoint] = None  # where it stands at start = its local NED origin
-    system_id: Optional[int] = None  # default index + 1
-    api_port: Optional[int] = None  # UDP port it sends its API link to (default base + i)
-    api_local_port: Optional[int] = None  # local port of that link (None = fleet default)
-    gcs_port: Optional[int] = None  # None = fleet default; 0 = no GCS link
+    home: GeoPoint | None = None  # where it stands at start = its local NED origin
+    system_id: int | None = None  # default index + 1
+    api_port: int | None = None  # UDP port it sends its API link to (default base + i)
+    api_local_port: int | None = None  # local port of that link (None = fleet default)
+    gcs_port: int | None = None  # None = fleet default; 0 = no GCS link
     gps_delay: float = 0.0  # s of simulated time before GPS fix / home / origin
     yaw_deg: float = 0.0
-    params: Dict[str, float] = field(default_factory=dict)
-    airframe: Optional[AirframeParams] = None
-    wind: Optional[WindSpec] = None
-    noise: Optional[NoiseSpec] = None
-    impairment: Optional[Impairment] = None  # applied to both directions of both links
+    params: dict[str, float] = field(default_factory=dict)
+    airframe: AirframeParams | None = None
+    wind: WindSpec | None = None
+    noise: NoiseSpec | None = None
+    impairment: Impairment | None = None  # applied to both directions of both links
 
 
-def mission_specs(mission: Any, flavor: str = "px4") -> Tuple[GeoPoint, List[VehicleSpec]]:
+def mission_specs(mission: Any, flavor: str = "px4") -> tuple[GeoPoint, list[VehicleSpec]]:
     """(mission origin, one VehicleSpec per mission vehicle) for a loaded mission.
 
     ``mission`` is a :class:`companion.mission.Mission` (from ``load_mission``), read only
@@ -91,10 +92,14 @@ def mission_specs(mission: Any, flavor: str = "px4") -> Tuple[GeoPoint, List[Veh
     altitude, so every vehicle has its own home and local NED origin, as real vehicles do.
     """
     origin = mission.origin
-    specs = [VehicleSpec(name=v.name, flavor=flavor,
-                         home=offset(origin, north=float(v.start.position[0]),
-                                     east=float(v.start.position[1])))
-             for v in mission.vehicles]
+    specs = [
+        VehicleSpec(
+            name=v.name,
+            flavor=flavor,
+            home=offset(origin, north=float(v.start.position[0]), east=float(v.start.position[1])),
+        )
+        for v in mission.vehicles
+    ]
     return origin, specs
 
 
@@ -110,22 +115,25 @@ class FleetStats:
     wall: float = 0.0  # s since start
     messages_in: int = 0
     #: step lateness histogram: upper bucket edges in s -> number of steps
-    lateness_histogram: Dict[float, int] = field(
-        default_factory=lambda: {0.001: 0, 0.004: 0, 0.010: 0, 0.050: 0, math.inf: 0})
+    lateness_histogram: dict[float, int] = field(
+        default_factory=lambda: {0.001: 0, 0.004: 0, 0.010: 0, 0.050: 0, math.inf: 0}
+    )
     #: inbound messages whose handling raised (each one dropped), by message type
-    handler_errors: Dict[str, int] = field(default_factory=dict)
+    handler_errors: dict[str, int] = field(default_factory=dict)
     #: telemetry messages not sent because building or packing raised, by message name
-    telemetry_errors: Dict[str, int] = field(default_factory=dict)
+    telemetry_errors: dict[str, int] = field(default_factory=dict)
     #: vehicle steps (physics, mode logic) that raised, by vehicle name
-    step_errors: Dict[str, int] = field(default_factory=dict)
+    step_errors: dict[str, int] = field(default_factory=dict)
     #: link receive / service calls that raised, by link name
-    link_errors: Dict[str, int] = field(default_factory=dict)
+    link_errors: dict[str, int] = field(default_factory=dict)
 
     @property
     def faults(self) -> int:
         """All isolated failures so far (0 on a healthy run)."""
-        return sum(sum(d.values()) for d in (self.handler_errors, self.telemetry_errors,
-                                              self.step_errors, self.link_errors))
+        return sum(
+            sum(d.values())
+            for d in (self.handler_errors, self.telemetry_errors, self.step_errors, self.link_errors)
+        )
 
     def record_lateness(self, lateness: float) -> None:
         for edge in self.lateness_histogram:
@@ -144,16 +152,29 @@ class SimFleet:
             print(fleet.truth(0).position)
     """
 
-    def __init__(self, specs: Sequence[VehicleSpec], *, physics_rate: float = 250.0,
-                 speedup: float = 1.0, api_port_base: int = API_PORT_BASE,
-                 api_local_port_base: Optional[int] = None, gcs_port: Optional[int] = None,
-                 gcs_local_port_base: Optional[int] = None, remote_host: str = "127.0.0.1",
-                 bind_host: str = "127.0.0.1", wind: WindSpec = WindSpec(),
-                 noise: NoiseSpec = NoiseSpec(), impairment: Impairment = NO_IMPAIRMENT,
-                 spacing: float = 3.0, default_home: GeoPoint = DEFAULT_HOME,
-                 mission_origin: Optional[GeoPoint] = None,
-                 tlog_dir: Optional[Union[str, Path]] = None, seed: int = 0,
-                 max_catchup: float = 0.25, follow_sender: str = "first") -> None:
+    def __init__(
+        self,
+        specs: Sequence[VehicleSpec],
+        *,
+        physics_rate: float = 250.0,
+        speedup: float = 1.0,
+        api_port_base: int = API_PORT_BASE,
+        api_local_port_base: int | None = None,
+        gcs_port: int | None = None,
+        gcs_local_port_base: int | None = None,
+        remote_host: str = "127.0.0.1",
+        bind_host: str = "127.0.0.1",
+        wind: WindSpec = WindSpec(),
+        noise: NoiseSpec = NoiseSpec(),
+        impairment: Impairment = NO_IMPAIRMENT,
+        spacing: float = 3.0,
+        default_home: GeoPoint = DEFAULT_HOME,
+        mission_origin: GeoPoint | None = None,
+        tlog_dir: str | Path | None = None,
+        seed: int = 0,
+        max_catchup: float = 0.25,
+        follow_sender: str = "first",
+    ) -> None:
         if physics_rate < 200.0:
             raise ValueError("physics_rate must be at least 200 Hz")
         if speedup <= 0:
@@ -170,36 +191,63 @@ class SimFleet:
         self._telemetry_faults = FaultCounter("telemetry", stats.telemetry_errors, log)
         self._step_faults = FaultCounter("vehicle step", stats.step_errors, log)
         self._link_faults = FaultCounter("link", stats.link_errors, log)
-        self.vehicles: List[SimVehicle] = []
-        self._by_name: Dict[str, SimVehicle] = {}
-        self._links: List[tuple[SimVehicle, VehicleLink]] = []
-        self._tlogs: List[TlogWriter] = []
+        self.vehicles: list[SimVehicle] = []
+        self._by_name: dict[str, SimVehicle] = {}
+        self._links: list[tuple[SimVehicle, VehicleLink]] = []
+        self._tlogs: list[TlogWriter] = []
         self._lock = threading.RLock()
         self._stop = threading.Event()
-        self._thread: Optional[threading.Thread] = None
+        self._thread: threading.Thread | None = None
         self._started = threading.Event()
-        self._error: Optional[BaseException] = None
+        self._error: BaseException | None = None
         self._loop_active = False  # run() is executing in some caller's thread
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
         self.t = 0.0
         try:
             for i, spec in enumerate(specs):
-                self._add_vehicle(i, spec, api_port_base, api_local_port_base, gcs_port,
-                                  gcs_local_port_base, remote_host, bind_host, wind, noise,
-                                  impairment, spacing, default_home, tlog_dir, seed,
-                                  follow_sender)
+                self._add_vehicle(
+                    i,
+                    spec,
+                    api_port_base,
+                    api_local_port_base,
+                    gcs_port,
+                    gcs_local_port_base,
+                    remote_host,
+                    bind_host,
+                    wind,
+                    noise,
+                    impairment,
+                    spacing,
+                    default_home,
+                    tlog_dir,
+                    seed,
+                    follow_sender,
+                )
         except Exception:
             self._close_links()
             raise
 
     # ------------------------------------------------------------------ construction
-    def _add_vehicle(self, i: int, spec: VehicleSpec, api_port_base: int,
-                     api_local_port_base: Optional[int], gcs_port: Optional[int],
-                     gcs_local_port_base: Optional[int], remote_host: str, bind_host: str,
-                     wind: WindSpec, noise: NoiseSpec, impairment: Impairment, spacing: float,
-                     default_home: GeoPoint, tlog_dir, seed: int,
-                     follow_sender: str = "first") -> None:
+    def _add_vehicle(
+        self,
+        i: int,
+        spec: VehicleSpec,
+        api_port_base: int,
+        api_local_port_base: int | None,
+        gcs_port: int | None,
+        gcs_local_port_base: int | None,
+        remote_host: str,
+        bind_host: str,
+        wind: WindSpec,
+        noise: NoiseSpec,
+        impairment: Impairment,
+        spacing: float,
+        default_home: GeoPoint,
+        tlog_dir,
+        seed: int,
+        follow_sender: str = "first",
+    ) -> None:
         flavor = spec.flavor.lower()
         if flavor not in FLAVORS:
             raise ValueError(f"unknown flavor {spec.flavor!r} (px4 or ardupilot)")
@@ -208,10 +256,18 @@ class SimFleet:
             raise ValueError(f"duplicate vehicle name {name!r}")
         home = spec.home or offset(default_home, north=0.0, east=i * spacing)
         cfg = VehicleConfig(
-            index=i, name=name, system_id=spec.system_id or i + 1, home=home,
-            gps_delay=spec.gps_delay, yaw=math.radians(spec.yaw_deg),
-            airframe=spec.airframe or AirframeParams(), wind=spec.wind or wind,
-            noise=spec.noise or noise, params=dict(spec.params), seed=seed * 1000 + i)
+            index=i,
+            name=name,
+            system_id=spec.system_id or i + 1,
+            home=home,
+            gps_delay=spec.gps_delay,
+            yaw=math.radians(spec.yaw_deg),
+            airframe=spec.airframe or AirframeParams(),
+            wind=spec.wind or wind,
+            noise=spec.noise or noise,
+            params=dict(spec.params),
+            seed=seed * 1000 + i,
+        )
         vehicle = FLAVORS[flavor](cfg)
         imp = spec.impairment or impairment
         rng = random.Random(seed * 7919 + i)
@@ -223,16 +279,27 @@ class SimFleet:
                 tlog = TlogWriter(Path(tlog_dir) / f"{name}_{kind}.tlog")
                 self._tlogs.append(tlog)
             # Packets of one tick share a datagram (as PX4 does on UDP): fewer syscalls.
-            link = UdpLink((bind_host, local_port), (remote_host, remote_port),
-                           source_system=cfg.system_id, source_component=vehicle.COMPONENT_ID,
-                           outbound=imp, inbound=imp, tlog=tlog,
-                           rng=random.Random(rng.random()), name=f"{name}/{kind}",
-                           batch_bytes=1200, follow_sender=follow_sender)
+            link = UdpLink(
+                (bind_host, local_port),
+                (remote_host, remote_port),
+                source_system=cfg.system_id,
+                source_component=vehicle.COMPONENT_ID,
+                outbound=imp,
+                inbound=imp,
+                tlog=tlog,
+                rng=random.Random(rng.random()),
+                name=f"{name}/{kind}",
+                batch_bytes=1200,
+                follow_sender=follow_sender,
+            )
             self._links.append((vehicle, vehicle.add_link(link, kind)))
 
         api_port = spec.api_port if spec.api_port is not None else api_port_base + i
-        api_local = spec.api_local_port if spec.api_local_port is not None else (
-            api_local_port_base + i if api_local_port_base else 0)
+        api_local = (
+            spec.api_local_port
+            if spec.api_local_port is not None
+            else (api_local_port_base + i if api_local_port_base else 0)
+        )
         make_link("api", api_port, api_local)
         g_port = spec.gcs_port if spec.gcs_port is not None else gcs_port
         if g_port:
@@ -242,40 +309,40 @@ class SimFleet:
         self._by_name[name] = vehicle
 
     # ------------------------------------------------------------------ access
-    def vehicle(self, key: Union[int, str]) -> SimVehicle:
+    def vehicle(self, key: int | str) -> SimVehicle:
         return self.vehicles[key] if isinstance(key, int) else self._by_name[key]
 
-    def truth(self, key: Union[int, str]) -> TruthState:
+    def truth(self, key: int | str) -> TruthState:
         """A consistent snapshot of one vehicle's true state."""
         with self._lock:
             return self.vehicle(key).truth()
 
-    def mission_position(self, key: Union[int, str]):
+    def mission_position(self, key: int | str):
         """True position in the mission frame (NED from ``mission_origin``), if one is set."""
         if self.mission_origin is None:
             raise ValueError("fleet has no mission origin")
         geo = self.truth(key).geo
         return LocalProjection(self.mission_origin).to_local(geo)
 
-    def call(self, fn: Callable[[SimVehicle], T], key: Union[int, str]) -> T:
+    def call(self, fn: Callable[[SimVehicle], T], key: int | str) -> T:
         """Run ``fn(vehicle)`` inside the simulation lock (e.g. to change wind in a test)."""
         with self._lock:
             return fn(self.vehicle(key))
 
-    def power_cycle(self, key: Union[int, str], downtime_s: float = 3.0) -> None:
+    def power_cycle(self, key: int | str, downtime_s: float = 3.0) -> None:
         """Reboot one vehicle's autopilot now, in flight or not (see SimVehicle.power_cycle)."""
         self.call(lambda v: v.power_cycle(downtime_s), key)
 
-    def gps_jump(self, key: Union[int, str], offset) -> None:
+    def gps_jump(self, key: int | str, offset) -> None:
         """Shift one vehicle's position estimate by ``offset`` (NED, m), see SimVehicle.gps_jump."""
         self.call(lambda v: v.gps_jump(offset), key)
 
-    def api_address(self, key: Union[int, str]) -> tuple[str, int]:
+    def api_address(self, key: int | str) -> tuple[str, int]:
         """Local (host, port) of a vehicle's API link, for clients that send first."""
         v = self.vehicle(key)
         return next(vl.link.local_address for vl in v.links if vl.kind == "api")
 
-    def link(self, key: Union[int, str], kind: str = "api") -> UdpLink:
+    def link(self, key: int | str, kind: str = "api") -> UdpLink:
         v = self.vehicle(key)
         return next(vl.link for vl in v.links if vl.kind == kind)
 
@@ -288,8 +355,7 @@ class SimFleet:
         """True while the background thread is alive."""
         return self._thread is not None and self._thread.is_alive()
 
-    def wait_until(self, predicate: Callable[["SimFleet"], bool], timeout: float,
-                   poll: float = 0.05) -> bool:
+    def wait_until(self, predicate: Callable[[SimFleet], bool], timeout: float, poll: float = 0.05) -> bool:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if predicate(self):
@@ -298,7 +364,7 @@ class SimFleet:
         return predicate(self)
 
     # ------------------------------------------------------------------ lifetime
-    def start(self) -> "SimFleet":
+    def start(self) -> SimFleet:
         if self._thread is not None:
             raise RuntimeError("fleet already started")
         self._thread = threading.Thread(target=self._run_guarded, name="sim-fleet", daemon=True)
@@ -320,8 +386,10 @@ class SimFleet:
             if thread is not threading.current_thread():
                 thread.join(timeout)
                 if thread.is_alive():
-                    log.warning("simulator thread still running %.1f s after stop(); its "
-                                "links close when it ends", timeout)
+                    log.warning(
+                        "simulator thread still running %.1f s after stop(); its links close when it ends",
+                        timeout,
+                    )
         elif not self._loop_active:
             self._close_links()
         if self._error is not None:
@@ -335,11 +403,10 @@ class SimFleet:
         except OSError:
             pass
 
-    def run(self, stop: Optional[threading.Event] = None) -> None:
+    def run(self, stop: threading.Event | None = None) -> None:
         """Run in the calling thread until :meth:`stop` is called or ``stop`` is set."""
         if stop is not None:
-            threading.Thread(target=lambda: (stop.wait(), self._request_stop()),
-                             daemon=True).start()
+            threading.Thread(target=lambda: (stop.wait(), self._request_stop()), daemon=True).start()
         self._loop_active = True
         try:
             self._run()
@@ -347,7 +414,7 @@ class SimFleet:
             self._close_links()
             self._loop_active = False
 
-    def __enter__(self) -> "SimFleet":
+    def __enter__(self) -> SimFleet:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
@@ -472,8 +539,10 @@ class SimFleet:
             except Exception as exc:
                 self._step_faults.record(vehicle.name, exc)
         for vehicle in self.vehicles:
+
             def failed(name: str, exc: Exception, v: SimVehicle = vehicle) -> None:
                 self._telemetry_faults.record(name, exc, v.name)
+
             try:
                 vehicle.emit_telemetry(t, failed)
             except Exception as exc:  # the stream schedule itself
@@ -512,16 +581,19 @@ class SimFleet:
             pass
 
     # ------------------------------------------------------------------ description
-    def describe(self) -> List[str]:
+    def describe(self) -> list[str]:
         """One line per vehicle: name, flavor, ids, home and link addresses."""
         lines = []
         for v in self.vehicles:
             links = ", ".join(
                 f"{vl.kind} {vl.link.local_address[0]}:{vl.link.local_address[1]} -> "
-                f"{vl.link.remote[0]}:{vl.link.remote[1]}" for vl in v.links)
+                f"{vl.link.remote[0]}:{vl.link.remote[1]}"
+                for vl in v.links
+            )
             h = v.cfg.home
-            lines.append(f"{v.name}: {v.FLAVOR} sysid {v.system_id} home {h.lat:.7f},"
-                         f"{h.lon:.7f},{h.alt:.1f} | {links}")
+            lines.append(
+                f"{v.name}: {v.FLAVOR} sysid {v.system_id} home {h.lat:.7f},{h.lon:.7f},{h.alt:.1f} | {links}"
+            )
         return lines
 
 

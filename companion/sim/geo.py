@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Tuple
 
 from companion.constants import GeoPoint  # re-exported: the one WGS-84 point type
 
@@ -32,13 +31,12 @@ class LocalProjection:
         if c > 1e-12:
             sin_c, cos_c = math.sin(c), math.cos(c)
             lat = math.asin(cos_c * math.sin(lat0) + x * sin_c * math.cos(lat0) / c)
-            lon = lon0 + math.atan2(y * sin_c,
-                                    c * math.cos(lat0) * cos_c - x * math.sin(lat0) * sin_c)
+            lon = lon0 + math.atan2(y * sin_c, c * math.cos(lat0) * cos_c - x * math.sin(lat0) * sin_c)
         else:
             lat, lon = lat0, lon0
         return GeoPoint(math.degrees(lat), math.degrees(lon), self.origin.alt - down)
 
-    def to_local(self, point: GeoPoint) -> Tuple[float, float, float]:
+    def to_local(self, point: GeoPoint) -> tuple[float, float, float]:
         lat0 = math.radians(self.origin.lat)
         lon0 = math.radians(self.origin.lon)
         lat = math.radians(point.lat)
@@ -46,8 +44,11 @@ class LocalProjection:
         arg = math.sin(lat0) * math.sin(lat) + math.cos(lat0) * math.cos(lat) * math.cos(dlon)
         c = math.acos(max(-1.0, min(1.0, arg)))
         k = 1.0 if abs(c) < 1e-12 else c / math.sin(c)
-        north = k * (math.cos(lat0) * math.sin(lat)
-                     - math.sin(lat0) * math.cos(lat) * math.cos(dlon)) * EARTH_RADIUS
+        north = (
+            k
+            * (math.cos(lat0) * math.sin(lat) - math.sin(lat0) * math.cos(lat) * math.cos(dlon))
+            * EARTH_RADIUS
+        )
         east = k * math.cos(lat) * math.sin(dlon) * EARTH_RADIUS
         return north, east, self.origin.alt - point.alt
 

@@ -14,17 +14,16 @@ The counts live in :class:`~companion.sim.fleet.FleetStats`, where tests and too
 from __future__ import annotations
 
 import logging
-from typing import Dict, Set
 
 
 class FaultCounter:
     """Counts failures of one category (e.g. "message handler") by kind, logs once per kind."""
 
-    def __init__(self, category: str, counts: Dict[str, int], logger: logging.Logger) -> None:
+    def __init__(self, category: str, counts: dict[str, int], logger: logging.Logger) -> None:
         self.category = category
         self.counts = counts  # shared with FleetStats: kind -> number of failures
         self._log = logger
-        self._logged: Set[str] = set()
+        self._logged: set[str] = set()
 
     def record(self, kind: str, exc: BaseException, where: str = "") -> None:
         """Count one failure of ``kind``; log it (with traceback) if it is the first."""
@@ -32,7 +31,13 @@ class FaultCounter:
         if kind in self._logged:
             return
         self._logged.add(kind)
-        self._log.warning("%s failed for %s%s: %r -- dropped; further %s failures of %s are "
-                          "only counted (FleetStats)", self.category, kind,
-                          f" ({where})" if where else "", exc, self.category, kind,
-                          exc_info=exc)
+        self._log.warning(
+            "%s failed for %s%s: %r -- dropped; further %s failures of %s are only counted (FleetStats)",
+            self.category,
+            kind,
+            f" ({where})" if where else "",
+            exc,
+            self.category,
+            kind,
+            exc_info=exc,
+        )

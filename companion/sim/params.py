@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import Callable, Dict, Iterable, List, Optional, Tuple, Union
 
-Number = Union[int, float]
+Number = int | float
 
 
 class ParamType(IntEnum):
@@ -47,8 +47,12 @@ _INT_RANGES = {
     ParamType.INT32: (-0x80000000, 0x7FFFFFFF),
 }
 _PACK = {
-    ParamType.UINT8: "<B", ParamType.INT8: "<b", ParamType.UINT16: "<H",
-    ParamType.INT16: "<h", ParamType.UINT32: "<I", ParamType.INT32: "<i",
+    ParamType.UINT8: "<B",
+    ParamType.INT8: "<b",
+    ParamType.UINT16: "<H",
+    ParamType.INT16: "<h",
+    ParamType.UINT32: "<I",
+    ParamType.INT32: "<i",
 }
 
 
@@ -57,8 +61,8 @@ class ParamDef:
     name: str  # at most 16 characters (MAVLink param_id)
     default: Number
     type: ParamType = ParamType.REAL32
-    min: Optional[float] = None
-    max: Optional[float] = None
+    min: float | None = None
+    max: float | None = None
     description: str = ""
 
     def __post_init__(self) -> None:
@@ -70,14 +74,14 @@ class ParamStore:
     """Ordered, typed parameters with MAVLink encoding; notifies listeners on change."""
 
     def __init__(self, defs: Iterable[ParamDef], encoding: ParamEncoding) -> None:
-        self._defs: Dict[str, ParamDef] = {}
-        self._values: Dict[str, Number] = {}
+        self._defs: dict[str, ParamDef] = {}
+        self._values: dict[str, Number] = {}
         for d in defs:
             self._defs[d.name] = d
             self._values[d.name] = self._coerce(d, d.default)
-        self._order: List[str] = list(self._defs)
+        self._order: list[str] = list(self._defs)
         self.encoding = encoding
-        self._listeners: List[Callable[[str, Number], None]] = []
+        self._listeners: list[Callable[[str, Number], None]] = []
 
     # ------------------------------------------------------------------ access
     def __contains__(self, name: str) -> bool:
@@ -86,10 +90,10 @@ class ParamStore:
     def __getitem__(self, name: str) -> Number:
         return self._values[name]
 
-    def get(self, name: str, default: Optional[Number] = None) -> Optional[Number]:
+    def get(self, name: str, default: Number | None = None) -> Number | None:
         return self._values.get(name, default)
 
-    def names(self) -> List[str]:
+    def names(self) -> list[str]:
         return list(self._order)
 
     def index(self, name: str) -> int:
@@ -127,7 +131,7 @@ class ParamStore:
         return int(min(max(round(v), lo), hi))
 
     # ------------------------------------------------------------------ wire format
-    def encode(self, name: str) -> Tuple[float, int]:
+    def encode(self, name: str) -> tuple[float, int]:
         """(param_value float, param_type) for PARAM_VALUE."""
         d = self._defs[name]
         value = self._values[name]
@@ -138,7 +142,7 @@ class ParamStore:
             return struct.unpack("<f", raw)[0], int(d.type)
         return float(value), int(d.type)
 
-    def decode(self, name: str, wire_value: float, wire_type: int) -> Optional[Number]:
+    def decode(self, name: str, wire_value: float, wire_type: int) -> Number | None:
         """Python value of a PARAM_SET for ``name``; None when it cannot be interpreted."""
         d = self._defs.get(name)
         if d is None:
@@ -152,5 +156,5 @@ class ParamStore:
         if self.encoding == ParamEncoding.BYTEWISE:
             raw = struct.pack("<f", wire_value)
             fmt = _PACK[wtype]
-            return struct.unpack(fmt, raw[:struct.calcsize(fmt)])[0]
+            return struct.unpack(fmt, raw[: struct.calcsize(fmt)])[0]
         return int(round(wire_value)) if math.isfinite(wire_value) else None

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 from companion.constants import GRAVITY
 
-from .vec3 import Vec, ZERO
+from .vec3 import ZERO, Vec
 
 UP: Vec = (0.0, 0.0, -1.0)
 
@@ -111,17 +111,20 @@ def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float,
     cr, sr = math.cos(roll / 2), math.sin(roll / 2)
     cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
     cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
 
 
 class Quadrotor:
     """Translational quadrotor model with attitude/thrust lag and ground contact."""
 
-    def __init__(self, params: AirframeParams, position: Vec = ZERO, yaw: float = 0.0,
-                 ground_z: float = 0.0) -> None:
+    def __init__(
+        self, params: AirframeParams, position: Vec = ZERO, yaw: float = 0.0, ground_z: float = 0.0
+    ) -> None:
         self.params = params
         self.ground_z = float(ground_z)
         x, y, z = (float(c) for c in position)
@@ -132,8 +135,7 @@ class Quadrotor:
         self._dt = -1.0
         self._k_rate = self._k_thr = 0.0
 
-    def step(self, thrust_cmd: Vec, yaw_cmd: float, motors_on: bool, wind: Vec,
-             dt: float) -> None:
+    def step(self, thrust_cmd: Vec, yaw_cmd: float, motors_on: bool, wind: Vec, dt: float) -> None:
         """Advance by ``dt`` with a commanded specific-thrust vector (NED, m/s^2)."""
         p = self.params
         s = self.state

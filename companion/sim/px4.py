@@ -45,32 +45,61 @@ What a client sees (as with PX4 v1.14/1.15 SITL, no RC connected):
 from __future__ import annotations
 
 import math
-from typing import Dict, List, Optional, Sequence
+from collections.abc import Sequence
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from companion.mavlink.modes import (PX4_ALTCTL, PX4_HOLD, PX4_LAND, PX4_MISSION, PX4_OFFBOARD,
-                                     PX4_POSCTL, PX4_RTL, PX4_TAKEOFF, Px4AutoSubMode,
-                                     Px4MainMode, Px4Mode, px4_custom_mode)
+from companion.mavlink.modes import (
+    PX4_ALTCTL,
+    PX4_HOLD,
+    PX4_LAND,
+    PX4_MISSION,
+    PX4_OFFBOARD,
+    PX4_POSCTL,
+    PX4_RTL,
+    PX4_TAKEOFF,
+    Px4AutoSubMode,
+    Px4MainMode,
+    Px4Mode,
+    px4_custom_mode,
+)
 from companion.mavlink.setpoint import MAV_FRAME_BODY_NED, MAV_FRAME_LOCAL_NED
 
-from .behaviours import (Behaviour, Brake, Estimate, ExternalSetpoint, GoTo, Hold, Idle, Land,
-                         Px4Takeoff, ReturnToLaunch, RtlConfig, Takeoff)
+from .behaviours import (
+    Behaviour,
+    Brake,
+    Estimate,
+    ExternalSetpoint,
+    GoTo,
+    Hold,
+    Idle,
+    Land,
+    Px4Takeoff,
+    ReturnToLaunch,
+    RtlConfig,
+    Takeoff,
+)
 from .controller import PX4_FAILSAFE_SETPOINT, ControlGains, Setpoint, px4_setpoint_valid
 from .geo import GeoPoint
 from .params import ParamDef, ParamEncoding, ParamType
 from .targets import RawTarget
 from .vec3 import NAN_VEC, Vec, any_finite, body_to_ned, rotate_yaw
+from .vehicle import (
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_DENIED,
+    MAV_RESULT_TEMPORARILY_REJECTED,
+    MAV_RESULT_UNSUPPORTED,
+    SimVehicle,
+    VehicleLink,
+    param,
+)
 from .wire import f32, lat_lon_ok
-from .vehicle import (MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED,
-                      MAV_RESULT_TEMPORARILY_REJECTED, MAV_RESULT_UNSUPPORTED, SimVehicle,
-                      VehicleLink, param)
 
 M = mav
 
 # PX4's telemetry rates (Hz) on an "onboard" MAVLink instance (the API / offboard link,
 # UDP 14540 in SITL) and on a "normal" one (the GCS link, UDP 14550), mavlink_main.cpp.
-ONBOARD_RATES: Dict[int, float] = {
+ONBOARD_RATES: dict[int, float] = {
     M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
     M.MAVLINK_MSG_ID_SYS_STATUS: 5.0,
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
@@ -88,7 +117,7 @@ ONBOARD_RATES: Dict[int, float] = {
     M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
     M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: 0.0,  # on request only
 }
-NORMAL_RATES: Dict[int, float] = {
+NORMAL_RATES: dict[int, float] = {
     M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
     M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
@@ -111,7 +140,7 @@ R32, I32 = ParamType.REAL32, ParamType.INT32
 
 # Defaults are PX4's (src/modules/mc_pos_control/*_params.yaml, commander_params.c,
 # navigator's mission_params.c): the simulator must predict a stock PX4 vehicle.
-PX4_PARAMS: List[ParamDef] = [
+PX4_PARAMS: list[ParamDef] = [
     ParamDef("MIS_TAKEOFF_ALT", 2.5, R32, 0.0, 80.0, "takeoff height above home, m"),
     ParamDef("COM_OF_LOSS_T", 1.0, R32, 0.0, 60.0, "offboard setpoint loss timeout, s"),
     ParamDef("COM_OBL_RC_ACT", 0, I32, 0, 7, "offboard loss action"),
@@ -168,12 +197,10 @@ def _f32_vec(v: Vec) -> Vec:
 
 
 # COM_OBL_RC_ACT values.
-OBL_POSITION, OBL_ALTITUDE, OBL_MANUAL, OBL_RETURN, OBL_LAND, OBL_HOLD, OBL_TERMINATE, \
-    OBL_DISARM = range(8)
+OBL_POSITION, OBL_ALTITUDE, OBL_MANUAL, OBL_RETURN, OBL_LAND, OBL_HOLD, OBL_TERMINATE, OBL_DISARM = range(8)
 
 # Modes that need a manual control input, which the simulator does not have.
-_MANUAL_MAIN_MODES = {Px4MainMode.MANUAL, Px4MainMode.STABILIZED, Px4MainMode.ACRO,
-                      Px4MainMode.RATTITUDE}
+_MANUAL_MAIN_MODES = {Px4MainMode.MANUAL, Px4MainMode.STABILIZED, Px4MainMode.ACRO, Px4MainMode.RATTITUDE}
 
 
 class OffboardSignal:
@@ -221,8 +248,9 @@ class Px4Vehicle(SimVehicle):
     FIXED_STREAMS = frozenset({M.MAVLINK_MSG_ID_HEARTBEAT})
     LAND_DETECT_TIME = 0.5
     ACCEPT_BROADCAST = False
-    BROADCAST_COMMANDS = frozenset({M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
-                                    M.MAV_CMD_REQUEST_PROTOCOL_VERSION})
+    BROADCAST_COMMANDS = frozenset(
+        {M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, M.MAV_CMD_REQUEST_PROTOCOL_VERSION}
+    )
     SET_MODE_ACK_COMMAND = M.MAV_CMD_DO_SET_MODE
     LOCAL_POSITION_BEFORE_ORIGIN = True
     ARM_REFUSED_RESULT = MAV_RESULT_TEMPORARILY_REJECTED  # as PX4's commander
@@ -251,16 +279,26 @@ class Px4Vehicle(SimVehicle):
     def control_gains(self) -> ControlGains:
         p = self.params
         return ControlGains(
-            pos_p_xy=p["MPC_XY_P"], pos_p_z=p["MPC_Z_P"], vel_p_xy=p["MPC_XY_VEL_P_ACC"],
-            vel_i_xy=p["MPC_XY_VEL_I_ACC"], vel_d_xy=p["MPC_XY_VEL_D_ACC"],
-            vel_p_z=p["MPC_Z_VEL_P_ACC"], vel_i_z=p["MPC_Z_VEL_I_ACC"],
-            vel_d_z=p["MPC_Z_VEL_D_ACC"], vel_max_xy=p["MPC_XY_VEL_MAX"],
-            vel_max_up=p["MPC_Z_VEL_MAX_UP"], vel_max_down=p["MPC_Z_VEL_MAX_DN"],
-            tilt_max=math.radians(p["MPC_TILTMAX_AIR"]), thr_min=p["MPC_THR_MIN"],
-            thr_max=p["MPC_THR_MAX"], hover_thrust=p["MPC_THR_HOVER"],
-            thr_xy_margin=p["MPC_THR_XY_MARG"], vel_deriv_lp_hz=p["MPC_VELD_LP"])
+            pos_p_xy=p["MPC_XY_P"],
+            pos_p_z=p["MPC_Z_P"],
+            vel_p_xy=p["MPC_XY_VEL_P_ACC"],
+            vel_i_xy=p["MPC_XY_VEL_I_ACC"],
+            vel_d_xy=p["MPC_XY_VEL_D_ACC"],
+            vel_p_z=p["MPC_Z_VEL_P_ACC"],
+            vel_i_z=p["MPC_Z_VEL_I_ACC"],
+            vel_d_z=p["MPC_Z_VEL_D_ACC"],
+            vel_max_xy=p["MPC_XY_VEL_MAX"],
+            vel_max_up=p["MPC_Z_VEL_MAX_UP"],
+            vel_max_down=p["MPC_Z_VEL_MAX_DN"],
+            tilt_max=math.radians(p["MPC_TILTMAX_AIR"]),
+            thr_min=p["MPC_THR_MIN"],
+            thr_max=p["MPC_THR_MAX"],
+            hover_thrust=p["MPC_THR_HOVER"],
+            thr_xy_margin=p["MPC_THR_XY_MARG"],
+            vel_deriv_lp_hz=p["MPC_VELD_LP"],
+        )
 
-    def stream_rates(self, kind: str) -> Dict[int, float]:
+    def stream_rates(self, kind: str) -> dict[int, float]:
         return dict(ONBOARD_RATES if kind == "api" else NORMAL_RATES)
 
     def battery_critical(self) -> float:
@@ -275,14 +313,18 @@ class Px4Vehicle(SimVehicle):
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if self.armed:
             base |= M.MAV_MODE_FLAG_SAFETY_ARMED
-        auto_flags = (M.MAV_MODE_FLAG_AUTO_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
-                      | M.MAV_MODE_FLAG_GUIDED_ENABLED)
+        auto_flags = (
+            M.MAV_MODE_FLAG_AUTO_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED
+        )
         main = self.mode.main
         if main in (Px4MainMode.AUTO, Px4MainMode.OFFBOARD):
             base |= auto_flags
         elif main == Px4MainMode.POSCTL:
-            base |= (M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
-                     | M.MAV_MODE_FLAG_GUIDED_ENABLED)
+            base |= (
+                M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+                | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+                | M.MAV_MODE_FLAG_GUIDED_ENABLED
+            )
         elif main == Px4MainMode.ALTCTL:
             base |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
         if self.failsafe:
@@ -292,27 +334,42 @@ class Px4Vehicle(SimVehicle):
         return base, self.mode.custom_mode, status
 
     def autopilot_version(self) -> mav.MAVLink_message:
-        caps = (M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+        caps = (
+            M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+            | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        )
         version = (1 << 24) | (15 << 16) | (0 << 8) | M.FIRMWARE_VERSION_TYPE_OFFICIAL
         return mav.MAVLink_autopilot_version_message(
-            caps, version, version, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
-            0x5349_4D00_0000_0000 | self.system_id, [0] * 18)
+            caps,
+            version,
+            version,
+            0,
+            0,
+            [0] * 8,
+            [0] * 8,
+            [0] * 8,
+            0,
+            0,
+            0x5349_4D00_0000_0000 | self.system_id,
+            [0] * 18,
+        )
 
     def landed_state(self) -> int:
         if self.landed:
             return M.MAV_LANDED_STATE_ON_GROUND
         if self.mode == PX4_TAKEOFF:
             return M.MAV_LANDED_STATE_TAKEOFF
-        if self.mode == PX4_LAND or (self.mode == PX4_RTL and isinstance(
-                self.behaviour, ReturnToLaunch) and self.behaviour.landing):
+        if self.mode == PX4_LAND or (
+            self.mode == PX4_RTL and isinstance(self.behaviour, ReturnToLaunch) and self.behaviour.landing
+        ):
             return M.MAV_LANDED_STATE_LANDING
         return M.MAV_LANDED_STATE_IN_AIR
 
     # ------------------------------------------------------------------ mode machine
-    def _set_mode(self, mode: Px4Mode, reason: str, behaviour: Optional[Behaviour] = None) -> None:
+    def _set_mode(self, mode: Px4Mode, reason: str, behaviour: Behaviour | None = None) -> None:
         old = self.mode
         self.mode = mode
         self.behaviour = behaviour or self._behaviour_for(mode)
@@ -331,14 +388,21 @@ class Px4Vehicle(SimVehicle):
         if mode == PX4_TAKEOFF:
             return self._takeoff_behaviour(takeoff_alt_amsl)
         if mode == PX4_LAND:
-            return Land(est.position, est.yaw, p["MPC_LAND_SPEED"], p["MPC_Z_V_AUTO_DN"],
-                        p["MPC_LAND_ALT2"])
+            return Land(est.position, est.yaw, p["MPC_LAND_SPEED"], p["MPC_Z_V_AUTO_DN"], p["MPC_LAND_ALT2"])
         if mode == PX4_RTL:
             home = self.home_local if self.home_local is not None else est.position
-            return ReturnToLaunch(est, home, RtlConfig(
-                return_height=p["RTL_RETURN_ALT"], cruise_speed=p["MPC_XY_CRUISE"],
-                climb_speed=p["MPC_Z_V_AUTO_UP"], land_speed=p["MPC_LAND_SPEED"],
-                fast_descent_speed=p["MPC_Z_V_AUTO_DN"], slow_below=p["MPC_LAND_ALT2"]))
+            return ReturnToLaunch(
+                est,
+                home,
+                RtlConfig(
+                    return_height=p["RTL_RETURN_ALT"],
+                    cruise_speed=p["MPC_XY_CRUISE"],
+                    climb_speed=p["MPC_Z_V_AUTO_UP"],
+                    land_speed=p["MPC_LAND_SPEED"],
+                    fast_descent_speed=p["MPC_Z_V_AUTO_DN"],
+                    slow_below=p["MPC_LAND_ALT2"],
+                ),
+            )
         if mode == PX4_OFFBOARD:
             return _Offboard(self.external)
         if mode in (PX4_POSCTL, PX4_ALTCTL) and not self.landed:
@@ -357,15 +421,23 @@ class Px4Vehicle(SimVehicle):
             height = alt_amsl - self.home.alt
             if height < min_height:
                 if height < min_height - 0.1:
-                    self.statustext(M.MAV_SEVERITY_CRITICAL,
-                                    f"Using minimum takeoff altitude: {min_height:.2f} m")
+                    self.statustext(
+                        M.MAV_SEVERITY_CRITICAL, f"Using minimum takeoff altitude: {min_height:.2f} m"
+                    )
                 height = min_height
         target_z = min(base_z - height, float(est.position[2]))  # takeoff never descends
         if not self.landed:
             return Takeoff(est.position, target_z, p["MPC_TKO_SPEED"], est.yaw)
         spoolup_left = max(0.0, p["COM_SPOOLUP_TIME"] - (self.t - self.armed_at))
-        return Px4Takeoff(est.position, target_z, p["MPC_TKO_SPEED"], est.yaw, spoolup_left,
-                          p["MPC_TKO_RAMP_T"], p["MPC_Z_VEL_P_ACC"])
+        return Px4Takeoff(
+            est.position,
+            target_z,
+            p["MPC_TKO_SPEED"],
+            est.yaw,
+            spoolup_left,
+            p["MPC_TKO_RAMP_T"],
+            p["MPC_Z_VEL_P_ACC"],
+        )
 
     def _brake(self) -> Behaviour:
         """Position / altitude mode with centred sticks: brake at MPC_ACC_HOR, then hold."""
@@ -375,13 +447,17 @@ class Px4Vehicle(SimVehicle):
     def _offboard_available(self) -> bool:
         return self.stream.available(self.t, self.params["COM_OF_LOSS_T"], self.gps_fix)
 
-    def _mode_refusal(self, mode: Px4Mode) -> Optional[str]:
+    def _mode_refusal(self, mode: Px4Mode) -> str | None:
         """Why PX4 would refuse to switch to ``mode`` now, or None."""
         if mode.main not in Px4MainMode.__members__.values():
             return "unknown mode"
         if mode.main == Px4MainMode.AUTO and mode.sub not in (
-                Px4AutoSubMode.LOITER, Px4AutoSubMode.TAKEOFF, Px4AutoSubMode.LAND,
-                Px4AutoSubMode.RTL, Px4AutoSubMode.MISSION):
+            Px4AutoSubMode.LOITER,
+            Px4AutoSubMode.TAKEOFF,
+            Px4AutoSubMode.LAND,
+            Px4AutoSubMode.RTL,
+            Px4AutoSubMode.MISSION,
+        ):
             return "unsupported auto mode"
         if not self.armed:
             return None  # UserModeIntention::change: always allowed while disarmed
@@ -394,15 +470,13 @@ class Px4Vehicle(SimVehicle):
         if mode == PX4_RTL and self.home is None:
             return "no home position"
         if mode == PX4_OFFBOARD and not self._offboard_available():
-            return f"no offboard setpoint in the last COM_OF_LOSS_T s or no valid estimate"
+            return "no offboard setpoint in the last COM_OF_LOSS_T s or no valid estimate"
         return None
 
-    def request_mode(self, mode: Px4Mode, reason: str = "command",
-                     takeoff_alt_amsl: float = math.nan) -> int:
+    def request_mode(self, mode: Px4Mode, reason: str = "command", takeoff_alt_amsl: float = math.nan) -> int:
         refusal = self._mode_refusal(mode)
         if refusal:
-            self.statustext(M.MAV_SEVERITY_CRITICAL,
-                            f"Switching to {mode.name} is currently not possible")
+            self.statustext(M.MAV_SEVERITY_CRITICAL, f"Switching to {mode.name} is currently not possible")
             self._log(f"mode change to {mode.name} refused: {refusal}")
             return MAV_RESULT_TEMPORARILY_REJECTED
         self.set_failsafe(None)  # a commanded mode change ends a failsafe (PX4 does so too)
@@ -445,8 +519,9 @@ class Px4Vehicle(SimVehicle):
             if not base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 return MAV_RESULT_UNSUPPORTED
             # main and sub mode are uint8 (PX4 Commander casts param2 / param3 to uint8_t)
-            return self.request_mode(Px4Mode.from_custom_mode(
-                px4_custom_mode(int(param(p[1], 0)), int(param(p[2], 0)))))
+            return self.request_mode(
+                Px4Mode.from_custom_mode(px4_custom_mode(int(param(p[1], 0)), int(param(p[2], 0))))
+            )
         if command == M.MAV_CMD_DO_REPOSITION:
             return self._cmd_reposition(p)
         if command == M.MAV_CMD_DO_SET_HOME:
@@ -460,7 +535,7 @@ class Px4Vehicle(SimVehicle):
             return MAV_RESULT_UNSUPPORTED
         return self.request_mode(Px4Mode.from_custom_mode(custom_mode))
 
-    def arming_blockers(self) -> List[str]:
+    def arming_blockers(self) -> list[str]:
         blockers = super().arming_blockers()
         if self.mode.main in _MANUAL_MAIN_MODES:
             blockers.append("no manual control input")
@@ -497,8 +572,9 @@ class Px4Vehicle(SimVehicle):
             speed = self.params["MPC_XY_CRUISE"]
         speed = min(speed, self.params["MPC_XY_VEL_MAX"])
         yaw = float(p[3]) if math.isfinite(p[3]) else est.yaw  # PX4: param4 is radians
-        self._set_mode(PX4_HOLD, "reposition",
-                       GoTo(est.position, target, speed, yaw, self.params["MPC_Z_V_AUTO_UP"]))
+        self._set_mode(
+            PX4_HOLD, "reposition", GoTo(est.position, target, speed, yaw, self.params["MPC_Z_V_AUTO_UP"])
+        )
         return MAV_RESULT_ACCEPTED
 
     def _cmd_set_home(self, p: Sequence[float]) -> int:
@@ -534,8 +610,9 @@ class Px4Vehicle(SimVehicle):
             s = self.body.state
             position = NAN_VEC
             velocity = NAN_VEC if target.vel_ignored else _f32_vec(rotate_yaw(velocity, s.yaw))
-            acceleration = NAN_VEC if target.acc_ignored else _f32_vec(
-                body_to_ned(acceleration, s.roll, s.pitch, s.yaw))
+            acceleration = (
+                NAN_VEC if target.acc_ignored else _f32_vec(body_to_ned(acceleration, s.roll, s.pitch, s.yaw))
+            )
         elif frame != MAV_FRAME_LOCAL_NED:
             return  # PX4: "coordinate frame unsupported"
         has_pos, has_vel = any_finite(position), any_finite(velocity)
@@ -546,9 +623,13 @@ class Px4Vehicle(SimVehicle):
             return  # PX4: "invalid, missing position, velocity or acceleration"
         self.stream.received(self.t, has_pos, has_vel)
         ext = self.external
-        ext.setpoint = Setpoint(position=position, velocity=velocity,
-                                acceleration=acceleration, yaw=target.yaw,
-                                yaw_rate=target.yaw_rate)
+        ext.setpoint = Setpoint(
+            position=position,
+            velocity=velocity,
+            acceleration=acceleration,
+            yaw=target.yaw,
+            yaw_rate=target.yaw_rate,
+        )
         ext.received_at = self.t
         ext.has_position = has_pos
 
@@ -569,8 +650,12 @@ class Px4Vehicle(SimVehicle):
     def update_logic(self, dt: float) -> None:
         t = self.t
         p = self.params
-        if self.mode == PX4_OFFBOARD and self.armed and not self.failsafe \
-                and t - self.external.received_at > p["COM_OF_LOSS_T"]:
+        if (
+            self.mode == PX4_OFFBOARD
+            and self.armed
+            and not self.failsafe
+            and t - self.external.received_at > p["COM_OF_LOSS_T"]
+        ):
             self._offboard_lost()  # failsafes act on armed vehicles only
         if self.mode == PX4_TAKEOFF and self.armed and self.behaviour.done:
             target = self.behaviour.target  # type: ignore[attr-defined]
@@ -580,8 +665,12 @@ class Px4Vehicle(SimVehicle):
             self.behaviour = Hold(self.behaviour.target, self.behaviour.yaw)
         if isinstance(self.behaviour, Idle) and self.armed and not self.landed:
             self.behaviour = self._hold_here()
-        if isinstance(self.behaviour, Hold) and self.landed and self.armed \
-                and self.mode in (PX4_HOLD, PX4_POSCTL, PX4_ALTCTL):
+        if (
+            isinstance(self.behaviour, Hold)
+            and self.landed
+            and self.armed
+            and self.mode in (PX4_HOLD, PX4_POSCTL, PX4_ALTCTL)
+        ):
             if float(self.behaviour.position[2]) >= float(self.est_pos[2]) - 0.3:
                 self.behaviour = self._hold_here()  # holding on the ground = idle
         self._auto_disarm()

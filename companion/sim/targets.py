@@ -61,11 +61,18 @@ def raw_position_target(msg) -> RawTarget:
     """Decode SET_POSITION_TARGET_LOCAL_NED keeping non-finite values of used fields."""
     m = int(msg.type_mask)
     return RawTarget(
-        position=(_field(msg.x, m, M.X_IGNORE), _field(msg.y, m, M.Y_IGNORE),
-                  _field(msg.z, m, M.Z_IGNORE)),
-        velocity=(_field(msg.vx, m, M.VX_IGNORE), _field(msg.vy, m, M.VY_IGNORE),
-                  _field(msg.vz, m, M.VZ_IGNORE)),
-        acceleration=(_field(msg.afx, m, M.AX_IGNORE), _field(msg.afy, m, M.AY_IGNORE),
-                      _field(msg.afz, m, M.AZ_IGNORE)),
-        yaw=_field(msg.yaw, m, M.YAW_IGNORE), yaw_rate=_field(msg.yaw_rate, m, M.YAW_RATE_IGNORE),
-        mask=m)
+        position=(_field(msg.x, m, M.X_IGNORE), _field(msg.y, m, M.Y_IGNORE), _field(msg.z, m, M.Z_IGNORE)),
+        velocity=(
+            _field(msg.vx, m, M.VX_IGNORE),
+            _field(msg.vy, m, M.VY_IGNORE),
+            _field(msg.vz, m, M.VZ_IGNORE),
+        ),
+        acceleration=(
+            _field(msg.afx, m, M.AX_IGNORE),
+            _field(msg.afy, m, M.AY_IGNORE),
+            _field(msg.afz, m, M.AZ_IGNORE),
+        ),
+        yaw=_field(msg.yaw, m, M.YAW_IGNORE),
+        yaw_rate=_field(msg.yaw_rate, m, M.YAW_RATE_IGNORE),
+        mask=m,
+    )

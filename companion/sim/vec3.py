@@ -8,9 +8,9 @@ dominates at this size), which is what lets ten vehicles share one core.
 from __future__ import annotations
 
 import math
-from typing import Sequence, Tuple
+from collections.abc import Sequence
 
-Vec = Tuple[float, float, float]
+Vec = tuple[float, float, float]
 NAN = math.nan
 NAN_VEC: Vec = (NAN, NAN, NAN)
 ZERO: Vec = (0.0, 0.0, 0.0)
@@ -65,6 +65,8 @@ def body_to_ned(a: Vec, roll: float, pitch: float, yaw: float) -> Vec:
     cp, sp = math.cos(pitch), math.sin(pitch)
     cy, sy = math.cos(yaw), math.sin(yaw)
     x, y, z = a
-    return (cy * cp * x + (cy * sp * sr - sy * cr) * y + (cy * sp * cr + sy * sr) * z,
-            sy * cp * x + (sy * sp * sr + cy * cr) * y + (sy * sp * cr - cy * sr) * z,
-            -sp * x + cp * sr * y + cp * cr * z)
+    return (
+        cy * cp * x + (cy * sp * sr - sy * cr) * y + (cy * sp * cr + sy * sr) * z,
+        sy * cp * x + (sy * sp * sr + cy * cr) * y + (sy * sp * cr - cy * sr) * z,
+        -sp * x + cp * sr * y + cp * cr * z,
+    )

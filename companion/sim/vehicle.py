@@ -15,25 +15,25 @@ from __future__ import annotations
 import logging
 import math
 import random
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.mavlink.link import UdpLink
 
+from . import telemetry
 from .behaviours import Behaviour, Estimate, Idle
 from .controller import ControlGains, PositionController, Setpoint
 from .environment import NavNoise, NoiseSpec, Wind, WindSpec
 from .geo import GeoPoint, LocalProjection
 from .params import ParamDef, ParamEncoding, ParamStore
 from .physics import GRAVITY, UP, AirframeParams, Quadrotor, wrap_pi
-from .vec3 import Vec, finite, scale
 from .streams import StreamSchedule
 from .targets import RawTarget, raw_position_target
+from .vec3 import Vec, finite, scale
 from .wire import INT32, UINT16, clamp_int, message_id
-from . import telemetry
 
 log = logging.getLogger("companion.sim")
 
@@ -45,9 +45,14 @@ MAV_RESULT_FAILED = mav.MAV_RESULT_FAILED
 
 FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: skip checks / allow in flight
 
-_GLOBAL_FRAMES = (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                  mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_FRAME_GLOBAL_TERRAIN_ALT,
-                  mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
+_GLOBAL_FRAMES = (
+    mav.MAV_FRAME_GLOBAL,
+    mav.MAV_FRAME_GLOBAL_INT,
+    mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    mav.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+    mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+)
 
 
 def param(value: float, default: float) -> float:
@@ -108,12 +113,12 @@ class TruthState:
     yaw: float
     thrust: float  # collective specific thrust, m/s^2
     on_ground: bool
-    geo: Optional[GeoPoint]  # true WGS-84 position
+    geo: GeoPoint | None  # true WGS-84 position
     estimate_position: np.ndarray
     armed: bool
     mode: str
     landed: bool
-    failsafe: Optional[str]
+    failsafe: str | None
     setpoint_position: np.ndarray
     setpoint_velocity: np.ndarray
     setpoint_acceleration: np.ndarray
@@ -147,7 +152,7 @@ class SimVehicle:
     #: ACCEPT_BROADCAST is False (PX4's evaluate_target_ok).
     BROADCAST_COMMANDS: frozenset = frozenset()
     #: The ``command`` field of the COMMAND_ACK answering a SET_MODE message (None: no ACK).
-    SET_MODE_ACK_COMMAND: Optional[int] = mav.MAVLINK_MSG_ID_SET_MODE
+    SET_MODE_ACK_COMMAND: int | None = mav.MAVLINK_MSG_ID_SET_MODE
     #: LOCAL_POSITION_NED before the GPS origin exists (PX4 yes, ArduPilot no).
     LOCAL_POSITION_BEFORE_ORIGIN = False
     #: GLOBAL_POSITION_INT (zeros) before the GPS fix (ArduPilot yes, PX4 no).
@@ -169,7 +174,7 @@ class SimVehicle:
                 raise ValueError(f"{self.FLAVOR}: unknown parameter {name!r}")
         self.controller = PositionController(self.control_gains())
         self.params.on_change(self._on_param_change)
-        self.links: List[VehicleLink] = []
+        self.links: list[VehicleLink] = []
 
         self.t = 0.0
         self.armed = False
@@ -179,12 +184,12 @@ class SimVehicle:
         self._contact_time = 0.0
         self._air_time = 0.0
         self.landed_at = 0.0
-        self.failsafe: Optional[str] = None
+        self.failsafe: str | None = None
 
         self.gps_fix = False
-        self.projection: Optional[LocalProjection] = None
-        self.home: Optional[GeoPoint] = None
-        self.home_local: Optional[Vec] = None
+        self.projection: LocalProjection | None = None
+        self.home: GeoPoint | None = None
+        self.home_local: Vec | None = None
         self.home_yaw = 0.0
 
         self.battery = Battery()
@@ -196,7 +201,7 @@ class SimVehicle:
         self._idle_thrust = scale(UP, cfg.airframe.idle_thrust_accel)
         self._logged_once: set = set()
         self.boot_time = 0.0  # simulated time of this boot (time_boot_ms counts from it)
-        self.down_until: Optional[float] = None  # power-cycling: silent, motors off, until then
+        self.down_until: float | None = None  # power-cycling: silent, motors off, until then
         self.nav_offset: Vec = (0.0, 0.0, 0.0)  # a GPS jump the estimator accepted, m NED
 
     # ================================================================== flavor hooks
@@ -206,7 +211,7 @@ class SimVehicle:
     def control_gains(self) -> ControlGains:
         return ControlGains(hover_thrust=self.airframe.hover_thrust)
 
-    def stream_rates(self, kind: str) -> Dict[int, float]:
+    def stream_rates(self, kind: str) -> dict[int, float]:
         return {mav.MAVLINK_MSG_ID_HEARTBEAT: 1.0}
 
     def heartbeat_fields(self) -> tuple[int, int, int]:
@@ -278,7 +283,7 @@ class SimVehicle:
     def _after_arm(self) -> None:
         """What the flight stack starts doing once armed (flavors decide)."""
 
-    def arming_blockers(self) -> List[str]:
+    def arming_blockers(self) -> list[str]:
         """Reasons arming would be refused now (empty list = armable)."""
         blockers = []
         if self.home is None:
@@ -327,10 +332,14 @@ class SimVehicle:
         else:
             self.set_failsafe(None)
         self._log(f"{'ARMED' if armed else 'DISARMED'} ({reason})")
-        self.statustext(mav.MAV_SEVERITY_INFO, "Armed by external command" if armed and
-                        reason == "command" else ("Armed" if armed else f"Disarmed: {reason}"))
+        self.statustext(
+            mav.MAV_SEVERITY_INFO,
+            "Armed by external command"
+            if armed and reason == "command"
+            else ("Armed" if armed else f"Disarmed: {reason}"),
+        )
 
-    def set_failsafe(self, failsafe: Optional[str]) -> None:
+    def set_failsafe(self, failsafe: str | None) -> None:
         if failsafe != self.failsafe:
             self.failsafe = failsafe
             if failsafe:
@@ -353,8 +362,7 @@ class SimVehicle:
 
     # ================================================================== per-step update
     def estimate(self) -> Estimate:
-        return Estimate(self.est_pos, self.est_vel, self.body.state.yaw, self.body.ground_z,
-                        self.landed)
+        return Estimate(self.est_pos, self.est_vel, self.body.state.yaw, self.body.ground_z, self.landed)
 
     # ================================================================== injected faults
     def power_cycle(self, downtime_s: float) -> None:
@@ -442,22 +450,25 @@ class SimVehicle:
     def _log_once(self, text: str) -> None:
         if text not in self._logged_once:
             self._logged_once.add(text)
-            log.warning("%s (%s sys %d) t=%.2f: %s", self.name, self.FLAVOR, self.system_id,
-                        self.t, text)
+            log.warning("%s (%s sys %d) t=%.2f: %s", self.name, self.FLAVOR, self.system_id, self.t, text)
 
     def _wants_climb(self, sp: Setpoint) -> bool:
         z = self.est_pos[2]
-        return ((math.isfinite(sp.position[2]) and sp.position[2] < z - 0.2)
-                or (math.isfinite(sp.velocity[2]) and sp.velocity[2] < -0.1)
-                or (math.isfinite(sp.acceleration[2]) and sp.acceleration[2] < -0.3))
+        return (
+            (math.isfinite(sp.position[2]) and sp.position[2] < z - 0.2)
+            or (math.isfinite(sp.velocity[2]) and sp.velocity[2] < -0.1)
+            or (math.isfinite(sp.acceleration[2]) and sp.acceleration[2] < -0.3)
+        )
 
     def _acquire_gps(self) -> None:
         self.gps_fix = True
         # The EKF origin is where the vehicle is when the GPS first gets a fix.
         self.projection = LocalProjection(self.cfg.home)
         self.set_home_here()
-        self._log(f"GPS fix, home {self.home.lat:.7f} {self.home.lon:.7f} {self.home.alt:.1f} m"
-                  f" (origin of local NED)")
+        self._log(
+            f"GPS fix, home {self.home.lat:.7f} {self.home.lon:.7f} {self.home.alt:.1f} m"
+            f" (origin of local NED)"
+        )
         self.on_gps_fix()
 
     def _update_land_detector(self, dt: float) -> None:
@@ -482,8 +493,7 @@ class SimVehicle:
         return mav.MAV_LANDED_STATE_ON_GROUND if self.landed else mav.MAV_LANDED_STATE_IN_AIR
 
     # ================================================================== telemetry
-    def emit_telemetry(self, t: float,
-                       on_error: Optional[Callable[[str, Exception], None]] = None) -> None:
+    def emit_telemetry(self, t: float, on_error: Callable[[str, Exception], None] | None = None) -> None:
         """Send the streams due at ``t``. A builder (or the packing of its message) that
         raises skips that one stream this tick and is reported to ``on_error(message name,
         exception)``; without ``on_error`` the exception propagates."""
@@ -513,16 +523,14 @@ class SimVehicle:
                 self.handle_position_target(raw_position_target(msg), msg.coordinate_frame)
         elif mtype == "COMMAND_LONG":
             if self._command_addressed(msg):
-                p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
-                     msg.param7)
+                p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
                 self._dispatch_command(msg.command, p, msg, vl)
         elif mtype == "COMMAND_INT":
             if self._command_addressed(msg):
                 # Global frames carry degrees * 1e7 in x / y; hand them on as degrees, in
                 # the param5 / param6 slots COMMAND_LONG would use.
                 scale = 1e-7 if msg.frame in _GLOBAL_FRAMES else 1.0
-                p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x * scale,
-                     msg.y * scale, msg.z)
+                p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x * scale, msg.y * scale, msg.z)
                 self._dispatch_command(msg.command, p, msg, vl)
         elif mtype == "SET_MODE":
             if msg.target_system == self.system_id:
@@ -534,8 +542,12 @@ class SimVehicle:
                 self._handle_param(mtype, msg, vl)
         elif mtype == "PING":
             if msg.target_system == 0:  # a ping request: answer it to the sender
-                self.send(vl, mav.MAVLink_ping_message(msg.time_usec, msg.seq,
-                                                       msg.get_srcSystem(), msg.get_srcComponent()))
+                self.send(
+                    vl,
+                    mav.MAVLink_ping_message(
+                        msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
+                    ),
+                )
         elif mtype == "TIMESYNC":
             if msg.tc1 == 0:
                 self.send(vl, mav.MAVLink_timesync_message(int(self.t * 1e9), msg.ts1))
@@ -546,8 +558,7 @@ class SimVehicle:
         """Is ``msg`` for us? target_system 0 counts only with ``broadcast``."""
         ts = getattr(msg, "target_system", 0)
         tc = getattr(msg, "target_component", 0)
-        return (ts == self.system_id or (broadcast and ts == 0)) \
-            and tc in (0, self.COMPONENT_ID)
+        return (ts == self.system_id or (broadcast and ts == 0)) and tc in (0, self.COMPONENT_ID)
 
     def _command_addressed(self, msg) -> bool:
         if msg.command in self.BROADCAST_COMMANDS:
@@ -555,8 +566,12 @@ class SimVehicle:
         return self._addressed(msg, broadcast=self.ACCEPT_BROADCAST)
 
     def _ack(self, vl: VehicleLink, command: int, result: int, msg, progress: int = 0) -> None:
-        self.send(vl, mav.MAVLink_command_ack_message(command, result, progress, 0,
-                                                      msg.get_srcSystem(), msg.get_srcComponent()))
+        self.send(
+            vl,
+            mav.MAVLink_command_ack_message(
+                command, result, progress, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            ),
+        )
 
     def _dispatch_command(self, command: int, p: Sequence[float], msg, vl: VehicleLink) -> None:
         if command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
@@ -590,8 +605,10 @@ class SimVehicle:
         if msg_id is None:
             return self.UNKNOWN_MESSAGE_RESULT
         interval = vl.streams.interval(msg_id)
-        self.send(vl, mav.MAVLink_message_interval_message(
-            msg_id, -1 if interval is None else _interval_us(interval)))
+        self.send(
+            vl,
+            mav.MAVLink_message_interval_message(msg_id, -1 if interval is None else _interval_us(interval)),
+        )
         return MAV_RESULT_ACCEPTED
 
     def _cmd_set_message_interval(self, p: Sequence[float], vl: VehicleLink) -> int:
@@ -617,8 +634,9 @@ class SimVehicle:
     # ------------------------------------------------------------------ parameters
     def _param_value_msg(self, name: str) -> mav.MAVLink_message:
         value, ptype = self.params.encode(name)
-        return mav.MAVLink_param_value_message(name.encode(), value, ptype, len(self.params),
-                                               self.params.index(name))
+        return mav.MAVLink_param_value_message(
+            name.encode(), value, ptype, len(self.params), self.params.index(name)
+        )
 
     def _handle_param(self, mtype: str, msg, vl: VehicleLink) -> None:
         if mtype == "PARAM_REQUEST_LIST":
@@ -653,13 +671,25 @@ class SimVehicle:
         sp = self.setpoint
         a = np.array
         return TruthState(
-            time=self.t, position=a(s.position), velocity=a(s.velocity),
-            acceleration=a(s.acceleration), roll=s.roll, pitch=s.pitch, yaw=s.yaw,
-            thrust=s.thrust, on_ground=s.on_ground, geo=geo,
-            estimate_position=a(self.est_pos), armed=self.armed, mode=self.mode_name,
-            landed=self.landed, failsafe=self.failsafe,
-            setpoint_position=a(sp.position), setpoint_velocity=a(sp.velocity),
-            setpoint_acceleration=a(sp.acceleration))
+            time=self.t,
+            position=a(s.position),
+            velocity=a(s.velocity),
+            acceleration=a(s.acceleration),
+            roll=s.roll,
+            pitch=s.pitch,
+            yaw=s.yaw,
+            thrust=s.thrust,
+            on_ground=s.on_ground,
+            geo=geo,
+            estimate_position=a(self.est_pos),
+            armed=self.armed,
+            mode=self.mode_name,
+            landed=self.landed,
+            failsafe=self.failsafe,
+            setpoint_position=a(sp.position),
+            setpoint_velocity=a(sp.velocity),
+            setpoint_acceleration=a(sp.acceleration),
+        )
 
 
 def _interval_us(interval_s: float) -> int:

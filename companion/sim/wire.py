@@ -19,7 +19,6 @@ rejects the setpoint); their C casts to integer fields truncate silently. Here:
 from __future__ import annotations
 
 import math
-from typing import Optional
 
 #: Largest finite IEEE-754 binary32 (FLT_MAX).
 F32_MAX = 3.4028234663852886e38
@@ -70,7 +69,7 @@ def lat_lon_ok(lat: float, lon: float) -> bool:
     return math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90.0 and abs(lon) <= 180.0
 
 
-def message_id(value: float, limit: int = MSG_ID_MAX) -> Optional[int]:
+def message_id(value: float, limit: int = MSG_ID_MAX) -> int | None:
     """The message id a command parameter names (rounded, as PX4's ``roundf``), or None when
     it names none: NaN, +-inf, negative, or above ``limit`` (MAVLink 2's 24 bits by default;
     MESSAGE_INTERVAL's uint16 when the id has to be echoed back)."""

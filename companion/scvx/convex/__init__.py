@@ -12,6 +12,6 @@ One subproblem, two ways to solve it, behind one small interface (:class:`Convex
 ``companion.scvx.subproblem`` picks one (``subproblem_for``) and keeps the built ones.
 """
 
-from companion.scvx.convex.base import BUILDS, BACKENDS, ConvexBackend, SubproblemSolution
+from companion.scvx.convex.base import BACKENDS, BUILDS, ConvexBackend, SubproblemSolution
 
 __all__ = ["BUILDS", "BACKENDS", "ConvexBackend", "SubproblemSolution"]

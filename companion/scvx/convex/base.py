@@ -6,7 +6,7 @@ import math
 import threading
 from collections import Counter
 from dataclasses import dataclass
-from typing import Dict, Optional, Protocol, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -44,10 +44,17 @@ class ConvexBackend(Protocol):
     name: str
     problem: ScvxProblem
 
-    def bind(self, problem: ScvxProblem) -> "ConvexBackend": ...
+    def bind(self, problem: ScvxProblem) -> ConvexBackend: ...
 
-    def solve(self, z_ref: np.ndarray, eq: Evaluation, ineq: Evaluation, radius: float, weight: float,
-              radius_factors: Optional[Dict[str, float]] = None) -> SubproblemSolution: ...
+    def solve(
+        self,
+        z_ref: np.ndarray,
+        eq: Evaluation,
+        ineq: Evaluation,
+        radius: float,
+        weight: float,
+        radius_factors: dict[str, float] | None = None,
+    ) -> SubproblemSolution: ...
 
 
 class BuildCounter:
@@ -77,6 +84,6 @@ class BuildCounter:
 BUILDS = BuildCounter()
 
 
-def trust_radius(group, radius: float, radius_factors: Optional[Dict[str, float]]) -> float:
+def trust_radius(group, radius: float, radius_factors: dict[str, float] | None) -> float:
     factor = group.factor if radius_factors is None else radius_factors.get(group.name, group.factor)
     return max(factor * radius, 0.0)

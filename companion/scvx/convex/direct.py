@@ -42,7 +42,6 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Dict, List, Optional
 
 import clarabel
 import numpy as np
@@ -52,8 +51,13 @@ from companion.scvx.convex.base import BUILDS, SubproblemSolution, trust_radius
 from companion.scvx.problem import AffineRows, ConvexDescription, Evaluation, ScvxProblem
 
 #: The reference backend's Clarabel options, with presolve off (data updates need it off).
-SETTINGS = {"verbose": False, "presolve_enable": False, "iterative_refinement_enable": False,
-            "chordal_decomposition_enable": False, "input_sparse_dropzeros": False}
+SETTINGS = {
+    "verbose": False,
+    "presolve_enable": False,
+    "iterative_refinement_enable": False,
+    "chordal_decomposition_enable": False,
+    "input_sparse_dropzeros": False,
+}
 
 #: How the subproblem is written as a conic program (every one is the same optimisation problem):
 #:
@@ -114,7 +118,7 @@ class _Program:
 
     def __init__(self, n: int) -> None:
         self.n_x = n
-        self.blocks: List[_Block] = []
+        self.blocks: list[_Block] = []
 
     def variables(self, count: int) -> int:
         first = self.n_x
@@ -148,7 +152,11 @@ class _Program:
             blk.entry0 = entry
             entry += blk.rows.size
         self.m = row
-        rows = np.concatenate([blk.rows + blk.row0 for blk in self.blocks]) if self.blocks else np.zeros(0, np.int64)
+        rows = (
+            np.concatenate([blk.rows + blk.row0 for blk in self.blocks])
+            if self.blocks
+            else np.zeros(0, np.int64)
+        )
         cols = np.concatenate([blk.cols for blk in self.blocks]) if self.blocks else np.zeros(0, np.int64)
         vals = np.concatenate([blk.vals for blk in self.blocks]) if self.blocks else np.zeros(0)
         b = np.zeros(self.m)
@@ -156,9 +164,11 @@ class _Program:
             b[blk.row_slice] = blk.const
         n_zero = sum(blk.const.size for blk in ordered if blk.cone == "zero")
         n_nonneg = sum(blk.const.size for blk in ordered if blk.cone == "nonneg")
-        cones = ([clarabel.ZeroConeT(n_zero)] if n_zero else []) + (
-            [clarabel.NonnegativeConeT(n_nonneg)] if n_nonneg else []) + [
-            clarabel.SecondOrderConeT(k) for blk in ordered if blk.cone == "soc" for k in blk.soc_dims]
+        cones = (
+            ([clarabel.ZeroConeT(n_zero)] if n_zero else [])
+            + ([clarabel.NonnegativeConeT(n_nonneg)] if n_nonneg else [])
+            + [clarabel.SecondOrderConeT(k) for blk in ordered if blk.cone == "soc" for k in blk.soc_dims]
+        )
         return rows, cols, vals, b, cones
 
 
@@ -221,16 +231,28 @@ def _write(problem: ScvxProblem, d: ConvexDescription, norm: str, formulation: s
         if substitute:
             e = prog.variables(me)
             for sign in (-1.0, 1.0):  # e + sign * (J z + off) >= 0
-                blk = prog.rows("nonneg", np.r_[eq_pat.rows, r], np.r_[eq_pat.cols, e + r],
-                                np.r_[np.zeros(eq_pat.nnz), np.ones(me)], np.zeros(me))
+                blk = prog.rows(
+                    "nonneg",
+                    np.r_[eq_pat.rows, r],
+                    np.r_[eq_pat.cols, e + r],
+                    np.r_[np.zeros(eq_pat.nnz), np.ones(me)],
+                    np.zeros(me),
+                )
                 lay.eq_slots.append((blk, sign))
         else:
             nu = prog.variables(me)
             e = prog.variables(me)
-            blk = prog.rows("zero", np.r_[eq_pat.rows, r], np.r_[eq_pat.cols, nu + r],
-                            np.r_[np.zeros(eq_pat.nnz), -np.ones(me)], np.zeros(me))
+            blk = prog.rows(
+                "zero",
+                np.r_[eq_pat.rows, r],
+                np.r_[eq_pat.cols, nu + r],
+                np.r_[np.zeros(eq_pat.nnz), -np.ones(me)],
+                np.zeros(me),
+            )
             lay.eq_slots.append((blk, 1.0))
-            prog.rows("nonneg", np.r_[r, r], np.r_[e + r, nu + r], np.r_[np.ones(me), -np.ones(me)], np.zeros(me))
+            prog.rows(
+                "nonneg", np.r_[r, r], np.r_[e + r, nu + r], np.r_[np.ones(me), -np.ones(me)], np.zeros(me)
+            )
             prog.rows("nonneg", np.r_[r, r], np.r_[e + r, nu + r], np.ones(2 * me), np.zeros(me))
             lay.nu_eq = slice(nu, nu + me)
         lay.eq_penalty = e + r
@@ -240,8 +262,13 @@ def _write(problem: ScvxProblem, d: ConvexDescription, norm: str, formulation: s
     if mi:
         r = np.arange(mi)
         nu = prog.variables(mi)
-        blk = prog.rows("nonneg", np.r_[in_pat.rows, r], np.r_[in_pat.cols, nu + r],
-                        np.r_[np.zeros(in_pat.nnz), np.ones(mi)], np.zeros(mi))
+        blk = prog.rows(
+            "nonneg",
+            np.r_[in_pat.rows, r],
+            np.r_[in_pat.cols, nu + r],
+            np.r_[np.zeros(in_pat.nnz), np.ones(mi)],
+            np.zeros(mi),
+        )
         lay.in_slots.append((blk, -1.0))
         prog.rows("nonneg", r, nu + r, np.ones(mi), np.zeros(mi))
         lay.nu_in = slice(nu, nu + mi)
@@ -262,7 +289,9 @@ def _write(problem: ScvxProblem, d: ConvexDescription, norm: str, formulation: s
             lay.trust.append((group, "box", idx, lo, hi, None))
         elif norm == "1":
             w = prog.variables(m)
-            lo = prog.rows("nonneg", np.r_[r, r], np.r_[w + r, idx], np.r_[np.ones(m), -np.ones(m)], np.zeros(m))
+            lo = prog.rows(
+                "nonneg", np.r_[r, r], np.r_[w + r, idx], np.r_[np.ones(m), -np.ones(m)], np.zeros(m)
+            )
             hi = prog.rows("nonneg", np.r_[r, r], np.r_[w + r, idx], np.ones(2 * m), np.zeros(m))
             cap = prog.rows("nonneg", np.repeat(np.arange(nb), bs), w + r, -np.ones(m), np.zeros(nb))
             lay.trust.append((group, "l1", idx, lo, hi, cap))
@@ -271,8 +300,14 @@ def _write(problem: ScvxProblem, d: ConvexDescription, norm: str, formulation: s
             cap = prog.rows("nonneg", np.arange(nb), t + np.arange(nb), -np.ones(nb), np.zeros(nb))
             heads = np.arange(nb) * (bs + 1)
             body = (r // bs) * (bs + 1) + r % bs + 1
-            cone = prog.rows("soc", np.r_[heads, body], np.r_[t + np.arange(nb), idx], np.ones(nb + m),
-                             np.zeros(nb * (bs + 1)), (bs + 1,) * nb)
+            cone = prog.rows(
+                "soc",
+                np.r_[heads, body],
+                np.r_[t + np.arange(nb), idx],
+                np.ones(nb + m),
+                np.zeros(nb * (bs + 1)),
+                (bs + 1,) * nb,
+            )
             lay.trust.append((group, "l2", idx, cone, body, cap))
         else:
             raise ValueError(f"unknown trust-region norm {norm!r}")
@@ -302,9 +337,15 @@ class DirectSubproblem:
 
     name = "direct"
 
-    def __init__(self, problem: ScvxProblem, norm: str = "inf", solver: str = "CLARABEL",
-                 formulation: Optional[str] = None, refresh_every: int = 0,
-                 description: Optional[ConvexDescription] = None):
+    def __init__(
+        self,
+        problem: ScvxProblem,
+        norm: str = "inf",
+        solver: str = "CLARABEL",
+        formulation: str | None = None,
+        refresh_every: int = 0,
+        description: ConvexDescription | None = None,
+    ):
         if solver != "CLARABEL":
             raise ValueError(f"the direct backend drives Clarabel only, not {solver}")
         formulation = formulation or DEFAULT_FORMULATION
@@ -332,9 +373,9 @@ class DirectSubproblem:
         self._scatter()
         self._eq_pat, self._in_pat = problem.equality_pattern, problem.inequality_pattern
         self._jac_pos = [self._pos[e] for e, _, _ in lay.jac_eq + lay.jac_in]
-        self._solver: Optional[clarabel.DefaultSolver] = None
+        self._solver: clarabel.DefaultSolver | None = None
         self._solves = 0
-        self._weight: Optional[float] = None
+        self._weight: float | None = None
         self._q_dirty = True
 
     @property
@@ -348,7 +389,7 @@ class DirectSubproblem:
             self._data = np.bincount(self._pos, weights=self._vals, minlength=self._nnz)
 
     # --- instance numbers (on bind) ----------------------------------------------------------
-    def bind(self, problem: ScvxProblem) -> "DirectSubproblem":
+    def bind(self, problem: ScvxProblem) -> DirectSubproblem:
         """Serve another problem of the same structure: only values change."""
         if problem.structure_key() is None or problem.structure_key() != self.problem.structure_key():
             raise ValueError("a subproblem can only be rebound to a problem of the same structure")
@@ -365,8 +406,15 @@ class DirectSubproblem:
         return self
 
     # --- one solve -----------------------------------------------------------------------------
-    def solve(self, z_ref: np.ndarray, eq: Evaluation, ineq: Evaluation, radius: float, weight: float,
-              radius_factors: Optional[Dict[str, float]] = None) -> SubproblemSolution:
+    def solve(
+        self,
+        z_ref: np.ndarray,
+        eq: Evaluation,
+        ineq: Evaluation,
+        radius: float,
+        weight: float,
+        radius_factors: dict[str, float] | None = None,
+    ) -> SubproblemSolution:
         """Solve the subproblem linearised at ``z_ref`` (with ``eq``/``ineq`` evaluated there)."""
         start = time.perf_counter()
         lay, b = self._lay, self._b
@@ -374,7 +422,9 @@ class DirectSubproblem:
             if not slots:
                 continue
             # rows read  J z + (v(zr) - J zr)  times sign: A holds -sign*J, b holds sign*offset
-            offset = ev.values - np.bincount(pat.rows, weights=ev.jacobian * z_ref[pat.cols], minlength=pat.n_rows)
+            offset = ev.values - np.bincount(
+                pat.rows, weights=ev.jacobian * z_ref[pat.cols], minlength=pat.n_rows
+            )
             for entries, sign, rows in slots:
                 self._vals[entries] = -sign * ev.jacobian
                 b[rows] = sign * offset
@@ -415,14 +465,19 @@ class DirectSubproblem:
         if status not in ("optimal", "optimal_inaccurate"):
             wall = time.perf_counter() - start
             nan = np.full(self.problem.n, np.nan)
-            return SubproblemSolution(nan, np.zeros(0), np.zeros(0), float("inf"), status, solver_time, wall, assembly)
+            return SubproblemSolution(
+                nan, np.zeros(0), np.zeros(0), float("inf"), status, solver_time, wall, assembly
+            )
         x = np.asarray(result.x, dtype=float)
-        z = x[:self.problem.n].copy()
+        z = x[: self.problem.n].copy()
         if lay.nu_eq is not None:
             nu_eq = x[lay.nu_eq].copy()
         elif lay.jac_eq:  # substituted: nu = J z + h(zr) - J zr
             pat = self._eq_pat
-            nu_eq = np.bincount(pat.rows, weights=eq.jacobian * (z - z_ref)[pat.cols], minlength=pat.n_rows) + eq.values
+            nu_eq = (
+                np.bincount(pat.rows, weights=eq.jacobian * (z - z_ref)[pat.cols], minlength=pat.n_rows)
+                + eq.values
+            )
         else:
             nu_eq = np.zeros(0)
         nu_in = np.maximum(x[lay.nu_in], 0.0) if lay.nu_in is not None else np.zeros(0)

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import time
 import warnings
-from typing import Optional
 
 import cvxpy as cp
 import numpy as np
@@ -63,7 +62,9 @@ class ConvexSubproblem:
         self.z_ref = cp.Parameter(self._trust_index.size, name="z_ref")
         self.weight = cp.Parameter(nonneg=True, name="lambda")
 
-        self.data = {name: cp.Parameter(np.shape(value), name=f"data_{name}") for name, value in problem.data().items()}
+        self.data = {
+            name: cp.Parameter(np.shape(value), name=f"data_{name}") for name, value in problem.data().items()
+        }
         self._set_data(problem)
         constraints = list(problem.convex_constraints(self.z, self.data))
         penalty = 0
@@ -100,7 +101,7 @@ class ConvexSubproblem:
         for name, value in problem.data().items():
             self.data[name].value = np.asarray(value, dtype=float)
 
-    def bind(self, problem: ScvxProblem) -> "ConvexSubproblem":
+    def bind(self, problem: ScvxProblem) -> ConvexSubproblem:
         """Serve another problem of the same structure: only parameter values change."""
         if problem.structure_key() is None or problem.structure_key() != self.problem.structure_key():
             raise ValueError("a subproblem can only be rebound to a problem of the same structure")
@@ -108,7 +109,7 @@ class ConvexSubproblem:
         self._set_data(problem)
         return self
 
-    def _linearised(self, pattern: SparsityPattern, tag: str) -> Optional[dict]:
+    def _linearised(self, pattern: SparsityPattern, tag: str) -> dict | None:
         if pattern.n_rows == 0:
             return None
         n = self.problem.n
@@ -122,15 +123,23 @@ class ConvexSubproblem:
         scalars = []
         for g in range(pattern.n_shared):
             e = np.flatnonzero(shared == g)
-            matrix = sp.csr_matrix((pattern.coef[e], (pattern.rows[e], pattern.cols[e])), shape=(pattern.n_rows, n))
+            matrix = sp.csr_matrix(
+                (pattern.coef[e], (pattern.rows[e], pattern.cols[e])), shape=(pattern.n_rows, n)
+            )
             scalar = cp.Parameter(name=f"shared_{tag}_{g}")
             scalars.append(scalar)
             expr = expr + scalar * (matrix @ self.z)
-        return {"theta": theta, "offset": offset, "free": free, "scalars": scalars,
-                "pattern": pattern, "expr": expr}
+        return {
+            "theta": theta,
+            "offset": offset,
+            "free": free,
+            "scalars": scalars,
+            "pattern": pattern,
+            "expr": expr,
+        }
 
     @staticmethod
-    def _set_linearisation(lin: Optional[dict], ev: Evaluation, z_ref: np.ndarray) -> None:
+    def _set_linearisation(lin: dict | None, ev: Evaluation, z_ref: np.ndarray) -> None:
         if lin is None:
             return
         pattern: SparsityPattern = lin["pattern"]
@@ -148,7 +157,7 @@ class ConvexSubproblem:
         ineq: Evaluation,
         radius: float,
         weight: float,
-        radius_factors: Optional[dict[str, float]] = None,
+        radius_factors: dict[str, float] | None = None,
     ) -> SubproblemSolution:
         """Solve the subproblem linearised at ``z_ref`` (with ``eq``/``ineq`` evaluated there)."""
         start = time.perf_counter()
@@ -163,8 +172,11 @@ class ConvexSubproblem:
             with warnings.catch_warnings():  # "inaccurate" is reported through the status
                 warnings.simplefilter("ignore", UserWarning)
                 # The COO canonicalisation backend is the fastest for many-parameter problems.
-                self.cvx.solve(solver=self.solver, canon_backend=cp.COO_CANON_BACKEND,
-                               **SOLVER_OPTIONS.get(self.solver, {}))
+                self.cvx.solve(
+                    solver=self.solver,
+                    canon_backend=cp.COO_CANON_BACKEND,
+                    **SOLVER_OPTIONS.get(self.solver, {}),
+                )
             status = self.cvx.status
         except cp.SolverError as exc:  # numerical failure inside the solver
             status = f"solver_error: {exc}"
@@ -176,10 +188,13 @@ class ConvexSubproblem:
         solver_time = float(stats.solve_time) if stats is not None and stats.solve_time else float("nan")
         if self.z.value is None or status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
             nan = np.full(self.problem.n, np.nan)
-            return SubproblemSolution(nan, np.zeros(0), np.zeros(0), float("inf"), str(status), solver_time, wall,
-                                      assembly)
+            return SubproblemSolution(
+                nan, np.zeros(0), np.zeros(0), float("inf"), str(status), solver_time, wall, assembly
+            )
         z = np.asarray(self.z.value, dtype=float)
         nu_eq = np.asarray(self.nu_eq.value) if self._eq is not None else np.zeros(0)
         nu_in = np.maximum(np.asarray(self.nu_in.value), 0.0) if self._in is not None else np.zeros(0)
         linear_cost = self.problem.cost(z) + weight * (np.abs(nu_eq).sum() + nu_in.sum())
-        return SubproblemSolution(z, nu_eq, nu_in, float(linear_cost), str(status), solver_time, wall, assembly)
+        return SubproblemSolution(
+            z, nu_eq, nu_in, float(linear_cost), str(status), solver_time, wall, assembly
+        )

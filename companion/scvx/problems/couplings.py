@@ -12,7 +12,6 @@ Inequalities are ``s <= 0`` when satisfied.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional, Tuple
 
 import numpy as np
 
@@ -24,14 +23,14 @@ class RodSpec:
     i: int
     j: int
     length: float  # m
-    max_height_difference: Optional[float] = None  # m: |z_i - z_j| <= length*sin(max_slope)
+    max_height_difference: float | None = None  # m: |z_i - z_j| <= length*sin(max_slope)
 
 
 @dataclass(frozen=True)
 class CylinderSpec:
-    center: Tuple[float, float]  # north, east
+    center: tuple[float, float]  # north, east
     keep_out: float  # radius + margin, m
-    z_range: Optional[Tuple[float, float]] = None  # NED down-positive (z_min, z_max)
+    z_range: tuple[float, float] | None = None  # NED down-positive (z_min, z_max)
 
 
 @dataclass(frozen=True)
@@ -97,7 +96,9 @@ class SegmentKeepOut:
     reads like a distance. Row r constrains the segment from vehicle ``ka`` at node
     ``nodes_a[r]`` to vehicle ``kb`` at node ``nodes_b[r]``."""
 
-    def __init__(self, cyl: CylinderSpec, ka: int, nodes_a: np.ndarray, kb: int, nodes_b: np.ndarray, layout, L: float):
+    def __init__(
+        self, cyl: CylinderSpec, ka: int, nodes_a: np.ndarray, kb: int, nodes_b: np.ndarray, layout, L: float
+    ):
         self.cyl, self.ka, self.kb, self.L = cyl, ka, kb, L
         self.nodes_a, self.nodes_b = np.asarray(nodes_a), np.asarray(nodes_b)
         self.inflation = 0.0
@@ -114,7 +115,10 @@ class SegmentKeepOut:
         # A segment lies within its length of each end: if an end is farther than R + length
         # from the axis, the segment cannot touch the keep-out and the row is switched off.
         reach = R + np.linalg.norm(pb[:, :2] - pa[:, :2], axis=1)
-        on = np.minimum(np.linalg.norm(pa[:, :2] - centre, axis=1), np.linalg.norm(pb[:, :2] - centre, axis=1)) < reach
+        on = (
+            np.minimum(np.linalg.norm(pa[:, :2] - centre, axis=1), np.linalg.norm(pb[:, :2] - centre, axis=1))
+            < reach
+        )
         if self.cyl.z_range is not None:
             lo, hi = np.minimum(pa[:, 2], pb[:, 2]), np.maximum(pa[:, 2], pb[:, 2])
             pad = self.cyl.keep_out
@@ -140,7 +144,9 @@ class PathKeepOut(SegmentKeepOut):
     straight through); the parabola between nodes stays within a few cm of its chord."""
 
     def __init__(self, cyl: CylinderSpec, vehicle: int, layout, L: float):
-        super().__init__(cyl, vehicle, np.arange(0, layout.nodes - 1), vehicle, np.arange(1, layout.nodes), layout, L)
+        super().__init__(
+            cyl, vehicle, np.arange(0, layout.nodes - 1), vehicle, np.arange(1, layout.nodes), layout, L
+        )
         self.k = vehicle
 
 

@@ -28,8 +28,8 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import List, Optional, Sequence
 
 import cvxpy as cp
 import numpy as np
@@ -37,8 +37,15 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from companion.constants import GRAVITY
 from companion.scvx.graph import connected_components
-from companion.scvx.problem import (AffineRows, ConvexDescription, Evaluation, NormRows, ScvxProblem,
-                                    SparsityPattern, TrustGroup)
+from companion.scvx.problem import (
+    AffineRows,
+    ConvexDescription,
+    Evaluation,
+    NormRows,
+    ScvxProblem,
+    SparsityPattern,
+    TrustGroup,
+)
 from companion.scvx.problems.couplings import (
     CylinderSpec,
     KeepOut,
@@ -66,15 +73,15 @@ class VehicleSpec:
     max_thrust_accel: float
     #: rad, bound on the angle of the thrust a from straight up (-z): |a_xy| <= tan(tilt) (-a_z),
     #: a convex second-order cone. None: no bound.
-    max_tilt: Optional[float] = None
+    max_tilt: float | None = None
 
 
 @dataclass(frozen=True)
 class TrajectorySpec:
     vehicles: Sequence[VehicleSpec]
     nodes: int = 40
-    final_time: Optional[float] = None  # None: free final time, minimise T
-    time_guess: Optional[float] = None  # T at the initial guess; None: estimated
+    final_time: float | None = None  # None: free final time, minimise T
+    time_guess: float | None = None  # T at the initial guess; None: estimated
     rods: Sequence[RodSpec] = ()
     cylinders: Sequence[CylinderSpec] = ()
     separations: Sequence[SeparationSpec] = ()
@@ -221,10 +228,12 @@ def characteristic_length(vehicles: Sequence[VehicleSpec]) -> float:
     amax - g). Not floored at any fixed length: a position defect of one leg must cost what
     flying it costs, or the virtual control "teleports" a short leg instead of flying it
     (lambda is an exact penalty only in these units)."""
-    leg = max(float(np.linalg.norm(np.asarray(v.goal_position) - np.asarray(v.start_position))) for v in vehicles)
+    leg = max(
+        float(np.linalg.norm(np.asarray(v.goal_position) - np.asarray(v.start_position))) for v in vehicles
+    )
     stop = 0.0
     for v in vehicles:
-        horizontal = math.sqrt(v.max_thrust_accel ** 2 - GRAVITY ** 2)
+        horizontal = math.sqrt(v.max_thrust_accel**2 - GRAVITY**2)
         for vel in (np.asarray(v.start_velocity, float), np.asarray(v.goal_velocity, float)):
             brake_z = v.max_thrust_accel - GRAVITY if vel[2] > 0 else v.max_thrust_accel + GRAVITY
             stop = max(stop, float(vel[:2] @ vel[:2]) / (2 * horizontal), float(vel[2] ** 2) / (2 * brake_z))
@@ -263,7 +272,9 @@ class TrajectoryProblem(ScvxProblem):
             # time trust region and the velocity rows are all in units of T_ref.
             estimate = max(time_estimate(v) for v in vs)
             self.T_ref = max(estimate, math.sqrt(self.L / self.As))
-            self.T_guess = self.T_ref if not spec.time_guess else _clamped_guess(spec.time_guess, vs, self.T_ref)
+            self.T_guess = (
+                self.T_ref if not spec.time_guess else _clamped_guess(spec.time_guess, vs, self.T_ref)
+            )
             # No flight is faster than the physics allows: imposed on the time step, this keeps
             # SCvx out of the degenerate corner T = 0, where every time derivative of the
             # dynamics vanishes (v dt, a dt^2) and virtual control would "fly" the mission.
@@ -279,16 +290,23 @@ class TrajectoryProblem(ScvxProblem):
         self.rod_keep_out_terms = [RodKeepOut(c, r, lay, L) for c in spec.cylinders for r in spec.rods]
         # chords between nodes, when the node spacing is coarse next to the keep-out
         spacing = max(v.max_speed for v in vs) * self.T_ref / (self.N - 1)
-        self.path_keep_out_terms = [PathKeepOut(c, k, lay, L) for c in spec.cylinders for k in range(self.K)
-                                    if spacing > PATH_KEEP_OUT_SPACING * c.keep_out]
+        self.path_keep_out_terms = [
+            PathKeepOut(c, k, lay, L)
+            for c in spec.cylinders
+            for k in range(self.K)
+            if spacing > PATH_KEEP_OUT_SPACING * c.keep_out
+        ]
         self.separation_terms = [Separation(sp_, lay, L) for sp_ in spec.separations]
-        self.inequality_terms = (self.keep_out_terms + self.rod_keep_out_terms + self.path_keep_out_terms
-                                 + self.separation_terms)
+        self.inequality_terms = (
+            self.keep_out_terms + self.rod_keep_out_terms + self.path_keep_out_terms + self.separation_terms
+        )
         eq_parts = ([self._dynamics_pattern()] if spec.free_time else []) + [
-            SparsityPattern(t.rows, t.cols, t.n_rows) for t in self.rod_terms]
+            SparsityPattern(t.rows, t.cols, t.n_rows) for t in self.rod_terms
+        ]
         self.equality_pattern = _stack_patterns(eq_parts)
         self.inequality_pattern = _stack_patterns(
-            [SparsityPattern(t.rows, t.cols, t.n_rows) for t in self.inequality_terms])
+            [SparsityPattern(t.rows, t.cols, t.n_rows) for t in self.inequality_terms]
+        )
 
     # --- unit conversion -------------------------------------------------------------------
     def unpack(self, z: np.ndarray) -> dict:
@@ -316,8 +334,16 @@ class TrajectoryProblem(ScvxProblem):
     def cost_expression(self, z: cp.Variable) -> cp.Expression:
         if self.layout.free_time:
             return z[self.layout.dt]  # = T / T_ref
-        terms = [cp.sum(cp.norm(cp.reshape(z[self.layout.block(k, "a")[1:].ravel()], (self.N - 1, 3), order="C"), 2, axis=1))
-                 for k in range(self.K)]
+        terms = [
+            cp.sum(
+                cp.norm(
+                    cp.reshape(z[self.layout.block(k, "a")[1:].ravel()], (self.N - 1, 3), order="C"),
+                    2,
+                    axis=1,
+                )
+            )
+            for k in range(self.K)
+        ]
         return cp.sum(cp.hstack(terms)) / (self.N - 1)
 
     def cost(self, z: np.ndarray) -> float:
@@ -331,11 +357,19 @@ class TrajectoryProblem(ScvxProblem):
 
     def structure_key(self):
         spec = self.spec
-        return ("trajectory", self.K, self.N, spec.free_time,
-                tuple((r.i, r.j, r.max_height_difference is not None) for r in spec.rods),
-                len(spec.cylinders), tuple((q.i, q.j) for q in spec.separations), len(self.path_keep_out_terms),
-                tuple(v.max_tilt is not None for v in spec.vehicles),
-                spec.state_trust_factor, spec.time_trust_factor)  # trust groups and their factors
+        return (
+            "trajectory",
+            self.K,
+            self.N,
+            spec.free_time,
+            tuple((r.i, r.j, r.max_height_difference is not None) for r in spec.rods),
+            len(spec.cylinders),
+            tuple((q.i, q.j) for q in spec.separations),
+            len(self.path_keep_out_terms),
+            tuple(v.max_tilt is not None for v in spec.vehicles),
+            spec.state_trust_factor,
+            spec.time_trust_factor,
+        )  # trust groups and their factors
 
     def data(self) -> dict:
         """Every number of this instance that the convex constraints use (scaled units)."""
@@ -353,21 +387,27 @@ class TrajectoryProblem(ScvxProblem):
         tilted = [v for v in vs if v.max_tilt is not None]
         if tilted:
             d["tan_tilt"] = np.repeat([math.tan(v.max_tilt) for v in tilted], self.N)
-        slopes = [r.max_height_difference / self.L for r in self.spec.rods if r.max_height_difference is not None]
+        slopes = [
+            r.max_height_difference / self.L for r in self.spec.rods if r.max_height_difference is not None
+        ]
         if slopes:
             d["max_height_difference"] = np.array(slopes)
         if not self.layout.free_time:  # exact fixed-dt dynamics, rows scaled as the defects
             dt = self.tau
-            d.update({
-                "pos_v": np.array(dt * self.Vs / self.L), "pos_a": np.array(dt * dt * self.As / (2 * self.L)),
-                "pos_g": dt * dt / (2 * self.L) * G_NED,
-                "vel_v": np.array(self.Vs / self.vel_row), "vel_a": np.array(dt * self.As / self.vel_row),
-                "vel_g": dt / self.vel_row * G_NED,
-            })
+            d.update(
+                {
+                    "pos_v": np.array(dt * self.Vs / self.L),
+                    "pos_a": np.array(dt * dt * self.As / (2 * self.L)),
+                    "pos_g": dt * dt / (2 * self.L) * G_NED,
+                    "vel_v": np.array(self.Vs / self.vel_row),
+                    "vel_a": np.array(dt * self.As / self.vel_row),
+                    "vel_g": dt / self.vel_row * G_NED,
+                }
+            )
         return d
 
-    def convex_constraints(self, z: cp.Variable, data: dict) -> List[cp.Constraint]:
-        cons: List[cp.Constraint] = []
+    def convex_constraints(self, z: cp.Variable, data: dict) -> list[cp.Constraint]:
+        cons: list[cp.Constraint] = []
         for k in range(self.K):
             P, V, A = self._mat(z, k, "p"), self._mat(z, k, "v"), self._mat(z, k, "a")
             cons += [
@@ -380,27 +420,42 @@ class TrajectoryProblem(ScvxProblem):
             if not self.layout.free_time:
                 ones = np.ones((self.N - 1, 1))
                 cons += [  # the exact dynamics (dt fixed: linear)
-                    P[1:] - P[:-1] == data["pos_v"] * V[:-1] + data["pos_a"] * A[1:] + ones @ cp.reshape(data["pos_g"], (1, 3), order="C"),
-                    data["vel_v"] * (V[1:] - V[:-1]) == data["vel_a"] * A[1:] + ones @ cp.reshape(data["vel_g"], (1, 3), order="C"),
+                    P[1:] - P[:-1]
+                    == data["pos_v"] * V[:-1]
+                    + data["pos_a"] * A[1:]
+                    + ones @ cp.reshape(data["pos_g"], (1, 3), order="C"),
+                    data["vel_v"] * (V[1:] - V[:-1])
+                    == data["vel_a"] * A[1:] + ones @ cp.reshape(data["vel_g"], (1, 3), order="C"),
                 ]
         # One cone constraint per kind for the whole fleet: cvxpy's conic formatting costs
         # time per constraint object proportional to (#variables x #parameters).
         lay = self.layout
-        V_all = cp.reshape(z[np.concatenate([lay.block(k, "v") for k in range(self.K)]).ravel()], (self.K * self.N, 3), order="C")
-        A_all = cp.reshape(z[np.concatenate([lay.block(k, "a") for k in range(self.K)]).ravel()], (self.K * self.N, 3), order="C")
+        V_all = cp.reshape(
+            z[np.concatenate([lay.block(k, "v") for k in range(self.K)]).ravel()],
+            (self.K * self.N, 3),
+            order="C",
+        )
+        A_all = cp.reshape(
+            z[np.concatenate([lay.block(k, "a") for k in range(self.K)]).ravel()],
+            (self.K * self.N, 3),
+            order="C",
+        )
         cons += [
             cp.norm(V_all, 2, axis=1) <= data["max_speed"],
             cp.norm(A_all, 2, axis=1) <= data["max_thrust"],
         ]
         tilted = [k for k, v in enumerate(self.spec.vehicles) if v.max_tilt is not None]
         if tilted:  # thrust inside the tilt cone (convex: exact in every subproblem)
-            A_tilt = cp.reshape(z[np.concatenate([lay.block(k, "a") for k in tilted]).ravel()],
-                                (len(tilted) * self.N, 3), order="C")
+            A_tilt = cp.reshape(
+                z[np.concatenate([lay.block(k, "a") for k in tilted]).ravel()],
+                (len(tilted) * self.N, 3),
+                order="C",
+            )
             cons.append(cp.norm(A_tilt[:, :2], 2, axis=1) <= cp.multiply(data["tan_tilt"], -A_tilt[:, 2]))
         sloped = [r for r in self.spec.rods if r.max_height_difference is not None]
         for n, rod in enumerate(sloped):  # the seed's convex slope bound, interior nodes
-            zi = self._mat(z, rod.i, "p")[1:self.N - 1, 2]
-            zj = self._mat(z, rod.j, "p")[1:self.N - 1, 2]
+            zi = self._mat(z, rod.i, "p")[1 : self.N - 1, 2]
+            zj = self._mat(z, rod.j, "p")[1 : self.N - 1, 2]
             cons += [zi - zj <= data["max_height_difference"][n], zj - zi <= data["max_height_difference"][n]]
         if self.layout.free_time:
             cons.append(z[self.layout.dt] >= data["min_dt"])
@@ -411,38 +466,51 @@ class TrajectoryProblem(ScvxProblem):
         one for one, so that every solver path solves the same conic program)."""
         d, lay, N = self.data(), self.layout, self.N
         of = AffineRows.of
-        zero: List[AffineRows] = []
+        zero: list[AffineRows] = []
         for k in range(self.K):
             P, V, A = lay.block(k, "p"), lay.block(k, "v"), lay.block(k, "a")
-            zero += [of(P[0], 1.0, -d["start_p"][k]), of(V[0], 1.0, -d["start_v"][k]),
-                     of(P[N - 1], 1.0, -d["goal_p"][k]), of(V[N - 1], 1.0, -d["goal_v"][k]),
-                     of(A[0]) - of(A[1])]
+            zero += [
+                of(P[0], 1.0, -d["start_p"][k]),
+                of(V[0], 1.0, -d["start_v"][k]),
+                of(P[N - 1], 1.0, -d["goal_p"][k]),
+                of(V[N - 1], 1.0, -d["goal_v"][k]),
+                of(A[0]) - of(A[1]),
+            ]
             if not lay.free_time:  # the exact fixed-dt dynamics
                 g_p = np.tile(d["pos_g"], N - 1)
                 g_v = np.tile(d["vel_g"], N - 1)
-                zero += [of(P[1:]) - of(P[:-1]) - of(V[:-1], d["pos_v"]) - of(A[1:], d["pos_a"], g_p),
-                         of(V[1:], d["vel_v"]) - of(V[:-1], d["vel_v"]) - of(A[1:], d["vel_a"], g_v)]
+                zero += [
+                    of(P[1:]) - of(P[:-1]) - of(V[:-1], d["pos_v"]) - of(A[1:], d["pos_a"], g_p),
+                    of(V[1:], d["vel_v"]) - of(V[:-1], d["vel_v"]) - of(A[1:], d["vel_a"], g_v),
+                ]
         v_all = np.concatenate([lay.block(k, "v") for k in range(self.K)])
         a_all = np.concatenate([lay.block(k, "a") for k in range(self.K)])
-        bounds = [(NormRows(of(v_all), 3), AffineRows.constant(d["max_speed"])),
-                  (NormRows(of(a_all), 3), AffineRows.constant(d["max_thrust"]))]
+        bounds = [
+            (NormRows(of(v_all), 3), AffineRows.constant(d["max_speed"])),
+            (NormRows(of(a_all), 3), AffineRows.constant(d["max_thrust"])),
+        ]
         tilted = [k for k, v in enumerate(self.spec.vehicles) if v.max_tilt is not None]
         if tilted:
             a_tilt = np.concatenate([lay.block(k, "a") for k in tilted])
             bounds.append((NormRows(of(a_tilt[:, :2]), 2), of(a_tilt[:, 2], -d["tan_tilt"])))
-        nonneg: List[AffineRows] = []
+        nonneg: list[AffineRows] = []
         sloped = [r for r in self.spec.rods if r.max_height_difference is not None]
         for n, rod in enumerate(sloped):
-            zi = lay.block(rod.i, "p")[1:N - 1, 2]
-            zj = lay.block(rod.j, "p")[1:N - 1, 2]
+            zi = lay.block(rod.i, "p")[1 : N - 1, 2]
+            zj = lay.block(rod.j, "p")[1 : N - 1, 2]
             h = d["max_height_difference"][n]
             nonneg += [of(zj, 1.0, h) - of(zi), of(zi, 1.0, h) - of(zj)]
         if lay.free_time:
             nonneg.append(of([lay.dt], 1.0, -float(d["min_dt"])))
             return ConvexDescription(of([lay.dt]), zero, nonneg, bounds)
         a_cost = np.concatenate([lay.block(k, "a")[1:] for k in range(self.K)])
-        return ConvexDescription(AffineRows.constant([0.0]), zero, nonneg, bounds,
-                                 cost_norms=[(NormRows(of(a_cost), 3), 1.0 / (N - 1))])
+        return ConvexDescription(
+            AffineRows.constant([0.0]),
+            zero,
+            nonneg,
+            bounds,
+            cost_norms=[(NormRows(of(a_cost), 3), 1.0 / (N - 1))],
+        )
 
     # --- non-convex part: free-time dynamics -----------------------------------------------
     def _dynamics_pattern(self) -> SparsityPattern:
@@ -468,8 +536,13 @@ class TrajectoryProblem(ScvxProblem):
         per_interval = np.repeat([0, 0, 1, 2, -1, 3, 3, 4, -1], 3)
         coef = np.repeat([1.0, -1.0, -1.0, -1.0, 0.0, 1.0, -1.0, -1.0, 0.0], 3)
         M = self.K * (N - 1)
-        return SparsityPattern(np.concatenate(rows), np.concatenate(cols), M * 6,
-                               shared=np.tile(per_interval, M), coef=np.tile(coef, M))
+        return SparsityPattern(
+            np.concatenate(rows),
+            np.concatenate(cols),
+            M * 6,
+            shared=np.tile(per_interval, M),
+            coef=np.tile(coef, M),
+        )
 
     def equalities(self, z: np.ndarray) -> Evaluation:
         parts = [self._dynamics(z)] if self.layout.free_time else []
@@ -498,19 +571,29 @@ class TrajectoryProblem(ScvxProblem):
         dhp_dt = (-(v[:, :-1] + acc * dt) * self.tau / self.pos_row).reshape(M, 3)
         dhv_dt = (-acc * self.tau / self.vel_row).reshape(M, 3)
         kp, kv = self.L / self.pos_row, self.Vs / self.vel_row
-        jac = np.concatenate([
-            one * kp,
-            -one * kp,
-            -one * dt * self.Vs / self.pos_row,
-            -one * dt * dt / 2 * self.As / self.pos_row,
-            dhp_dt,
-            one * kv,
-            -one * kv,
-            -one * dt * self.As / self.vel_row,
-            dhv_dt,
-        ], axis=1)
-        shared = np.array([1.0, dt * self.Vs / self.pos_row, dt * dt * self.As / (2 * self.pos_row),
-                           self.Vs / self.vel_row, dt * self.As / self.vel_row])
+        jac = np.concatenate(
+            [
+                one * kp,
+                -one * kp,
+                -one * dt * self.Vs / self.pos_row,
+                -one * dt * dt / 2 * self.As / self.pos_row,
+                dhp_dt,
+                one * kv,
+                -one * kv,
+                -one * dt * self.As / self.vel_row,
+                dhv_dt,
+            ],
+            axis=1,
+        )
+        shared = np.array(
+            [
+                1.0,
+                dt * self.Vs / self.pos_row,
+                dt * dt * self.As / (2 * self.pos_row),
+                self.Vs / self.vel_row,
+                dt * self.As / self.vel_row,
+            ]
+        )
         return Evaluation(values, jac.ravel(), shared=shared)
 
     # --- algorithm hints -------------------------------------------------------------------
@@ -520,15 +603,17 @@ class TrajectoryProblem(ScvxProblem):
         spec, half = self.spec, 0.5
         eq = []
         if self.layout.free_time:
-            per_interval = np.r_[np.full(3, spec.defect_tolerance_m / self.pos_row),
-                                 np.full(3, spec.defect_tolerance_mps / self.vel_row)]
+            per_interval = np.r_[
+                np.full(3, spec.defect_tolerance_m / self.pos_row),
+                np.full(3, spec.defect_tolerance_mps / self.vel_row),
+            ]
             eq.append(np.tile(per_interval, self.K * (self.N - 1)))
         eq += [np.full(t.n_rows, spec.rod_tolerance_rel * t.rod.length / self.L) for t in self.rod_terms]
         n_in = sum(t.n_rows for t in self.inequality_terms)
         eq_tol = half * (np.concatenate(eq) if eq else np.zeros(0))
         return eq_tol, np.full(n_in, half * spec.clearance_tolerance_m / self.L)
 
-    def trust_groups(self) -> List[TrustGroup]:
+    def trust_groups(self) -> list[TrustGroup]:
         lay = self.layout
         thrust = np.concatenate([lay.block(k, "a") for k in range(self.K)])
         groups = [TrustGroup("thrust", thrust, 1.0)]
@@ -557,18 +642,31 @@ class TrajectoryProblem(ScvxProblem):
         N, T = self.N, self.T_guess
         s = np.linspace(0.0, 1.0, N)
         vs = self.spec.vehicles
-        p0, pf = (np.array([getattr(v, f) for v in vs], float)[:, None, :] for f in ("start_position", "goal_position"))
-        v0, vf = (np.array([getattr(v, f) for v in vs], float)[:, None, :] for f in ("start_velocity", "goal_velocity"))
+        p0, pf = (
+            np.array([getattr(v, f) for v in vs], float)[:, None, :]
+            for f in ("start_position", "goal_position")
+        )
+        v0, vf = (
+            np.array([getattr(v, f) for v in vs], float)[:, None, :]
+            for f in ("start_velocity", "goal_velocity")
+        )
         # cubic Hermite between the boundary states: smooth, and right at both ends
         h = s[None, :, None]
-        p = (2 * h**3 - 3 * h**2 + 1) * p0 + (h**3 - 2 * h**2 + h) * T * v0 + (-2 * h**3 + 3 * h**2) * pf + (h**3 - h**2) * T * vf
+        p = (
+            (2 * h**3 - 3 * h**2 + 1) * p0
+            + (h**3 - 2 * h**2 + h) * T * v0
+            + (-2 * h**3 + 3 * h**2) * pf
+            + (h**3 - h**2) * T * vf
+        )
         for members in self._rigid_clusters():
             if len(members) > 1:
                 p[members] = _rigid_interpolation(p[members], s)
             centroid = p[members].mean(axis=0)  # (N, 3)
             extent = max(float(np.linalg.norm(p[m, 0] - centroid[0])) for m in members)
             heading = centroid[-1, :2] - centroid[0, :2]
-            heading = heading / np.linalg.norm(heading) if np.linalg.norm(heading) > 1e-9 else np.array([1.0, 0.0])
+            heading = (
+                heading / np.linalg.norm(heading) if np.linalg.norm(heading) > 1e-9 else np.array([1.0, 0.0])
+            )
             left = np.array([heading[1], -heading[0]])  # NED: north x east, left of travel
             shift = np.zeros((N, 2))
             if self.spec.separations:
@@ -605,7 +703,7 @@ class TrajectoryProblem(ScvxProblem):
                 a[k] = _into_tilt_cone(a[k], veh.max_tilt)
         return self.pack(p, v, a, dt)
 
-    def _rigid_clusters(self) -> List[List[int]]:
+    def _rigid_clusters(self) -> list[list[int]]:
         return connected_components(self.K, [(r.i, r.j) for r in self.spec.rods])
 
 
@@ -663,7 +761,7 @@ def _bump(s: np.ndarray, peak: float) -> np.ndarray:
     return tent * tent * (3 - 2 * tent)
 
 
-def _stack_patterns(parts: List[SparsityPattern]) -> SparsityPattern:
+def _stack_patterns(parts: list[SparsityPattern]) -> SparsityPattern:
     if not parts:
         return SparsityPattern.empty()
     offsets = np.cumsum([0] + [p.n_rows for p in parts])
@@ -680,8 +778,11 @@ def _stack_patterns(parts: List[SparsityPattern]) -> SparsityPattern:
     )
 
 
-def _stack_evaluations(parts: List[Evaluation]) -> Evaluation:
+def _stack_evaluations(parts: list[Evaluation]) -> Evaluation:
     if not parts:
         return Evaluation.empty()
-    return Evaluation(np.concatenate([p.values for p in parts]), np.concatenate([p.jacobian for p in parts]),
-                      shared=parts[0].shared)
+    return Evaluation(
+        np.concatenate([p.values for p in parts]),
+        np.concatenate([p.jacobian for p in parts]),
+        shared=parts[0].shared,
+    )
