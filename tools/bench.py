@@ -6,7 +6,8 @@ the iteration count as a measured quantity: a sweep of seeded random missions of
     python tools/bench.py                          # all figures
     python tools/bench.py --repeats 9
     python tools/bench.py --sweep-only --sweep-count 20 --sweep-seed 3
-    python tools/bench.py --sweep-count 0          # the timing table only
+    python tools/bench.py --sweep-count 0          # the timing table, replan and scaling only
+    python tools/bench.py --skip-scaling           # without the scaling sweeps and their plots
 
 "cold" is the first plan of its shape in the process (it includes cvxpy's one-off
 canonicalisation of the subproblem); "warm" is a re-plan of a mission of the same shape, which
@@ -35,6 +36,9 @@ from companion.scvx import subproblem  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import robustness  # noqa: E402  (tools/robustness.py: the mission generator and the re-check)
+from bench_solver import swap_mission  # noqa: E402  (k vehicles across a circle, separation)
+
+from companion.plan.warm import MeasuredState, mission_from_states, replan  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The sweep's kinds (tools/robustness.py generators) and their labels.
@@ -124,6 +128,10 @@ def main() -> int:
     parser.add_argument("--sweep-count", type=int, default=50, help="random missions per kind (0: no sweep)")
     parser.add_argument("--sweep-seed", type=int, default=0)
     parser.add_argument("--sweep-only", action="store_true", help="skip the timing table")
+    parser.add_argument("--skip-scaling", action="store_true", help="skip the scaling sweeps")
+    parser.add_argument(
+        "--plots", type=Path, default=ROOT / "docs" / "figures", help="where the scaling plots go"
+    )
     args = parser.parse_args()
     print(
         f"# companion planner benchmark — {platform.processor() or platform.machine()}, "
@@ -132,6 +140,11 @@ def main() -> int:
     print()
     if not args.sweep_only:
         timing_table(args.repeats)
+        print()
+        replan_table(args.repeats)
+        if not args.skip_scaling:
+            print()
+            scaling(max(3, args.repeats // 2), args.plots)
     if args.sweep_count > 0:
         print()
         print(
@@ -175,6 +188,128 @@ def timing_table(repeats: int) -> None:
     print("warm = a re-plan of the same shape (the subproblem cache skips canonicalisation);")
     print("solver/iter = Clarabel's own time per subproblem;")
     print("wall/iter = one later iteration end to end (parameter update, cvxpy data mapping, solve, merit).")
+
+
+#: The disturbance the replan benchmark applies: 0.5 m, horizontal, to every vehicle at once.
+DISTURBANCE_M = np.array([0.3, 0.4, 0.0])
+
+
+def replan_table(repeats: int) -> None:
+    """A replan in flight: at a third of the plan, every vehicle is DISTURBANCE_M off its plan
+    (at its planned velocity); the plan from there to the goals, warm-started from the rest of
+    the flown plan (companion.plan.warm.replan), against the cold plan of the mission (first of
+    its shape) and a replan from the planner's own initial guess (same cached subproblem)."""
+    print("## Replanning after a 0.5 m disturbance (at T/3; warm start from the rest of the plan)")
+    print()
+    print(
+        "| case | cold plan [ms] | replan, warm start [ms] | iterations | replan, no warm start [ms] "
+        "| iterations | warm / cold |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    for name in ("min_time_single", "rod_around_pillar", "swap4"):
+        mission = load_mission(ROOT / "mission_configs" / f"{name}.yaml")
+        colds = []
+        for _ in range(repeats):
+            subproblem.clear_cache()
+            start = time.perf_counter()
+            first = plan_mission(mission)
+            colds.append(time.perf_counter() - start)
+        at = first.final_time / 3
+        states = {}
+        for vname, tr in first.trajectories.items():
+            s = tr.sample([at])
+            states[vname] = MeasuredState(tuple(s.position[0] + DISTURBANCE_M), tuple(s.velocity[0]))
+        moved = mission_from_states(mission, states)
+        warm, scratch = [], []
+        for _ in range(repeats):  # interleaved: a shared machine's load falls on both alike
+            start = time.perf_counter()
+            again = replan(mission, first.trajectories, at, states)
+            warm.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            fresh = plan_mission(moved)
+            scratch.append(time.perf_counter() - start)
+        ok = "" if again.feasible else " (infeasible!)"
+        cold, w = statistics.median(colds), statistics.median(warm)
+        print(
+            f"| {name}{ok} | {1e3 * cold:.0f} | {1e3 * w:.0f} | {again.iterations} | "
+            f"{1e3 * statistics.median(scratch):.0f} | {fresh.iterations} | {w / cold:.0%} |"
+        )
+
+
+def _timed(mission, repeats: int) -> tuple[float, float, object]:
+    """(cold s, warm median s, last plan)."""
+    subproblem.clear_cache()
+    start = time.perf_counter()
+    plan = plan_mission(mission)
+    cold = time.perf_counter() - start
+    walls = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        plan = plan_mission(mission)
+        walls.append(time.perf_counter() - start)
+    return cold, statistics.median(walls), plan
+
+
+def scaling(repeats: int, out_dir: Path) -> None:
+    """Plan time against nodes (one vehicle, free final time, N = 20..160) and against vehicles
+    (an antipodal swap across an 8 m circle with 1.5 m separation, 1..16 vehicles, N = 30: 16
+    separated vehicles at N = 30 are 3600 pair-nodes, within the loader's 4000), with plots."""
+    single = load_mission(ROOT / "mission_configs" / "min_time_single.yaml")
+    by_nodes = []
+    print("## Scaling: plan time against nodes (1 vehicle, free final time)")
+    print()
+    print("| N | iterations | cold [ms] | warm [ms] |")
+    print("|---|---|---|---|")
+    for n in (20, 40, 60, 80, 120, 160):
+        m = dataclasses.replace(single, planner=dataclasses.replace(single.planner, nodes=n))
+        cold, warm, plan = _timed(m, repeats)
+        by_nodes.append((n, cold, warm))
+        print(f"| {n} | {plan.iterations} | {1e3 * cold:.0f} | {1e3 * warm:.0f} |", flush=True)
+    by_vehicles = []
+    print()
+    print("## Scaling: plan time against vehicles (antipodal swap, separation 1.5 m, N = 30)")
+    print()
+    print("| vehicles | iterations | feasible | cold [ms] | warm [ms] |")
+    print("|---|---|---|---|---|")
+    for k in (1, 2, 4, 8, 12, 16):
+        cold, warm, plan = _timed(swap_mission(k, 30), max(1, repeats // 2) if k > 8 else repeats)
+        by_vehicles.append((k, cold, warm))
+        print(
+            f"| {k} | {plan.iterations} | {'yes' if plan.feasible else 'NO'} | {1e3 * cold:.0f} | "
+            f"{1e3 * warm:.0f} |",
+            flush=True,
+        )
+    _plot(by_nodes, "nodes N", "plan time vs nodes (1 vehicle)", out_dir / "plan_time_vs_nodes.png")
+    _plot(
+        by_vehicles,
+        "vehicles",
+        "plan time vs vehicles (swap, separation, N=30)",
+        out_dir / "plan_time_vs_vehicles.png",
+    )
+    print()
+    print(f"plots: {out_dir / 'plan_time_vs_nodes.png'}, {out_dir / 'plan_time_vs_vehicles.png'}")
+
+
+def _plot(rows, xlabel: str, title: str, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    x = [r[0] for r in rows]
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    ax.plot(x, [1e3 * r[1] for r in rows], "o-", label="cold (first plan of its shape)")
+    ax.plot(x, [1e3 * r[2] for r in rows], "s-", label="warm (re-plan, cached subproblem)")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("plan time [ms]")
+    ax.set_yscale("log")
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 if __name__ == "__main__":

@@ -304,7 +304,16 @@ def _flown(p: np.ndarray, v: np.ndarray, a: np.ndarray, dt: float):
     return pos, vel, thrust
 
 
-def plan_mission(mission: Mission, on_iteration: ProgressCallback | None = None) -> Plan:
+#: Supplies SCvx's starting point for a group: (problem, its vehicles) -> z0, or None for the
+#: problem's own initial guess (companion.plan.warm builds one from a previous plan).
+InitialGuess = Callable[[TrajectoryProblem, Sequence[Vehicle]], "np.ndarray | None"]
+
+
+def plan_mission(
+    mission: Mission,
+    on_iteration: ProgressCallback | None = None,
+    initial_guess: InitialGuess | None = None,
+) -> Plan:
     start = time.perf_counter()
     trajectories: dict[str, VehicleTrajectory] = {}
     groups: list[GroupPlan] = []
@@ -330,7 +339,10 @@ def plan_mission(mission: Mission, on_iteration: ProgressCallback | None = None)
             if on_iteration is not None:
                 on_iteration(_label, dataclasses.replace(rec, iteration=_count[0]), rec.cost * _scale)
 
-        result, history, iterates = _solve_with_dense_refinement(problem, settings, vehicles, report, scale)
+        z0 = initial_guess(problem, vehicles) if initial_guess is not None else None
+        result, history, iterates = _solve_with_dense_refinement(
+            problem, settings, vehicles, report, scale, z0
+        )
         trajectories.update(trajectories_from(problem, result.z, vehicles))
         positions = [{v.name: p for v, p in zip(vehicles, problem.unpack(z)["p"])} for z in iterates]
         groups.append(
@@ -366,7 +378,7 @@ MAX_INFLATION = 0.5
 LAMBDA_ESCALATIONS = 2
 
 
-def _solve_with_dense_refinement(problem, settings, vehicles, report, scale):
+def _solve_with_dense_refinement(problem, settings, vehicles, report, scale, z0=None):
     """SCvx, then two repairs of a converged point, each resuming SCvx from it on the same,
     already-canonicalised subproblem:
 
@@ -382,7 +394,7 @@ def _solve_with_dense_refinement(problem, settings, vehicles, report, scale):
     The final verification is the judge; this only makes it pass where it can.
     """
     sub = scvx.subproblem_for(problem, norm=settings.trust_region_norm)
-    result = scvx.solve(problem, settings, subproblem=sub, on_iteration=report)
+    result = scvx.solve(problem, settings, z0=z0, subproblem=sub, on_iteration=report)
     history = [_history_entry(rec, scale) for rec in result.history]
     iterates = list(result.iterates)
     weight = settings.virtual_control_weight or problem.virtual_control_weight()

@@ -1,0 +1,70 @@
+"""Replanning in flight (companion.plan.warm): from measured states, warm-started from the
+remainder of the plan being flown."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from companion.mission import load_mission
+from companion.plan.planner import plan_mission
+from companion.plan.warm import MeasuredState, mission_from_states, remainder_guess, replan
+from tests.helpers import ROOT
+
+DISTURBANCE = np.array([0.3, 0.4, 0.0])  # 0.5 m, horizontal
+
+
+def _disturbed(plan, at: float) -> dict[str, MeasuredState]:
+    states = {}
+    for name, tr in plan.trajectories.items():
+        s = tr.sample([at])
+        states[name] = MeasuredState(tuple(s.position[0] + DISTURBANCE), tuple(s.velocity[0]))
+    return states
+
+
+@pytest.mark.parametrize("name", ["min_time_single", "rod_around_pillar", "swap4"])
+def test_replan_after_a_half_metre_disturbance(name: str) -> None:
+    mission = load_mission(ROOT / "mission_configs" / f"{name}.yaml")
+    first = plan_mission(mission)
+    assert first.feasible
+    at = first.final_time / 3
+    states = _disturbed(first, at)
+    again = replan(mission, first.trajectories, at, states)
+    assert again.feasible and all(g.converged for g in again.groups), [g.reason for g in again.groups]
+    for v in mission.vehicles:
+        tr = again.trajectories[v.name]
+        np.testing.assert_allclose(tr.position[0], states[v.name].position, atol=1e-6)
+        np.testing.assert_allclose(tr.velocity[0], states[v.name].velocity, atol=1e-6)
+        np.testing.assert_allclose(tr.position[-1], v.goal.position, atol=1e-6)
+    # the same optimum as planning the disturbed mission from scratch, within 0.5 %
+    scratch = plan_mission(mission_from_states(mission, states))
+    assert scratch.feasible
+    assert again.final_time == pytest.approx(scratch.final_time, rel=5e-3)
+    # and no more time than was left, give or take what half a metre costs
+    assert again.final_time < 1.1 * (first.final_time - at)
+    for link in mission.links:
+        a, b = (again.trajectories[n].position for n in link.between)
+        assert np.abs(np.linalg.norm(a - b, axis=1) - link.length).max() <= 1e-3 * link.length
+
+
+def test_the_guess_starts_at_the_measured_state_and_ends_at_the_goal() -> None:
+    mission = load_mission(ROOT / "mission_configs" / "min_time_single.yaml")
+    first = plan_mission(mission)
+    at = first.final_time / 2
+    moved = mission_from_states(mission, _disturbed(first, at))
+    starts = {v.name: v.start for v in moved.vehicles}
+    names = [v.name for v in mission.vehicles]
+    p, v, a, dt = remainder_guess(first.trajectories, names, at, starts, 30)
+    assert p.shape == (1, 30, 3) and a.shape == (1, 30, 3)
+    np.testing.assert_allclose(p[0, 0], starts[names[0]].position, atol=1e-12)
+    np.testing.assert_allclose(p[0, -1], mission.vehicles[0].goal.position, atol=1e-9)
+    assert dt == pytest.approx((first.final_time - at) / 29)
+    # nothing left to warm-start from: the planner's own guess is used
+    assert remainder_guess(first.trajectories, names, first.final_time, starts, 30) is None
+    assert remainder_guess(first.trajectories, ["nobody"], 0.0, starts, 30) is None
+
+
+def test_a_state_for_an_unknown_vehicle_is_refused() -> None:
+    mission = load_mission(ROOT / "mission_configs" / "min_time_single.yaml")
+    with pytest.raises(KeyError, match="ghost"):
+        mission_from_states(mission, {"ghost": MeasuredState((0.0, 0.0, -1.0))})
