@@ -26,7 +26,7 @@ if TYPE_CHECKING:  # types only: plots need nothing else from the daemon
 PAIR_COLOURS = ("tab:red", "tab:blue")
 
 
-def _colours(n: int) -> list[str]:
+def _colours(n: int) -> list[str | tuple[float, float, float, float]]:
     if n <= 2:
         return list(PAIR_COLOURS[:n])
     cmap = plt.get_cmap("tab10")
@@ -86,7 +86,10 @@ def plot_xy(plan: Plan, mission: Mission, path: Path) -> Path:
         s = _dense(plan, name)
         ax.plot(s.position[:, 1], s.position[:, 0], color=colour, label=name)
         ax.plot(*plan.trajectories[name].position[:, [1, 0]].T, ".", color=colour, ms=3)
-    ax.set_xlabel("east [m]"), ax.set_ylabel("north [m]"), ax.set_aspect("equal"), ax.legend()
+    ax.set_xlabel("east [m]")
+    ax.set_ylabel("north [m]")
+    ax.set_aspect("equal")
+    ax.legend()
     ax.set_title(f"{plan.mission}: horizontal view, T = {plan.final_time:.3f} s")
     return _save(fig, path)
 
@@ -130,7 +133,9 @@ def plot_iterations(plan: Plan, mission: Mission, path: Path) -> Path:
                 )
                 ax.plot(p[:, 1], p[:, 0], color=shade, lw=2 if last else 0.8, label=label)
     _draw_cylinders(ax, plan, mission, False)
-    ax.set_xlabel("east [m]"), ax.set_ylabel("north [m]"), ax.set_aspect("equal")
+    ax.set_xlabel("east [m]")
+    ax.set_ylabel("north [m]")
+    ax.set_aspect("equal")
     ax.set_title("SCvx iterates"), ax.legend(fontsize=8)
     return _save(fig, path)
 
@@ -211,7 +216,10 @@ def plot_flight_xy(
         flown = tracks[v.name].position[tracks[v.name].t >= 0.0]
         ax.plot(planned[:, 1], planned[:, 0], "--", color=colour, lw=1, label=f"{v.name} planned")
         ax.plot(flown[:, 1], flown[:, 0], "-", color=colour, label=f"{v.name} flown")
-    ax.set_xlabel("east [m]"), ax.set_ylabel("north [m]"), ax.set_aspect("equal"), ax.legend(fontsize=8)
+    ax.set_xlabel("east [m]")
+    ax.set_ylabel("north [m]")
+    ax.set_aspect("equal")
+    ax.legend(fontsize=8)
     ax.set_title(
         f"{mission.name}: planned (dashed) vs flown, max tracking error {report.max_tracking_error_m:.3f} m"
     )

@@ -38,7 +38,9 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 from contextlib import contextmanager
+from typing import ClassVar
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -86,6 +88,9 @@ TAKEOFF_TOLERANCE_M = 0.5
 
 class MissionExecutor:
     """Flies one planned mission (see module docstring). Run :meth:`run` in its own thread."""
+
+    #: What each phase does on a tick (set after the class, from its methods).
+    _PHASE_STEPS: ClassVar[dict[Phase, Callable[[MissionExecutor, VehicleRun, Telemetry, float], None]]]
 
     def __init__(
         self,
@@ -252,6 +257,7 @@ class MissionExecutor:
 
     def _step_arming(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
         if tel.armed:
+            assert tel.position is not None  # seen before arming (not_ready), and never unset
             climb = tel.position[2] - run.start_local[2]  # NED: up is -z
             run.takeoff_target_z = float(run.start_local[2])
             try:
@@ -292,6 +298,7 @@ class MissionExecutor:
             self._to_start(run, tel, now)
 
     def _step_to_start(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
+        assert isinstance(run.source, StraightMove)  # _to_start streams the move
         if now - run.source_t0 >= run.source.duration and self._settled_at(tel, run.start_local):
             self._enter(run, Phase.AT_START, now)
             self._stream(run, Hold(run.start_local.copy()), now)
@@ -299,6 +306,7 @@ class MissionExecutor:
             self._fault(run, "did not reach its start point", now)
 
     def _step_flying(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
+        assert self._t0 is not None and run.plan_local is not None  # set before FLYING
         t = now - self._t0
         if t >= run.plan_local.final_time and self._settled_at(tel, run.goal_local):
             self._enter(run, Phase.AT_GOAL, now, flight_time_s=round(t, 3))
@@ -369,6 +377,7 @@ class MissionExecutor:
             self.events.emit("vehicle_origin_changed", vehicle=run.name, origin=tel.origin)
             run.plan_local = None  # not armed yet: re-anchor the plan on the new origin
         if not missing and run.plan_local is None:
+            assert tel.origin is not None  # not_ready() said nothing is missing
             run.origin = GeoPoint(*tel.origin)
             run.plan_local = in_vehicle_frame(run.plan, self.mission.origin, run.origin)
             self.events.emit(
@@ -419,6 +428,7 @@ class MissionExecutor:
         run.pending = run.link.arm()
 
     def _to_start(self, run: VehicleRun, tel: Telemetry, now: float) -> None:
+        assert tel.position is not None  # seen before arming (not_ready), and never unset
         move = StraightMove.with_peak_speed(tel.position.copy(), run.start_local, self.transfer_speed)
         self._enter(run, Phase.TO_START, now, duration_s=round(move.duration, 3))
         self._stream(run, move, now)
@@ -471,6 +481,7 @@ class MissionExecutor:
         tolerance = self.config.arrival_tolerance_m
         return (
             tel.position is not None
+            and tel.velocity is not None  # set with the position
             and float(np.linalg.norm(tel.position - point)) <= tolerance
             and float(np.linalg.norm(tel.velocity)) <= SETTLED_SPEED_M_S
         )
@@ -630,6 +641,7 @@ class MissionExecutor:
                     r.streaming = True
         elif self.state is MissionState.FLYING:
             if all(r.phase is Phase.AT_GOAL for r in runs):
+                assert self._t0 is not None  # set with MissionState.FLYING
                 self.state = MissionState.COMPLETE
                 self.outcome.completed_unix = time.time()
                 self.events.emit(
@@ -649,12 +661,14 @@ class MissionExecutor:
     # ------------------------------------------------------------------ setpoints
     def _send_setpoint(self, run: VehicleRun, now: float) -> None:
         if run.phase is Phase.FLYING:
+            assert self._t0 is not None and run.plan_local is not None  # set before FLYING
             s = run.plan_local.sample(now - self._t0)
             p, v, a = s.position[0], s.velocity[0], s.accel_setpoint[0]  # a + g: kinematic
             # The autopilot's controller has no drag model: feed the drag forward, or it lags
             # until its velocity integrator catches up (PX4 SIH: ~1.5 m at 5 m/s).
             a = a + run.drag_per_s * v
         else:
+            assert run.source is not None  # _stream() set it with streaming
             p, v, a = run.source.at(now - run.source_t0)
         run.setpoint = p
         run.recent.append((now, p))

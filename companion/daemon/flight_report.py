@@ -387,9 +387,10 @@ def flight_report(
     }
     links = tuple(_link_report(link, tracks) for link in mission.links)
     arrivals = [r.arrival_time_s for r in vehicles.values()]
+    arrived = [a for a in arrivals if a is not None]
     return FlightReport(
         planned_final_time_s=max(trajectories[v.name].final_time for v in mission.vehicles),
-        flight_time_s=None if any(a is None for a in arrivals) else max(arrivals),
+        flight_time_s=max(arrived) if len(arrived) == len(arrivals) else None,
         arrival_tolerance_m=arrival_tolerance_m,
         max_tracking_error_m=max(r.max_tracking_error_m for r in vehicles.values()),
         max_rod_length_error_m=max((r.max_length_error_m for r in links), default=None),
@@ -423,19 +424,19 @@ def summary_lines(report: FlightReport) -> list[str]:
             f"arrived {opt(r.arrival_time_s, 's', 'never')}"
         )
     if report.links:
-        lines.append(
-            f"max rod length error: {report.max_rod_length_error_m:.3f} m "
-            f"({100 * report.max_rod_length_error_rel:.3f} % of length)"
-        )
-        for r in report.links:
+        error_m, error_rel = report.max_rod_length_error_m, report.max_rod_length_error_rel
+        assert error_m is not None and error_rel is not None  # measured whenever there are links
+        lines.append(f"max rod length error: {error_m:.3f} m ({100 * error_rel:.3f} % of length)")
+        for link in report.links:
             lines.append(
-                f"  {r.between[0]}-{r.between[1]}: {r.max_length_error_m:.3f} m of {r.length_m:.3f} m"
+                f"  {link.between[0]}-{link.between[1]}: {link.max_length_error_m:.3f} m of {link.length_m:.3f} m"
             )
     if report.min_obstacle_clearance_m is not None:
         c = report.min_obstacle_clearance_m
         lines.append(f"min obstacle clearance: {c:.3f} m" + (" (KEEP-OUT ENTERED)" if c < 0 else ""))
     if report.min_separation_m is not None:
         s, need = report.min_separation_m, report.required_separation_m
+        assert need is not None  # measured only with a required separation (_min_separation)
         lines.append(
             f"min separation: {s:.3f} m (required {need:.3f} m)" + (" (VIOLATED)" if s < need else "")
         )

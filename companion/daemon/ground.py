@@ -40,7 +40,7 @@ import threading
 import time
 from collections import Counter, deque
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -51,22 +51,41 @@ from companion.mission.limits import MAX_FILE_BYTES
 from .config import DAEMON_COMPONENT_ID
 from .executor import MissionState
 
+if TYPE_CHECKING:  # the daemon's own module imports this one
+    from companion.mavlink.tlog import TlogWriter
+    from companion.mission.model import Mission
+    from companion.plan.planner import Plan
+
+    from .config import DaemonConfig
+    from .events import EventLog
+    from .missions import MissionStore
+    from .service import MissionRun
+
 
 class MissionControl(Protocol):
     """What the ground link needs of the daemon (:class:`companion.daemon.service.Daemon`)."""
 
-    config: object
-    events: object
-    tlog: object
-    store: object
-    current: object
+    @property
+    def config(self) -> DaemonConfig: ...
+
+    @property
+    def events(self) -> EventLog: ...
+
+    @property
+    def tlog(self) -> TlogWriter | None: ...
+
+    @property
+    def store(self) -> MissionStore: ...
+
+    @property
+    def current(self) -> MissionRun | None: ...
 
     @property
     def busy(self) -> bool: ...
 
-    def plan(self, mission): ...
+    def plan(self, mission: Mission) -> Plan: ...
 
-    def fly(self, mission, plan=None): ...
+    def fly(self, mission: Mission, plan: Plan | None = None) -> MissionRun: ...
 
 
 log = logging.getLogger("companion.daemon")
@@ -247,6 +266,7 @@ class GroundLink:
         entry = self.daemon.store.intake(path, self.daemon.plan)
         if entry.state == "ready":
             plan = entry.plan
+            assert plan is not None  # a ready entry holds its plan (MissionStore.intake)
             self.statustext(f"{entry.name}: ready T={plan.final_time:.2f}s {plan.iterations}it")
         else:
             self.statustext(f"{entry.name}: {entry.state}: {entry.reason}", mav.MAV_SEVERITY_ERROR)
@@ -270,7 +290,7 @@ class GroundLink:
             elif refusal:
                 self._ack(msg, mav.MAV_RESULT_TEMPORARILY_REJECTED)
                 self.statustext(f"start refused: {refusal}", mav.MAV_SEVERITY_WARNING)
-            elif entry is None or entry.state != "ready":
+            elif entry is None or entry.state != "ready" or entry.mission is None:
                 self._ack(msg, mav.MAV_RESULT_DENIED)
                 self.statustext("start refused: no planned mission selected", mav.MAV_SEVERITY_WARNING)
             else:

@@ -59,6 +59,8 @@ def takeoff_problem(
 ) -> str | None:
     """A start point the vehicle cannot reach safely: less than MIN_CLIMB_M above it, or a
     climb-and-transfer path (straight up to the start height, then across) through a keep-out."""
+    if tel.position is None:  # asked once not_ready() is empty: never
+        return "no LOCAL_POSITION_NED"
     climb = tel.position[2] - start_local[2]  # NED: up is -z
     if climb < MIN_CLIMB_M:
         return (

@@ -248,9 +248,10 @@ class Daemon:
     def fly(self, mission: Mission, plan: Plan | None = None) -> MissionRun:
         """Plan (if not given) and start flying; returns at once with the running mission."""
         with self._lock:
-            if self.busy:
+            run = self.current
+            if self.busy and run is not None:
                 raise MissionRejected(
-                    f"mission {self.current.mission.name!r} is in flight: {mission.name!r} was not started"
+                    f"mission {run.mission.name!r} is in flight: {mission.name!r} was not started"
                 )
             plan = plan if plan is not None else self.plan(mission)
             links = {v.name: self.links[v.name] for v in mission.vehicles}

@@ -18,6 +18,8 @@ from companion.mavlink.vehicle import PendingCommand, VehicleLink
 from companion.mission.model import GeoPoint
 from companion.plan.trajectory import VehicleTrajectory
 
+from .moves import Hold, StraightMove
+
 
 class Phase(str, Enum):
     WAITING = "waiting"
@@ -68,7 +70,7 @@ class VehicleRun:
     since: float = 0.0  # monotonic time the phase began
     plan_local: VehicleTrajectory | None = None  # vehicle frame, once the origin is known
     origin: GeoPoint | None = None
-    source: object = None  # Hold / StraightMove / None; what is streamed outside FLYING
+    source: Hold | StraightMove | None = None  # what is streamed outside FLYING
     source_t0: float = 0.0
     streaming: bool = False
     setpoint: np.ndarray | None = None  # position of the last setpoint computed
@@ -86,10 +88,12 @@ class VehicleRun:
 
     @property
     def start_local(self) -> np.ndarray:
+        assert self.plan_local is not None, "no vehicle-frame plan before the origin is known"
         return self.plan_local.position[0]
 
     @property
     def goal_local(self) -> np.ndarray:
+        assert self.plan_local is not None, "no vehicle-frame plan before the origin is known"
         return self.plan_local.position[-1]
 
 

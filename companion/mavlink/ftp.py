@@ -620,6 +620,8 @@ class FtpServer:
     def _commit(self, session: Session) -> None:
         """Rename a cleanly finished upload into place, or discard it and NAK why."""
         try:
+            if session.temp is None:  # every writing session has its temp file (_open_for_writing)
+                raise _Nak(ErrorCode.FAIL, why="not an upload")
             if session.failed:
                 raise _Nak(ErrorCode.FAIL, why=f"upload had a refused write: {session.failed}")
             if not session.written.covers(session.size):

@@ -31,6 +31,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TypeAlias
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -38,7 +39,7 @@ from .impairment import NO_IMPAIRMENT, DelayLine, Impairment
 from .tlog import TlogWriter
 
 Address = tuple[str, int]
-MAVLinkMessage = mavlink2.MAVLink_message
+MAVLinkMessage: TypeAlias = mavlink2.MAVLink_message  # pymavlink is untyped: Any to mypy
 
 _MAX_DATAGRAM = 65535
 

@@ -16,23 +16,85 @@ The mode numbers themselves are pymavlink's tables (``mavutil.PX4_CUSTOM_*``,
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import IntEnum
+from enum import IntEnum, auto
+from typing import TYPE_CHECKING
 
 from pymavlink import mavutil
 
 
-def _enum_from_prefix(name: str, prefix: str) -> type:
+def _enum_from_prefix(name: str, prefix: str) -> type[IntEnum]:
     """An IntEnum of pymavlink's ``PREFIX_NAME = value`` constants, named without the prefix."""
     members = {key[len(prefix) :]: getattr(mavutil, key) for key in dir(mavutil) if key.startswith(prefix)}
-    return IntEnum(name, members)
+    return IntEnum(name, members)  # type: ignore[return-value]  # typeshed: the functional API returns a class
 
 
-#: PX4 main modes (MANUAL, ALTCTL, POSCTL, AUTO, ACRO, OFFBOARD, STABILIZED, RATTITUDE), from
-#: pymavlink's PX4_CUSTOM_MAIN_MODE_* constants.
-Px4MainMode = _enum_from_prefix("Px4MainMode", "PX4_CUSTOM_MAIN_MODE_")
-#: PX4 AUTO sub modes (READY, TAKEOFF, LOITER, MISSION, RTL, LAND, RTGS, FOLLOW_TARGET, ...),
-#: from pymavlink's PX4_CUSTOM_SUB_MODE_AUTO_* constants.
-Px4AutoSubMode = _enum_from_prefix("Px4AutoSubMode", "PX4_CUSTOM_SUB_MODE_AUTO_")
+if TYPE_CHECKING:
+    # What the type checker sees: the members' names. The enums themselves (values, order,
+    # any further member) are built from pymavlink's tables below, which mypy cannot read.
+    class Px4MainMode(IntEnum):
+        ACRO = auto()
+        ALTCTL = auto()
+        AUTO = auto()
+        MANUAL = auto()
+        OFFBOARD = auto()
+        POSCTL = auto()
+        RATTITUDE = auto()
+        STABILIZED = auto()
+
+    class Px4AutoSubMode(IntEnum):
+        FOLLOW_TARGET = auto()
+        LAND = auto()
+        LOITER = auto()
+        MISSION = auto()
+        READY = auto()
+        RTGS = auto()
+        RTL = auto()
+        TAKEOFF = auto()
+
+    class CopterMode(IntEnum):
+        STABILIZE = auto()
+        ACRO = auto()
+        ALT_HOLD = auto()
+        AUTO = auto()
+        GUIDED = auto()
+        LOITER = auto()
+        RTL = auto()
+        CIRCLE = auto()
+        POSITION = auto()
+        LAND = auto()
+        OF_LOITER = auto()
+        DRIFT = auto()
+        SPORT = auto()
+        FLIP = auto()
+        AUTOTUNE = auto()
+        POSHOLD = auto()
+        BRAKE = auto()
+        THROW = auto()
+        AVOID_ADSB = auto()
+        GUIDED_NOGPS = auto()
+        SMART_RTL = auto()
+        FLOWHOLD = auto()
+        FOLLOW = auto()
+        ZIGZAG = auto()
+        SYSTEMID = auto()
+        AUTOROTATE = auto()
+        AUTO_RTL = auto()
+        TURTLE = auto()
+        RATE_ACRO = auto()
+
+else:
+    #: PX4 main modes (MANUAL, ALTCTL, POSCTL, AUTO, ACRO, OFFBOARD, STABILIZED, RATTITUDE),
+    #: from pymavlink's PX4_CUSTOM_MAIN_MODE_* constants.
+    Px4MainMode = _enum_from_prefix("Px4MainMode", "PX4_CUSTOM_MAIN_MODE_")
+    #: PX4 AUTO sub modes (READY, TAKEOFF, LOITER, MISSION, RTL, LAND, RTGS, FOLLOW_TARGET,
+    #: ...), from pymavlink's PX4_CUSTOM_SUB_MODE_AUTO_* constants.
+    Px4AutoSubMode = _enum_from_prefix("Px4AutoSubMode", "PX4_CUSTOM_SUB_MODE_AUTO_")
+    #: ArduPilot Copter flight-mode numbers (HEARTBEAT.custom_mode, DO_SET_MODE param2), from
+    #: pymavlink's ``mode_mapping_acm`` (STABILIZE 0, ..., GUIDED 4, LOITER 5, LAND 9, BRAKE
+    #: 17, ...).
+    CopterMode = IntEnum(
+        "CopterMode", {name: number for number, name in sorted(mavutil.mode_mapping_acm.items())}
+    )
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:
@@ -93,13 +155,6 @@ PX4_TAKEOFF = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.TAKEOFF)
 PX4_LAND = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.LAND)
 PX4_RTL = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.RTL)
 PX4_MISSION = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.MISSION)
-
-
-#: ArduPilot Copter flight-mode numbers (HEARTBEAT.custom_mode, DO_SET_MODE param2), from
-#: pymavlink's ``mode_mapping_acm`` (STABILIZE 0, ..., GUIDED 4, LOITER 5, LAND 9, BRAKE 17, ...).
-CopterMode = IntEnum(
-    "CopterMode", {name: number for number, name in sorted(mavutil.mode_mapping_acm.items())}
-)
 
 
 def copter_mode_name(number: int) -> str:

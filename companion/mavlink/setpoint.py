@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import IntFlag
-from typing import Any
+from enum import IntFlag, auto
+from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -34,14 +34,32 @@ _PREFIX = "POSITION_TARGET_TYPEMASK_"
 #: POSITION_TARGET_TYPEMASK (a set bit means the field is ignored), from pymavlink's generated
 #: constants: X_IGNORE .. AZ_IGNORE, FORCE_SET (afx..afz are a force: PX4 and ArduPilot
 #: multicopters ignore such setpoints), YAW_IGNORE, YAW_RATE_IGNORE.
-PositionTargetTypeMask = IntFlag(
-    "PositionTargetTypeMask",
-    {
-        key[len(_PREFIX) :]: getattr(mavlink2, key)
-        for key in dir(mavlink2)
-        if key.startswith(_PREFIX) and key != _PREFIX + "ENUM_END"
-    },
-)
+if TYPE_CHECKING:
+    # What the type checker sees: the members' names. The flag itself (values, order, any
+    # further member) is built from pymavlink's constants below, which mypy cannot read.
+    class PositionTargetTypeMask(IntFlag):
+        AX_IGNORE = auto()
+        AY_IGNORE = auto()
+        AZ_IGNORE = auto()
+        FORCE_SET = auto()
+        VX_IGNORE = auto()
+        VY_IGNORE = auto()
+        VZ_IGNORE = auto()
+        X_IGNORE = auto()
+        YAW_IGNORE = auto()
+        YAW_RATE_IGNORE = auto()
+        Y_IGNORE = auto()
+        Z_IGNORE = auto()
+
+else:
+    PositionTargetTypeMask = IntFlag(
+        "PositionTargetTypeMask",
+        {
+            key[len(_PREFIX) :]: getattr(mavlink2, key)
+            for key in dir(mavlink2)
+            if key.startswith(_PREFIX) and key != _PREFIX + "ENUM_END"
+        },
+    )
 
 M = PositionTargetTypeMask
 
@@ -120,7 +138,7 @@ def setpoint_problem(position: Any, velocity: Any, acceleration: Any, limits: Se
     Limits that are not finite, positive numbers refuse every setpoint: a NaN or infinite bound
     compares false with everything and would otherwise pass anything."""
     for name in ("max_speed", "max_thrust_accel", "gravity", "max_distance"):
-        bound = getattr(limits, name, None)
+        bound: Any = getattr(limits, name, None)  # whatever the caller passed: checked here
         try:
             number = float(bound)
         except (TypeError, ValueError):

@@ -230,6 +230,7 @@ class VehicleLink:
             copy.statustexts = deque(t.statustexts, maxlen=50)
             if t.position is not None:
                 copy.position = t.position.copy()
+            if t.velocity is not None:  # set with the position (LOCAL_POSITION_NED)
                 copy.velocity = t.velocity.copy()
             return copy
 

@@ -18,6 +18,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from companion.mission.frames import mission_to_vehicle_ned, mission_to_vehicle_rotation
 from companion.scvx.problems.trajectory import G_NED
@@ -87,7 +88,7 @@ def dense_times(
     tracks = list(trajectories)
     horizon = max(tr.final_time for tr in tracks)
     grid = np.arange(0.0, horizon, 1.0 / rate_hz)
-    parts = [grid, [horizon], *[tr.t for tr in tracks]]
+    parts: list[npt.ArrayLike] = [grid, [horizon], *[tr.t for tr in tracks]]
     if per_interval > 0:
         frac = np.arange(1, per_interval + 1) / (per_interval + 1)
         parts += [(tr.t[:-1, None] + np.diff(tr.t)[:, None] * frac).ravel() for tr in tracks]

@@ -226,13 +226,15 @@ def _check_obstacles_continuous(
 def _check_separation_continuous(
     c: _Checker, mission: Mission, tracks: dict[str, VehicleTrajectory], times: np.ndarray, tol: Tolerances
 ) -> None:
+    separation = mission.separation
     for a, b in mission.separated_pairs():
+        assert separation is not None  # separated_pairs() is empty without a separation
         margin, _ = continuous_minimum(
-            separation_margin(tracks[a], tracks[b], mission.separation), times, REFINE_BELOW_M
+            separation_margin(tracks[a], tracks[b], separation), times, REFINE_BELOW_M
         )
         c.worst("separation_margin_dense_m", margin)
         if margin < -tol.clearance_m:
-            c.fail(f"{a} and {b} closer than separation {mission.separation:g} m by {_m(-margin)} m (dense)")
+            c.fail(f"{a} and {b} closer than separation {separation:g} m by {_m(-margin)} m (dense)")
 
 
 def _check_vehicle(c: _Checker, v, tr: VehicleTrajectory, tol: Tolerances) -> None:

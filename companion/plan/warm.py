@@ -44,7 +44,9 @@ def mission_from_states(mission: Mission, states: Mapping[str, MeasuredState]) -
         s = states.get(v.name)
         if s is None:
             return v
-        start = BoundaryState(tuple(map(float, s.position)), tuple(map(float, s.velocity)))
+        px, py, pz = (float(x) for x in s.position)
+        vx, vy, vz = (float(x) for x in s.velocity)
+        start = BoundaryState((px, py, pz), (vx, vy, vz))
         return dataclasses.replace(v, start=start)
 
     return dataclasses.replace(mission, vehicles=tuple(moved(v) for v in mission.vehicles))

@@ -122,11 +122,11 @@ class SubproblemCache:
             return sub
         full = (key, norm, solver, backend)
         with self._lock:
-            sub = self._items.get(full)
-            if sub is not None:
+            cached = self._items.get(full)
+            if cached is not None:
                 self._items.move_to_end(full)
-        if sub is not None:
-            return sub.bind(problem)
+        if cached is not None:
+            return cached.bind(problem)
         sub = build(problem, norm, solver, backend)
         with self._lock:
             self.builds += 1

@@ -169,7 +169,7 @@ def _advance(x: Vec, rate: Vec, dt: float) -> Vec:
     saturated to the float32 range: a huge acceleration target integrated every loop must
     not grow the target past what POSITION_TARGET_LOCAL_NED (float32) can carry."""
     return tuple(
-        sat_f32(a + r * dt) if a == a and r == r else a  # type: ignore[return-value]
+        sat_f32(a + r * dt) if a == a and r == r else a  # type: ignore[return-value]  # tuple() over 3 components: mypy sees tuple[float, ...]
         for a, r in zip(x, rate)
     )
 
@@ -476,12 +476,12 @@ class ArduPilotVehicle(SimVehicle):
             self._log(f"takeoff refused: {reason}")
             return MAV_RESULT_FAILED
         est = self.estimate()
-        p = self.params
+        params = self.params
         base_z = self.home_local[2] if self.home_local is not None else float(est.position[2])
         target_z = min(base_z - height, float(est.position[2]))
         # Spool-up still to go, then the throttle slew from 0 to hover (takeoff.cpp).
-        spool_left = max(0.0, p["MOT_SPOOL_TIME"] - (self.t - self.armed_at))
-        lift_delay = p["MOT_THST_HOVER"] * p["TKOFF_SLEW_TIME"]
+        spool_left = max(0.0, params["MOT_SPOOL_TIME"] - (self.t - self.armed_at))
+        lift_delay = params["MOT_THST_HOVER"] * params["TKOFF_SLEW_TIME"]
         self.behaviour = ArduPilotTakeoff(
             est.position, target_z, est.yaw, spool_left, lift_delay, self._z_limits()
         )

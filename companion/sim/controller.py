@@ -224,7 +224,7 @@ class PositionController:
         vi[1] += ki[1] * ey * dt
         vi[2] = max(-GRAVITY, min(GRAVITY, vi[2] + ki[2] * ez * dt))
 
-        self.vel_sp = tuple(v if v == v else vel[i] for i, v in enumerate(vel_sp))  # type: ignore[assignment]
+        self.vel_sp = tuple(v if v == v else vel[i] for i, v in enumerate(vel_sp))  # type: ignore[assignment]  # tuple() over 3 components: mypy sees tuple[float, ...]
         self.acc_sp = (acc_sp[0], acc_sp[1], acc_sp[2])
         full = self._full
         self.thrust_sp = (tx * full, ty * full, tz * full)

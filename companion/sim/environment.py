@@ -40,7 +40,7 @@ class GaussMarkov:
         self._rng = rng
         self.active = any(s > 0.0 for s in self.std)
         # Start in the stationary distribution.
-        self.value: Vec = tuple(s * rng.gauss(0.0, 1.0) for s in self.std) if self.active else ZERO  # type: ignore[assignment]
+        self.value: Vec = tuple(s * rng.gauss(0.0, 1.0) for s in self.std) if self.active else ZERO  # type: ignore[assignment]  # tuple() over 3 components: mypy sees tuple[float, ...]
         self._dt = -1.0
         self._phi = self._q = 0.0
 
@@ -53,7 +53,7 @@ class GaussMarkov:
             g = self._rng.gauss
             phi, q = self._phi, self._q
             self.value = tuple(
-                phi * v + q * s * g(0.0, 1.0)  # type: ignore[assignment]
+                phi * v + q * s * g(0.0, 1.0)  # type: ignore[assignment]  # tuple() over 3 components: mypy sees tuple[float, ...]
                 for v, s in zip(self.value, self.std)
             )
         return self.value
@@ -61,7 +61,7 @@ class GaussMarkov:
 
 class Wind:
     def __init__(self, spec: WindSpec, rng: random.Random | None = None) -> None:
-        self.mean: Vec = tuple(float(c) for c in spec.mean)  # type: ignore[assignment]
+        self.mean: Vec = tuple(float(c) for c in spec.mean)  # type: ignore[assignment]  # tuple() over 3 components: mypy sees tuple[float, ...]
         g = spec.gust_std
         self._gust = GaussMarkov((g, g, g / 3.0), spec.gust_tau, rng or random.Random())
         self.value: Vec = self.mean

@@ -406,7 +406,12 @@ class SimFleet:
     def run(self, stop: threading.Event | None = None) -> None:
         """Run in the calling thread until :meth:`stop` is called or ``stop`` is set."""
         if stop is not None:
-            threading.Thread(target=lambda: (stop.wait(), self._request_stop()), daemon=True).start()
+
+            def stop_when_set() -> None:
+                stop.wait()
+                self._request_stop()
+
+            threading.Thread(target=stop_when_set, daemon=True).start()
         self._loop_active = True
         try:
             self._run()
@@ -587,7 +592,7 @@ class SimFleet:
         for v in self.vehicles:
             links = ", ".join(
                 f"{vl.kind} {vl.link.local_address[0]}:{vl.link.local_address[1]} -> "
-                f"{vl.link.remote[0]}:{vl.link.remote[1]}"
+                + (f"{vl.link.remote[0]}:{vl.link.remote[1]}" if vl.link.remote is not None else "none")
                 for vl in v.links
             )
             h = v.cfg.home

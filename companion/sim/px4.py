@@ -658,7 +658,7 @@ class Px4Vehicle(SimVehicle):
         ):
             self._offboard_lost()  # failsafes act on armed vehicles only
         if self.mode == PX4_TAKEOFF and self.armed and self.behaviour.done:
-            target = self.behaviour.target  # type: ignore[attr-defined]
+            target = self.behaviour.target  # type: ignore[attr-defined]  # PX4_TAKEOFF flies a Px4Takeoff (a GoTo)
             self._note_intended(PX4_HOLD)  # commander: takeoff done -> user intention Hold
             self._set_mode(PX4_HOLD, "takeoff complete", Hold(target, self.body.state.yaw))
         if isinstance(self.behaviour, GoTo) and self.mode == PX4_HOLD and self.behaviour.done:

@@ -24,6 +24,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from companion.mavlink.setpoint import MAV_FRAME_LOCAL_NED, LocalSetpoint, type_mask_for
 
 from .physics import quaternion_from_euler
+from .vec3 import vec
 from .wire import INT16, INT32, UINT16, clamp_int, sat_f32
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -243,9 +244,9 @@ def position_target_local_ned(v: SimVehicle) -> mav.MAVLink_message | None:
         return None
     sp = v.setpoint
     reported = LocalSetpoint(
-        position=tuple(sp.position),
-        velocity=tuple(sp.velocity),
-        acceleration=tuple(sp.acceleration),
+        position=vec(sp.position),
+        velocity=vec(sp.velocity),
+        acceleration=vec(sp.acceleration),
         yaw=sp.yaw,
         yaw_rate=sp.yaw_rate,
     )

@@ -50,7 +50,7 @@ def any_finite(a: Vec) -> bool:
 
 def nan_to(a: Vec, fallback: Vec) -> Vec:
     """Replace NaN components of ``a`` with those of ``fallback``."""
-    return tuple(x if x == x else f for x, f in zip(a, fallback))  # type: ignore[return-value]
+    return tuple(x if x == x else f for x, f in zip(a, fallback))  # type: ignore[return-value]  # tuple() over 3 components: mypy sees tuple[float, ...]
 
 
 def rotate_yaw(a: Vec, yaw: float) -> Vec:

@@ -32,7 +32,7 @@ from .params import ParamDef, ParamEncoding, ParamStore
 from .physics import GRAVITY, UP, AirframeParams, Quadrotor, wrap_pi
 from .streams import StreamSchedule
 from .targets import RawTarget, raw_position_target
-from .vec3 import Vec, finite, scale
+from .vec3 import Vec, add, finite, scale, vec
 from .wire import INT32, UINT16, clamp_int, message_id
 
 log = logging.getLogger("companion.sim")
@@ -113,7 +113,7 @@ class TruthState:
     yaw: float
     thrust: float  # collective specific thrust, m/s^2
     on_ground: bool
-    geo: GeoPoint | None  # true WGS-84 position
+    geo: GeoPoint  # true WGS-84 position (before a GPS fix: from the configured home)
     estimate_position: np.ndarray
     armed: bool
     mode: str
@@ -379,7 +379,7 @@ class SimVehicle:
 
     def _boot_again(self, t: float) -> None:
         body, wind, noise, params, links = self.body, self.wind, self.noise, self.params, self.links
-        self.__init__(self.cfg)  # every piece of autopilot state as at power-on
+        type(self).__init__(self, self.cfg)  # every piece of autopilot state as at power-on
         self.body, self.wind, self.noise, self.params, self.links = body, wind, noise, params, links
         self.t = self.boot_time = t
         self.est_pos, self.est_vel = body.state.position, body.state.velocity
@@ -393,7 +393,7 @@ class SimVehicle:
         """The position estimate jumps by ``offset`` (NED, m) and stays there: a GPS glitch (or
         a spoofer) the estimator accepted. The controller then flies the estimate to its
         setpoint, so the true position moves by -offset."""
-        self.nav_offset = tuple(a + float(b) for a, b in zip(self.nav_offset, offset))
+        self.nav_offset = add(self.nav_offset, vec(offset))
         self._log(f"GPS jump by {offset}")
 
     def step(self, t: float, dt: float) -> None:
@@ -415,7 +415,7 @@ class SimVehicle:
         else:
             self.est_pos, self.est_vel = s.position, s.velocity
         if self.nav_offset != (0.0, 0.0, 0.0):
-            self.est_pos = tuple(a + b for a, b in zip(self.est_pos, self.nav_offset))
+            self.est_pos = add(self.est_pos, self.nav_offset)
         if not self.gps_fix and t - self.boot_time >= self.cfg.gps_delay:
             self._acquire_gps()
         self._update_land_detector(dt)
@@ -465,6 +465,7 @@ class SimVehicle:
         # The EKF origin is where the vehicle is when the GPS first gets a fix.
         self.projection = LocalProjection(self.cfg.home)
         self.set_home_here()
+        assert self.home is not None  # set_home_here, with the projection just made
         self._log(
             f"GPS fix, home {self.home.lat:.7f} {self.home.lon:.7f} {self.home.alt:.1f} m"
             f" (origin of local NED)"

@@ -42,13 +42,14 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import clarabel
 import numpy as np
 import scipy.sparse as sp
 
 from companion.scvx.convex.base import BUILDS, SubproblemSolution, trust_radius
-from companion.scvx.problem import AffineRows, ConvexDescription, Evaluation, ScvxProblem
+from companion.scvx.problem import AffineRows, ConvexDescription, Evaluation, ScvxProblem, TrustGroup
 
 #: The reference backend's Clarabel options, with presolve off (data updates need it off).
 SETTINGS = {
@@ -190,6 +191,28 @@ def _norm_cone_rows(nr, head_rows: AffineRows):
 class _Layout:
     """Everything _write() produced: the program and where the per-solve values go."""
 
+    q_parts: list[tuple[np.ndarray, np.ndarray]]  # (variable index array, values)
+    eq_slots: list[tuple[_Block, float]]  # (block, sign) of the linearised equalities
+    in_slots: list[tuple[_Block, float]]
+    nu_eq: slice | None  # the mirror form's nu_eq variables
+    eq_penalty: np.ndarray  # variables penalised by lambda
+    nu_in: slice | None
+    in_penalty: np.ndarray
+    # the program (see _Program.finish)
+    rows: np.ndarray
+    cols: np.ndarray
+    vals: np.ndarray
+    b: np.ndarray
+    cones: list[Any]
+    n_x: int
+    m: int
+    q: np.ndarray
+    # per-solve value slots, as global indices: (A's entries, sign, b's rows)
+    jac_eq: list[tuple[np.ndarray, float, slice]]
+    jac_in: list[tuple[np.ndarray, float, slice]]
+    # (group, kind, z indices, lower/cone rows, upper rows, cap rows)
+    trust_rows: list[tuple[TrustGroup, str, np.ndarray, slice | np.ndarray, slice | None, slice | None]]
+
 
 def _write(problem: ScvxProblem, d: ConvexDescription, norm: str, formulation: str) -> _Layout:
     """The subproblem's conic program for this problem (positions: structure; values: instance;
@@ -276,8 +299,9 @@ def _write(problem: ScvxProblem, d: ConvexDescription, norm: str, formulation: s
     else:
         lay.in_penalty = np.zeros(0, np.int64)
 
-    # trust region: rows whose constants are r +- zr
-    lay.trust = []
+    # trust region: rows whose constants are r +- zr; (group, kind, z indices, lower block or
+    # the cone, upper block or the cone's body rows, cap block)
+    trust: list[tuple[TrustGroup, str, np.ndarray, _Block, _Block | np.ndarray, _Block | None]] = []
     for group in problem.trust_groups():
         idx = group.blocks.ravel()
         m = idx.size
@@ -286,7 +310,7 @@ def _write(problem: ScvxProblem, d: ConvexDescription, norm: str, formulation: s
         if norm == "inf" or bs == 1:
             lo = prog.rows("nonneg", r, idx, -np.ones(m), np.zeros(m))  # r + zr - z >= 0
             hi = prog.rows("nonneg", r, idx, np.ones(m), np.zeros(m))  # r - zr + z >= 0
-            lay.trust.append((group, "box", idx, lo, hi, None))
+            trust.append((group, "box", idx, lo, hi, None))
         elif norm == "1":
             w = prog.variables(m)
             lo = prog.rows(
@@ -294,7 +318,7 @@ def _write(problem: ScvxProblem, d: ConvexDescription, norm: str, formulation: s
             )
             hi = prog.rows("nonneg", np.r_[r, r], np.r_[w + r, idx], np.ones(2 * m), np.zeros(m))
             cap = prog.rows("nonneg", np.repeat(np.arange(nb), bs), w + r, -np.ones(m), np.zeros(nb))
-            lay.trust.append((group, "l1", idx, lo, hi, cap))
+            trust.append((group, "l1", idx, lo, hi, cap))
         elif norm == "2":
             t = prog.variables(nb)
             cap = prog.rows("nonneg", np.arange(nb), t + np.arange(nb), -np.ones(nb), np.zeros(nb))
@@ -308,7 +332,7 @@ def _write(problem: ScvxProblem, d: ConvexDescription, norm: str, formulation: s
                 np.zeros(nb * (bs + 1)),
                 (bs + 1,) * nb,
             )
-            lay.trust.append((group, "l2", idx, cone, body, cap))
+            trust.append((group, "l2", idx, cone, body, cap))
         else:
             raise ValueError(f"unknown trust-region norm {norm!r}")
 
@@ -322,13 +346,12 @@ def _write(problem: ScvxProblem, d: ConvexDescription, norm: str, formulation: s
     lay.jac_eq = [(blk.entries(0, eq_pat.nnz), sign, blk.row_slice) for blk, sign in lay.eq_slots]
     lay.jac_in = [(blk.entries(0, in_pat.nnz), sign, blk.row_slice) for blk, sign in lay.in_slots]
     lay.trust_rows = []
-    for group, kind, idx, a, b_, cap in lay.trust:
-        if kind == "box":
-            lay.trust_rows.append((group, kind, idx, a.row_slice, b_.row_slice, None))
-        elif kind == "l1":
-            lay.trust_rows.append((group, kind, idx, a.row_slice, b_.row_slice, cap.row_slice))
-        else:
-            lay.trust_rows.append((group, kind, idx, a.row0 + b_, None, cap.row_slice))
+    for group, kind, idx, first, second, cap_blk in trust:
+        cap_rows = cap_blk.row_slice if cap_blk is not None else None  # l1, l2 (box: none)
+        if isinstance(second, _Block):  # box, l1: the lower and upper blocks
+            lay.trust_rows.append((group, kind, idx, first.row_slice, second.row_slice, cap_rows))
+        else:  # l2: the cone and its body rows
+            lay.trust_rows.append((group, kind, idx, first.row0 + second, None, cap_rows))
     return lay
 
 
@@ -369,7 +392,7 @@ class DirectSubproblem:
         self._vals = -lay.vals  # A's entries in writing order
         self._b = lay.b.copy()
         self._q = lay.q.copy()
-        self._data = np.zeros(self._nnz)
+        self._data: np.ndarray = np.zeros(self._nnz)
         self._scatter()
         self._eq_pat, self._in_pat = problem.equality_pattern, problem.inequality_pattern
         self._jac_pos = [self._pos[e] for e, _, _ in lay.jac_eq + lay.jac_in]
@@ -393,7 +416,10 @@ class DirectSubproblem:
         """Serve another problem of the same structure: only values change."""
         if problem.structure_key() is None or problem.structure_key() != self.problem.structure_key():
             raise ValueError("a subproblem can only be rebound to a problem of the same structure")
-        lay = _write(problem, problem.convex_description(), self.norm, self.formulation)
+        description = problem.convex_description()
+        if description is None:
+            raise ValueError("the direct backend needs the problem's convex_description()")
+        lay = _write(problem, description, self.norm, self.formulation)
         if not (np.array_equal(lay.rows, self._lay.rows) and np.array_equal(lay.cols, self._lay.cols)):
             raise ValueError("the convex description's sparsity differs within one structure_key")
         self.problem, self._lay = problem, lay
@@ -449,9 +475,9 @@ class DirectSubproblem:
         assembly = time.perf_counter() - start
         solver_time = math.nan
         try:
-            self._push()
+            solver = self._push()
             tick = time.perf_counter()
-            result = self._solver.solve()
+            result = solver.solve()
             # Clarabel's own solve_time counts its setup too (once per solver): time the call
             solver_time = time.perf_counter() - tick
             raw = str(result.status)
@@ -485,18 +511,20 @@ class DirectSubproblem:
         wall = time.perf_counter() - start
         return SubproblemSolution(z, nu_eq, nu_in, float(linear_cost), status, solver_time, wall, assembly)
 
-    def _push(self) -> None:
+    def _push(self) -> clarabel.DefaultSolver:
         """Hand the current data to Clarabel: an in-place update of A's values, b and, if lambda
         or the instance changed, q; into a new solver the first time (and every refresh_every
-        solves)."""
-        fresh = self._solver is None or (self.refresh_every and self._solves % self.refresh_every == 0)
-        if fresh:
+        solves). Returns the solver."""
+        solver = self._solver
+        if solver is None or (self.refresh_every and self._solves % self.refresh_every == 0):
             A = sp.csc_matrix((self._data.copy(), self._indices, self._indptr), shape=(self.m, self.n_x))
             P = sp.csc_matrix((self.n_x, self.n_x))
             settings = clarabel.DefaultSettings()
             for key, value in SETTINGS.items():
                 setattr(settings, key, value)
-            self._solver = clarabel.DefaultSolver(P, self._q.copy(), A, self._b.copy(), self.cones, settings)
+            solver = self._solver = clarabel.DefaultSolver(
+                P, self._q.copy(), A, self._b.copy(), self.cones, settings
+            )
             # ... and the same data once more through update(): construction equilibrates the
             # data by repeated scaling, an update applies the final scaling at once, which rounds
             # differently. Every solve then sees its data as an update does, so a re-plan on the
@@ -506,5 +534,6 @@ class DirectSubproblem:
         data = {"A": self._data.tolist(), "b": self._b.tolist()}
         if self._q_dirty:
             data["q"] = self._q.tolist()
-        self._solver.update(**data)
+        solver.update(**data)
         self._q_dirty = False
+        return solver

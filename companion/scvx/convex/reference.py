@@ -94,7 +94,7 @@ class ConvexSubproblem:
         objective = problem.cost_expression(self.z) + self.weight * penalty
         self.cvx = cp.Problem(cp.Minimize(objective), constraints)
         BUILDS.add("cvxpy_problem")
-        if not self.cvx.is_dcp(dpp=True):
+        if not self.cvx.is_dcp(dpp=True):  # type: ignore[call-arg]  # cvxpy's @compute_once typing drops dpp
             raise AssertionError("SCvx subproblem is not DPP; it would be re-canonicalised each solve")
 
     def _set_data(self, problem: ScvxProblem) -> None:
@@ -123,6 +123,7 @@ class ConvexSubproblem:
         scalars = []
         for g in range(pattern.n_shared):
             e = np.flatnonzero(shared == g)
+            assert pattern.coef is not None  # shared entries come with their coef
             matrix = sp.csr_matrix(
                 (pattern.coef[e], (pattern.rows[e], pattern.cols[e])), shape=(pattern.n_rows, n)
             )
