@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -12,9 +10,10 @@ from companion.mission.model import Cylinder, Link
 from companion.plan.planner import plan_mission
 from companion.plan.verify import Tolerances
 from companion.scvx.geometry import segment_point_distance
-from tests.helpers import mission, vehicle
+from tests.helpers import MISSION_CONFIGS, mission, vehicle
+from tests.test_min_time import ZERO_TIME_S
 
-CONFIGS = sorted(Path("mission_configs").glob("*.yaml"))
+CONFIGS = sorted(MISSION_CONFIGS.glob("*.yaml"))
 
 
 @pytest.fixture(scope="module")
@@ -36,6 +35,14 @@ def test_the_ready_missions_include_the_papers_scenarios():
 def test_every_ready_mission_plans_feasibly(plans, name):
     m, plan = plans[name]
     assert plan.converged and plan.feasible, plan.reasons
+    for v in m.vehicles:  # from the start state to the goal state, exactly
+        tr = plan.trajectories[v.name]
+        assert np.array_equal(tr.position[0], v.start.position) and np.array_equal(
+            tr.velocity[0], v.start.velocity
+        )
+        assert np.array_equal(tr.position[-1], v.goal.position) and np.array_equal(
+            tr.velocity[-1], v.goal.velocity
+        )
     margins = plan.verification.margins
     for key, value in margins.items():
         if "clearance" in key or "separation" in key:
@@ -82,9 +89,11 @@ def test_coupled_vehicles_share_one_grid_and_uncoupled_ones_do_not():
     near = vehicle("near", (0, 0, -3), (5, 0, -3))
     far = vehicle("far", (0, 10, -3), (40, 10, -3))
     independent = plan_mission(mission([near, far]))
+    assert independent.feasible, independent.reasons
     assert len(independent.groups) == 2
     assert independent.trajectories["near"].final_time < independent.trajectories["far"].final_time
     coupled = plan_mission(mission([near, far], separation=1.0))
+    assert coupled.feasible, coupled.reasons
     assert len(coupled.groups) == 1
     assert np.array_equal(coupled.trajectories["near"].t, coupled.trajectories["far"].t)
 
@@ -92,7 +101,8 @@ def test_coupled_vehicles_share_one_grid_and_uncoupled_ones_do_not():
 def test_goal_inside_a_pillar_is_reported_infeasible_with_the_constraint_named():
     m = mission([vehicle("a", (0, 0, -3), (10, 0.5, -3))], obstacles=[Cylinder((10.0, 0.0), 1.5, 0.3)])
     plan = plan_mission(m)
-    assert not plan.feasible
+    # converged, and the verifier names what the plan misses
+    assert plan.status == "infeasible", plan.reasons
     assert any("a enters obstacle 0 keep-out" in r for r in plan.reasons)
 
 
@@ -103,7 +113,7 @@ def test_caged_goal_is_reported_infeasible():
     ]
     m = mission([vehicle("a", (0, 0, -3), (10, 0, -3))], obstacles=ring)
     plan = plan_mission(m)
-    assert not plan.feasible
+    assert plan.status == "infeasible", plan.reasons
     # named: either the keep-out it cuts or the dynamics it breaks to jump the gap
     assert any("keep-out" in r or "dynamics defect" in r for r in plan.reasons), plan.reasons
 
@@ -149,9 +159,14 @@ def test_moving_rod_pair_already_at_its_goal_near_a_pillar_does_not_crash():
     )
     plan = plan_mission(m)
     # the start state is the goal state: the minimum time is zero, and that plan is feasible
-    assert plan.feasible, plan.reasons
-    assert 0.0 <= plan.final_time <= 1e-6
+    assert plan.converged and plan.feasible, plan.reasons
+    assert 0.0 <= plan.final_time <= ZERO_TIME_S
     assert all(np.all(np.diff(tr.t) >= 0) and tr.t[0] == 0.0 for tr in plan.trajectories.values())
+    for v in m.vehicles:
+        tr = plan.trajectories[v.name]
+        assert np.array_equal(tr.position[-1], v.goal.position) and np.array_equal(
+            tr.velocity[-1], v.goal.velocity
+        )
 
 
 @pytest.mark.parametrize("nodes", [20, 40])

@@ -80,6 +80,7 @@ def test_minimum_time_rides_the_thrust_bound():
     """Seed section 5: with the speed bound out of reach, |a| sits on its bound all along."""
     v = vehicle("a", (0, 0, 0), (23, 0, 0), vmax=30.0, amax=15.0)
     plan = plan_mission(mission([v], nodes=NODES))
+    assert plan.feasible, plan.reasons
     thrust = np.linalg.norm(plan.trajectories["a"].thrust_accel[1:], axis=1)
     assert (thrust >= 0.999 * v.limits.max_thrust_accel).mean() >= 0.9
 
@@ -112,11 +113,26 @@ def test_zero_time_mission_is_a_clean_hover():
     assert np.allclose(sample.position, (1, 2, -3)) and np.all(np.isfinite(sample.velocity))
 
 
-def test_start_equal_to_goal_with_velocity_never_gives_negative_time():
+#: A minimum time whose optimum is zero comes out as zero to the solver's rounding (1e-14 s
+#: measured): a billionth of a second is no flight at all, and a negative time never passes.
+ZERO_TIME_S = 1e-9
+
+
+def test_start_equal_to_goal_with_velocity_takes_no_time():
+    """The start state is the goal state (moving at 1 m/s): the minimum time is T = 0, and the
+    plan is that, feasible, starting and ending on the mission's states exactly."""
     v = vehicle("a", (0, 0, -3), (0, 0, -3), v0=(1, 0, 0), vf=(1, 0, 0))
     plan = plan_mission(mission([v]))
     tr = plan.trajectories["a"]
-    assert plan.final_time >= 0.0 and tr.t[0] == 0.0 and np.all(np.diff(tr.t) >= 0)
+    assert plan.converged and plan.feasible, plan.reasons
+    assert 0.0 <= plan.final_time <= ZERO_TIME_S
+    assert tr.t[0] == 0.0 and np.all(np.diff(tr.t) >= 0)
+    assert np.array_equal(tr.position[0], v.start.position) and np.array_equal(
+        tr.position[-1], v.goal.position
+    )
+    assert np.array_equal(tr.velocity[0], v.start.velocity) and np.array_equal(
+        tr.velocity[-1], v.goal.velocity
+    )
 
 
 def test_stationary_vehicle_with_a_fixed_final_time_hovers_for_that_time():

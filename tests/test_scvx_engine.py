@@ -137,3 +137,14 @@ def test_two_engines_of_one_shape_can_be_stepped_in_turn():
             e.step(s)
     for e, s, a in zip(engines, states, alone):
         _same(e.result(s), a)
+
+
+def test_the_solver_module_keeps_its_public_names():
+    """companion.scvx.solver is split into records, merit, rules and steps; its names stay."""
+    from companion.scvx import merit, records, steps
+
+    assert solver.IterationRecord is records.IterationRecord and solver.ScvxResult is records.ScvxResult
+    assert solver.ScvxState is records.ScvxState and solver.merit is merit.merit
+    assert issubclass(solver.ScvxEngine, steps.ScvxSteps)
+    for name in solver.__all__:
+        assert hasattr(solver, name), name

@@ -3,6 +3,10 @@
 Per vehicle: ``t`` [s], ``position`` [m], ``velocity`` [m/s], ``thrust_accel`` (specific thrust
 a, m/s^2; held constant over the interval ending at that node, index 0 repeats index 1) and
 ``accel_setpoint`` (kinematic acceleration a + g, what goes into SET_POSITION_TARGET_LOCAL_NED).
+
+The SCvx history is the one exception to SI: ``scvx.history_units`` names each row key's unit
+(companion.plan.planner.history_units): cost, rho and the times are SI; the trust-region
+radius, virtual control, defect and predicted decrease are the solver's scaled units.
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.plan.planner import Plan
+from companion.plan.planner import Plan, history_units
 
 
 def _finite(x: Any) -> Any:
@@ -32,6 +36,7 @@ def _rows(a: np.ndarray) -> list:
 
 
 def plan_to_dict(plan: Plan) -> dict:
+    """The plan JSON's content (README, "Plan JSON")."""
     history = [dict(row, group=",".join(g.vehicles)) for g in plan.groups for row in g.history]
     return _finite(
         {
@@ -44,6 +49,7 @@ def plan_to_dict(plan: Plan) -> dict:
             "scvx": {
                 "iterations": plan.iterations,
                 "plan_time_s": float(plan.plan_time_s),
+                "history_units": history_units(plan.free_time),
                 "history": history,
                 "groups": [
                     {

@@ -38,6 +38,7 @@ from companion.scvx.problems.trajectory import (
     VehicleSpec,
     time_estimate,
 )
+from companion.scvx.settings import ScvxSettings
 
 ProgressCallback = Callable[[str, scvx.IterationRecord, float], None]  # group, record, cost in SI
 
@@ -190,7 +191,9 @@ def build_problem(mission: Mission, vehicles: Sequence[Vehicle]) -> TrajectoryPr
             for j in range(i + 1, len(vehicles))
             if frozenset((i, j)) not in linked
         ]
-    cylinders = [CylinderSpec(tuple(ob.center), ob.keep_out, ob.z_range) for ob in mission.obstacles]
+    cylinders = [
+        CylinderSpec((ob.center[0], ob.center[1]), ob.keep_out, ob.z_range) for ob in mission.obstacles
+    ]
     tol = Tolerances()  # what verify() will check: SCvx's "feasible" means the same
     spec = TrajectorySpec(
         vehicles=[vehicle_spec(v) for v in vehicles],
@@ -373,59 +376,95 @@ def plan_mission(
 DENSE_REFINEMENT_ROUNDS = 8
 #: Largest inflation of a node-level bound, relative to the keep-out radius or separation.
 MAX_INFLATION = 0.5
-#: Times lambda is raised x10 when SCvx converged to a point that misses the non-linear
+#: Times lambda is raised when SCvx converged to a point that misses the non-linear
 #: constraints (beyond the problem's feasibility tolerances) with virtual control left.
 LAMBDA_ESCALATIONS = 2
+#: ... and by how much each time: an order of magnitude, so that two escalations take the
+#: default lambda (10) to 1000, short of the 1e4 at which every step's linearisation error
+#: weighs so much that the trust region collapses (README, SCvx settings).
+LAMBDA_ESCALATION_FACTOR = 10.0
+#: A bound the dense check found cut is inflated by this many times the deficit, on top of its
+#: inflation so far: 50 % over what the last plan missed, because the re-plan moves its nodes
+#: (and the chord's dip with them); inflating by the deficit alone closes in from below.
+DEFICIT_MARGIN = 1.5
+#: ... and to no less than this many times the dip between the two nodes around the worst
+#: point (25 % over it): a node-level bound inflated by less leaves the worst point of the
+#: chord inside, and a fast crossing between two slack nodes would close by 1.5^-rounds only.
+DIP_MARGIN = 1.25
+#: Added to every inflation, in metres: every round moves every bound it inflates by at least a
+#: tenth of a millimetre (small beside any keep-out), a hundred times the verifier's clearance
+#: tolerance (Tolerances.clearance_m), so that a bound met only to SCvx's tolerances still clears.
+INFLATION_FLOOR_M = 1e-4
+#: A resumed solve starts with this fraction of the settings' initial radius (scaled units): it
+#: starts from a converged point of a problem changed only a little (bounds by millimetres, or
+#: lambda), so its steps are short, and a full radius would first be cut back by rejections.
+RESUME_TRUST_REGION_FRACTION = 0.25
 
 
-def _solve_with_dense_refinement(problem, settings, vehicles, report, scale, z0=None):
+@dataclass
+class _Candidate:
+    """A converged SCvx result of one round of _solve_with_dense_refinement."""
+
+    result: scvx.ScvxResult
+    #: meets the non-linear constraints at the nodes (result.feasible) and the dense check
+    #: between them: what the final verification will find
+    feasible: bool
+    stage: str  # which solve: "the first solve", "lambda escalation 1", ...
+
+
+def _solve_with_dense_refinement(
+    problem: TrajectoryProblem,
+    settings: ScvxSettings,
+    vehicles: Sequence[Vehicle],
+    report: scvx.IterationCallback,
+    scale: float,
+    z0: np.ndarray | None = None,
+) -> tuple[scvx.ScvxResult, list[dict], list[np.ndarray]]:
     """SCvx, then two repairs of a converged point, each resuming SCvx from it on the same,
     already-canonicalised subproblem:
 
     * virtual control left at convergence (a non-linear constraint still violated: lambda was
-      not an exact penalty here, e.g. a vehicle "jumping" into a cage) -> lambda x 10, at most
-      LAMBDA_ESCALATIONS times;
+      not an exact penalty here, e.g. a vehicle "jumping" into a cage) -> lambda x
+      LAMBDA_ESCALATION_FACTOR, at most LAMBDA_ESCALATIONS times;
     * keep-out and separation are imposed at the nodes; between two nodes a vehicle flies a
       chord that can cut a few millimetres into a keep-out. The plan is checked continuously
       in time, as verify() checks it, and every constraint whose margin goes negative gets its
       node-level bound inflated by the deficit (with 50 % extra), or by the dip between the
       two nodes around the worst point if that is more, at most DENSE_REFINEMENT_ROUNDS times.
 
-    The final verification is the judge; this only makes it pass where it can.
+    Every converged result is a candidate, and the one returned is the best (_kept): a repair
+    round that does not converge does not lose the converged point it started from. History
+    and iterates hold every round's rows. The final verification is the judge; this only
+    makes it pass where it can. Returns (result, history rows, iterates).
     """
     sub = scvx.subproblem_for(problem, norm=settings.trust_region_norm)
     result = scvx.solve(problem, settings, z0=z0, subproblem=sub, on_iteration=report)
     history = [_history_entry(rec, scale) for rec in result.history]
     iterates = list(result.iterates)
-    weight = settings.virtual_control_weight or problem.virtual_control_weight()
+    weight = settings.virtual_control_weight or problem.default_virtual_control_weight()
     escalations = rounds = 0
+    candidates: list[_Candidate] = []
+    stage = "the first solve"
     while result.converged:
         if not result.feasible and escalations < LAMBDA_ESCALATIONS:
+            candidates.append(_Candidate(result, False, stage))
             escalations += 1
-            weight *= 10.0
+            weight *= LAMBDA_ESCALATION_FACTOR
+            stage = f"lambda escalation {escalations}"
         else:
             deficits = _dense_deficits(problem, trajectories_from(problem, result.z, vehicles))
-            if not any(deficit > 0 for _, deficit, _ in deficits) or rounds >= DENSE_REFINEMENT_ROUNDS:
+            short = any(deficit > 0 for _, deficit, _ in deficits)
+            candidates.append(_Candidate(result, result.feasible and not short, stage))
+            if not short or rounds >= DENSE_REFINEMENT_ROUNDS:
+                break
+            if not _inflate(deficits):
                 break
             rounds += 1
-            inflations = [
-                max(term.inflation + 1.5 * deficit, 1.25 * dip) + 1e-4 for term, deficit, dip in deficits
-            ]
-            # 50 % over the deficit; and never less than the dip between the nodes, or a fast
-            # crossing between two slack nodes is closed by 1.5^-rounds only. A bound inflated
-            # by half its own size is no longer a repair of a chord (nodes too coarse for this
-            # flight, e.g. a chord spanning a pillar): stop, verification reports it.
-            if any(
-                inflation > MAX_INFLATION * _size(term)
-                for (term, _, _), inflation in zip(deficits, inflations)
-            ):
-                break
-            for (term, _, _), inflation in zip(deficits, inflations):
-                term.inflation = inflation
+            stage = f"dense refinement round {rounds}"
         # the converged point satisfies every convex constraint: judge its first step normally
         resumed = dataclasses.replace(
             settings,
-            trust_region=settings.trust_region / 4,
+            trust_region=settings.trust_region * RESUME_TRUST_REGION_FRACTION,
             initial_guess_feasible=True,
             virtual_control_weight=weight,
         )
@@ -435,7 +474,46 @@ def _solve_with_dense_refinement(problem, settings, vehicles, report, scale, z0=
             for n, rec in enumerate(result.history)
         ]
         iterates += result.iterates
-    return result, history, iterates
+    return _kept(problem, candidates, result, stage), history, iterates
+
+
+def _inflate(deficits: list) -> bool:
+    """Inflate the node-level bound of every term in ``deficits`` (_dense_deficits) for the
+    next round; False (nothing inflated) when a bound would grow past MAX_INFLATION x its own
+    size: that is no longer a repair of a chord (nodes too coarse for this flight, e.g. a chord
+    spanning a pillar), and the verification reports it."""
+    inflations = [
+        max(term.inflation + DEFICIT_MARGIN * deficit, DIP_MARGIN * dip) + INFLATION_FLOOR_M
+        for term, deficit, dip in deficits
+    ]
+    if any(inflation > MAX_INFLATION * _size(term) for (term, _, _), inflation in zip(deficits, inflations)):
+        return False
+    for (term, _, _), inflation in zip(deficits, inflations):
+        term.inflation = inflation
+    return True
+
+
+def _kept(
+    problem: TrajectoryProblem, candidates: list[_Candidate], last: scvx.ScvxResult, last_stage: str
+) -> scvx.ScvxResult:
+    """The best candidate: the feasible one of least cost; if none is feasible, the latest
+    (the one the most repairs went into; the verification says what it still misses); if none
+    converged, ``last``, the first solve's result. A kept result that is not the last solve's
+    says so in its reason."""
+    if not candidates:
+        return last
+    feasible = [c for c in candidates if c.feasible]
+    best = min(feasible, key=lambda c: problem.cost(c.result.z)) if feasible else candidates[-1]
+    if best.result is last:
+        return last
+    later = (
+        f"the resumed solve of {last_stage} did not converge ({last.reason})"
+        if not last.converged
+        else "a later round converged to a worse point"
+    )
+    return dataclasses.replace(
+        best.result, reason=f"{best.result.reason}; {later}: the converged point of {best.stage} is kept"
+    )
 
 
 def _size(term) -> float:
@@ -477,19 +555,44 @@ def _dense_deficits(problem: TrajectoryProblem, trajectories: dict[str, VehicleT
                 for path in problem.path_keep_out_terms
                 if path.k == term.k and path.cyl is term.cyl
             ]
-    for term in problem.rod_keep_out_terms:
-        a, b = tracks[term.rod.i], tracks[term.rod.j]
-        judge(term, rod_obstacle_margin(a, b, term.cyl.center, term.cyl.keep_out, term.cyl.z_range), a.t)
-    for term in problem.separation_terms:
-        a, b = tracks[term.sep.i], tracks[term.sep.j]
-        judge(term, separation_margin(a, b, term.sep.distance), a.t)
+    for rod_term in problem.rod_keep_out_terms:
+        a, b = tracks[rod_term.rod.i], tracks[rod_term.rod.j]
+        cyl = rod_term.cyl
+        judge(rod_term, rod_obstacle_margin(a, b, cyl.center, cyl.keep_out, cyl.z_range), a.t)
+    for sep_term in problem.separation_terms:
+        a, b = tracks[sep_term.sep.i], tracks[sep_term.sep.j]
+        judge(sep_term, separation_margin(a, b, sep_term.sep.distance), a.t)
     return out
 
 
-def _history_entry(rec: scvx.IterationRecord, cost_scale: float) -> dict:
-    """One row of the plan JSON's history; cost in SI (seconds for minimum time)."""
+#: History keys in the solver's scaled units (dimensionless, not SI): the trust-region radius
+#: bounds blocks of z that are each scaled by their own reference (positions by L, thrusts by
+#: As, the time step by tau: companion.scvx.problems.trajectory), times the group's factor; the
+#: virtual control, the defect (the worst row's violation) and the predicted decrease of the
+#: merit sum or compare rows of different physical units (position and velocity defects, rod
+#: lengths, clearances), each scaled to order one. No one SI conversion fits them: they are
+#: written as SCvx saw them.
+SCALED_HISTORY_KEYS = ("virtual_control", "trust_region", "predicted_decrease", "defect")
 
-    def num(x: float):
+
+def history_units(free_time: bool) -> dict[str, str]:
+    """The units of the plan JSON's history rows (the plan JSON's ``scvx.history_units``):
+    cost in SI (minimum time: the flight time, s; minimum energy: the vehicles' mean |a| summed,
+    m/s^2), rho a ratio, times in s, and SCALED_HISTORY_KEYS "scaled"."""
+    units = {
+        "cost": "s" if free_time else "m/s^2",
+        "rho": "1",
+        "solver_time_s": "s",
+        "wall_time_s": "s",
+    }
+    return units | {key: "scaled" for key in SCALED_HISTORY_KEYS}
+
+
+def _history_entry(rec: scvx.IterationRecord, cost_scale: float) -> dict:
+    """One row of the plan JSON's history; units as history_units says (cost in SI, seconds
+    for minimum time; SCALED_HISTORY_KEYS in the solver's scaled units)."""
+
+    def num(x: float | None) -> float | None:
         return None if x is None or not math.isfinite(x) else float(x)
 
     return {

@@ -163,6 +163,16 @@ class ConvexDescription:
     cost_norms: list[tuple] = field(default_factory=list)  # (NormRows, weight: float)
 
 
+#: lambda, the penalty on virtual control, unless the settings give one. lambda is an exact
+#: penalty when it exceeds the constraints' Lagrange multipliers; in a problem scaled so that a
+#: unit of scaled violation is worth O(1) of scaled cost (companion.scvx.problems.trajectory)
+#: they are of order one, and 10 leaves a margin over that. A chosen value, not a computed
+#: threshold: where it is not exact (virtual control left at convergence) the planner raises it
+#: (companion.plan.planner); far above it (say 1e4) every step's linearisation error weighs so
+#: much that the trust region collapses (README, SCvx settings).
+DEFAULT_VIRTUAL_CONTROL_WEIGHT = 10.0
+
+
 @dataclass
 class ScvxProblem(ABC):
     """Base class; subclasses fill the abstract methods and set the patterns in __post_init__."""
@@ -223,9 +233,11 @@ class ScvxProblem(ABC):
     def initial_guess(self) -> np.ndarray:
         """The first reference point z0 (scaled)."""
 
-    def virtual_control_weight(self) -> float:
-        """lambda sized to this problem's scaling (exact-penalty threshold with margin)."""
-        return 10.0
+    def default_virtual_control_weight(self) -> float:
+        """lambda when the settings leave it open (``virtual_control_weight: auto``): a fixed
+        DEFAULT_VIRTUAL_CONTROL_WEIGHT, not computed from this problem. A subclass may size it to
+        itself (no problem here does)."""
+        return DEFAULT_VIRTUAL_CONTROL_WEIGHT
 
     def feasibility_tolerances(self) -> tuple | None:
         """Per-row tolerances (eq, ineq), scaled units, within which a point counts as meeting

@@ -20,7 +20,7 @@ class ScvxSettings:
     """
 
     trust_region: float = 1.0  # initial radius
-    virtual_control_weight: float | None = None  # lambda; None = the problem's own sizing
+    virtual_control_weight: float | None = None  # lambda; None: ScvxProblem.default_virtual_control_weight()
     tolerance: float = 1e-4  # converged when predicted decrease < tolerance (scaled cost units)
     max_iterations: int = 50
     trust_region_norm: str = "inf"  # per-block norm of the step: "1", "2" or "inf"
