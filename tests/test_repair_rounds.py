@@ -11,7 +11,7 @@ import pytest
 
 from companion.mission import load_mission
 from companion.mission.model import Cylinder
-from companion.plan import planner
+from companion.plan import planner, repair
 from companion.plan.output import plan_to_dict
 from companion.scvx import solver
 from companion.scvx.records import ScvxResult
@@ -97,35 +97,35 @@ def _result(cost: float, converged: bool = True, reason: str = "converged") -> S
     return ScvxResult(np.array([cost]), converged, reason, 1)
 
 
-def _candidate(cost: float, feasible: bool, stage: str) -> planner._Candidate:
-    return planner._Candidate(_result(cost), feasible, stage)
+def _candidate(cost: float, feasible: bool, stage: str) -> repair._Candidate:
+    return repair._Candidate(_result(cost), feasible, stage)
 
 
 def test_kept_is_the_feasible_candidate_of_least_cost():
     problem = _Line()
     a, b = _candidate(5.0, True, "the first solve"), _candidate(4.0, True, "dense refinement round 1")
     last = _candidate(3.0, False, "dense refinement round 2")
-    kept = planner._kept(problem, [a, b, last], last.result, last.stage)
+    kept = repair._kept(problem, [a, b, last], last.result, last.stage)
     assert kept.z[0] == 4.0 and "the converged point of dense refinement round 1 is kept" in kept.reason
     assert "a later round converged to a worse point" in kept.reason
     # a cheaper infeasible point does not beat a feasible one
     c = _candidate(1.0, False, "the first solve")
-    assert planner._kept(problem, [c, a], a.result, a.stage) is a.result
+    assert repair._kept(problem, [c, a], a.result, a.stage) is a.result
 
 
 def test_kept_without_a_feasible_candidate_is_the_latest():
     problem = _Line()
     a, b = _candidate(1.0, False, "the first solve"), _candidate(2.0, False, "lambda escalation 1")
-    assert planner._kept(problem, [a, b], b.result, b.stage) is b.result
+    assert repair._kept(problem, [a, b], b.result, b.stage) is b.result
     failed = _result(0.5, converged=False, reason="no convergence in 50 iterations")
-    kept = planner._kept(problem, [a, b], failed, "lambda escalation 2")
+    kept = repair._kept(problem, [a, b], failed, "lambda escalation 2")
     assert kept.z[0] == 2.0 and kept.converged
     assert kept.reason == (
         "converged; the resumed solve of lambda escalation 2 did not converge (no convergence in"
         " 50 iterations): the converged point of lambda escalation 1 is kept"
     )
     # nothing converged: the first solve's result as it is
-    assert planner._kept(problem, [], failed, "the first solve") is failed
+    assert repair._kept(problem, [], failed, "the first solve") is failed
 
 
 def test_history_rows_say_their_units():

@@ -1,0 +1,220 @@
+"""SCvx for one coupled group, with the repairs of a converged point: lambda escalation when
+virtual control is left, and dense refinement when the continuous check finds a chord cutting
+a keep-out or a separation between nodes. The best converged candidate is kept."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.mission.limits import DENSE_RATE_HZ
+from companion.mission.model import Vehicle
+from companion.plan.flown import trajectories_from
+from companion.plan.history import history_entry
+from companion.plan.trajectory import VehicleTrajectory
+from companion.plan.verify import (
+    REFINE_BELOW_M,
+    check_times,
+    continuous_minimum,
+    obstacle_margin,
+    rod_obstacle_margin,
+    separation_margin,
+)
+from companion.scvx import solver as scvx
+from companion.scvx.problems.trajectory import TrajectoryProblem
+from companion.scvx.settings import ScvxSettings
+
+#: Rounds of "inflate the node constraints by what the dense check found, re-solve".
+DENSE_REFINEMENT_ROUNDS = 8
+#: Largest inflation of a node-level bound, relative to the keep-out radius or separation.
+MAX_INFLATION = 0.5
+#: Times lambda is raised when SCvx converged to a point that misses the non-linear
+#: constraints (beyond the problem's feasibility tolerances) with virtual control left.
+LAMBDA_ESCALATIONS = 2
+#: ... and by how much each time: an order of magnitude, so that two escalations take the
+#: default lambda (10) to 1000, short of the 1e4 at which every step's linearisation error
+#: weighs so much that the trust region collapses (README, SCvx settings).
+LAMBDA_ESCALATION_FACTOR = 10.0
+#: A bound the dense check found cut is inflated by this many times the deficit, on top of its
+#: inflation so far: 50 % over what the last plan missed, because the re-plan moves its nodes
+#: (and the chord's dip with them); inflating by the deficit alone closes in from below.
+DEFICIT_MARGIN = 1.5
+#: ... and to no less than this many times the dip between the two nodes around the worst
+#: point (25 % over it): a node-level bound inflated by less leaves the worst point of the
+#: chord inside, and a fast crossing between two slack nodes would close by 1.5^-rounds only.
+DIP_MARGIN = 1.25
+#: Added to every inflation, in metres: every round moves every bound it inflates by at least a
+#: tenth of a millimetre (small beside any keep-out), a hundred times the verifier's clearance
+#: tolerance (Tolerances.clearance_m), so that a bound met only to SCvx's tolerances still clears.
+INFLATION_FLOOR_M = 1e-4
+#: A resumed solve starts with this fraction of the settings' initial radius (scaled units): it
+#: starts from a converged point of a problem changed only a little (bounds by millimetres, or
+#: lambda), so its steps are short, and a full radius would first be cut back by rejections.
+RESUME_TRUST_REGION_FRACTION = 0.25
+
+
+@dataclass
+class _Candidate:
+    """A converged SCvx result of one round of solve_with_dense_refinement."""
+
+    result: scvx.ScvxResult
+    #: meets the non-linear constraints at the nodes (result.feasible) and the dense check
+    #: between them: what the final verification will find
+    feasible: bool
+    stage: str  # which solve: "the first solve", "lambda escalation 1", ...
+
+
+def solve_with_dense_refinement(
+    problem: TrajectoryProblem,
+    settings: ScvxSettings,
+    vehicles: Sequence[Vehicle],
+    report: scvx.IterationCallback,
+    scale: float,
+    z0: np.ndarray | None = None,
+) -> tuple[scvx.ScvxResult, list[dict], list[np.ndarray]]:
+    """SCvx, then two repairs of a converged point, each resuming SCvx from it on the same,
+    already-canonicalised subproblem:
+
+    * virtual control left at convergence (a non-linear constraint still violated: lambda was
+      not an exact penalty here, e.g. a vehicle "jumping" into a cage) -> lambda x
+      LAMBDA_ESCALATION_FACTOR, at most LAMBDA_ESCALATIONS times;
+    * keep-out and separation are imposed at the nodes; between two nodes a vehicle flies a
+      chord that can cut a few millimetres into a keep-out. The plan is checked continuously
+      in time, as verify() checks it, and every constraint whose margin goes negative gets its
+      node-level bound inflated by the deficit (with 50 % extra), or by the dip between the
+      two nodes around the worst point if that is more, at most DENSE_REFINEMENT_ROUNDS times.
+
+    Every converged result is a candidate, and the one returned is the best (_kept): a repair
+    round that does not converge does not lose the converged point it started from. History
+    and iterates hold every round's rows. The final verification is the judge; this only
+    makes it pass where it can. Returns (result, history rows, iterates).
+    """
+    sub = scvx.subproblem_for(problem, norm=settings.trust_region_norm)
+    result = scvx.solve(problem, settings, z0=z0, subproblem=sub, on_iteration=report)
+    history = [history_entry(rec, scale) for rec in result.history]
+    iterates = list(result.iterates)
+    weight = settings.virtual_control_weight or problem.default_virtual_control_weight()
+    escalations = rounds = 0
+    candidates: list[_Candidate] = []
+    stage = "the first solve"
+    while result.converged:
+        if not result.feasible and escalations < LAMBDA_ESCALATIONS:
+            candidates.append(_Candidate(result, False, stage))
+            escalations += 1
+            weight *= LAMBDA_ESCALATION_FACTOR
+            stage = f"lambda escalation {escalations}"
+        else:
+            deficits = _dense_deficits(problem, trajectories_from(problem, result.z, vehicles))
+            short = any(deficit > 0 for _, deficit, _ in deficits)
+            candidates.append(_Candidate(result, result.feasible and not short, stage))
+            if not short or rounds >= DENSE_REFINEMENT_ROUNDS:
+                break
+            if not _inflate(deficits):
+                break
+            rounds += 1
+            stage = f"dense refinement round {rounds}"
+        # the converged point satisfies every convex constraint: judge its first step normally
+        resumed = dataclasses.replace(
+            settings,
+            trust_region=settings.trust_region * RESUME_TRUST_REGION_FRACTION,
+            initial_guess_feasible=True,
+            virtual_control_weight=weight,
+        )
+        result = scvx.solve(problem, resumed, z0=result.z, subproblem=sub, on_iteration=report)
+        history += [
+            dict(history_entry(rec, scale), iteration=len(history) + n + 1)
+            for n, rec in enumerate(result.history)
+        ]
+        iterates += result.iterates
+    return _kept(problem, candidates, result, stage), history, iterates
+
+
+def _inflate(deficits: list) -> bool:
+    """Inflate the node-level bound of every term in ``deficits`` (_dense_deficits) for the
+    next round; False (nothing inflated) when a bound would grow past MAX_INFLATION x its own
+    size: that is no longer a repair of a chord (nodes too coarse for this flight, e.g. a chord
+    spanning a pillar), and the verification reports it."""
+    inflations = [
+        max(term.inflation + DEFICIT_MARGIN * deficit, DIP_MARGIN * dip) + INFLATION_FLOOR_M
+        for term, deficit, dip in deficits
+    ]
+    if any(inflation > MAX_INFLATION * _size(term) for (term, _, _), inflation in zip(deficits, inflations)):
+        return False
+    for (term, _, _), inflation in zip(deficits, inflations):
+        term.inflation = inflation
+    return True
+
+
+def _kept(
+    problem: TrajectoryProblem, candidates: list[_Candidate], last: scvx.ScvxResult, last_stage: str
+) -> scvx.ScvxResult:
+    """The best candidate: the feasible one of least cost; if none is feasible, the latest
+    (the one the most repairs went into; the verification says what it still misses); if none
+    converged, ``last``, the first solve's result. A kept result that is not the last solve's
+    says so in its reason."""
+    if not candidates:
+        return last
+    feasible = [c for c in candidates if c.feasible]
+    best = min(feasible, key=lambda c: problem.cost(c.result.z)) if feasible else candidates[-1]
+    if best.result is last:
+        return last
+    later = (
+        f"the resumed solve of {last_stage} did not converge ({last.reason})"
+        if not last.converged
+        else "a later round converged to a worse point"
+    )
+    return dataclasses.replace(
+        best.result, reason=f"{best.result.reason}; {later}: the converged point of {best.stage} is kept"
+    )
+
+
+def _size(term) -> float:
+    """The metres a term keeps: its keep-out radius or its separation distance."""
+    return term.sep.distance if hasattr(term, "sep") else term.cyl.keep_out
+
+
+def _dense_deficits(problem: TrajectoryProblem, trajectories: dict[str, VehicleTrajectory]) -> list:
+    """(term, metres short, dip) for each inequality term violated between the nodes, measured
+    exactly as verify() measures it (continuous in time), and (term, 0, dip) for each term clear
+    by less than its dip (the re-plan that repairs the others may well cut it: it is inflated
+    with them, which saves a round). ``dip`` is how far the margin falls between the two nodes
+    around the worst point below the smaller of their margins: a node-level bound must be
+    inflated by at least that much to lift the worst point clear."""
+    tracks = list(trajectories.values())
+    t = check_times(tracks, DENSE_RATE_HZ)
+    out = []
+
+    def judge(term, margin, nodes):
+        gap, at = continuous_minimum(margin, t, REFINE_BELOW_M)
+        if not np.isfinite(gap):
+            return None
+        i = int(np.clip(np.searchsorted(nodes, at), 1, nodes.size - 1))
+        ends = margin(nodes[i - 1 : i + 1])
+        dip = max(float(ends.min()) - gap if np.isfinite(ends).all() else 0.0, 0.0)
+        if gap < 0:
+            out.append((term, -gap, dip))
+            return -gap
+        if gap < dip:  # clear, but by less than the chord dips: the next plan may cut it
+            out.append((term, 0.0, dip))
+        return None
+
+    for term in problem.keep_out_terms:
+        tr = tracks[term.k]
+        short = judge(term, obstacle_margin(tr, term.cyl.center, term.cyl.keep_out, term.cyl.z_range), tr.t)
+        if short is not None:  # the chords' own rows need only the deficit
+            out += [
+                (path, short, 0.0)
+                for path in problem.path_keep_out_terms
+                if path.k == term.k and path.cyl is term.cyl
+            ]
+    for rod_term in problem.rod_keep_out_terms:
+        a, b = tracks[rod_term.rod.i], tracks[rod_term.rod.j]
+        cyl = rod_term.cyl
+        judge(rod_term, rod_obstacle_margin(a, b, cyl.center, cyl.keep_out, cyl.z_range), a.t)
+    for sep_term in problem.separation_terms:
+        a, b = tracks[sep_term.sep.i], tracks[sep_term.sep.j]
+        judge(sep_term, separation_margin(a, b, sep_term.sep.distance), a.t)
+    return out
