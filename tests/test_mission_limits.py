@@ -16,6 +16,7 @@ import pytest
 
 from companion.cli import main
 from companion.mission import MissionError, load_mission, parse_mission
+from companion.mission import limits as LIM
 from companion.mission import load as L
 from companion.mission.errors import Problem, printable
 
@@ -321,7 +322,76 @@ def test_dense_verification_samples() -> None:
     parse_mission(_edit(_fleet(20, nodes=20), "final_time: free", "final_time: 3600"))
 
 
-def test_subproblem_estimate_bounds_the_combination() -> None:
+def _pillars(count: int, radius: float = 0.5) -> str:
+    """``count`` cylinders in a row 50 m west of the fleet: off every path, each one still a
+    keep-out row per vehicle (and rod) and node, and a chord row where the nodes are coarse."""
+    return "obstacles:\n" + "".join(
+        f"  - {{type: cylinder, center: [{10 + 2 * j}, -50], radius: {radius}}}\n" for j in range(count)
+    )
+
+
+def _chain(first: int, last: int) -> str:
+    """Rods joining v<first>, v<first + 1>, ..., v<last> (3 m apart in _fleet)."""
+    return "".join(f"  - {{between: [v{r}, v{r + 1}], length: 3.0}}\n" for r in range(first, last))
+
+
+@pytest.fixture
+def direct_backend(monkeypatch):
+    """The planner's default convex backend, whatever the environment of the test run."""
+    monkeypatch.delenv(LIM.BACKEND_VARIABLE, raising=False)
+
+
+def test_subproblem_estimate_bounds_the_combination(direct_backend) -> None:
+    sep = "separation: 1.0\n"
+    # the direct Clarabel path plans these in well under 100 MiB (measured): all accepted
+    parse_mission(_fleet(8, nodes=40, extra=sep))  # 22 MiB measured, through cvxpy 3 GiB
+    parse_mission(_fleet(8, nodes=80, extra=sep))
+    parse_mission(_fleet(16, nodes=16, extra=sep))
+    parse_mission(_edit(BASE, "nodes: 20", "nodes: 100") + _pillars(16))
+    parse_mission(_edit(BASE, "nodes: 20", "nodes: 400") + _pillars(64))  # alone, 400 nodes fit
+    parse_mission(_fleet(64, nodes=100, extra="links:\n" + _chain(0, 63)))  # 6400 coupled
+    # what grows is obstacles x nodes x coupled vehicles: 8 in a rod chain at 400 nodes around
+    # 64 obstacles measure 1.7 GiB above the imports (1.8 GiB in all), estimated 2041 MiB
+    chain = _fleet(8, nodes=400, extra="links:\n" + _chain(0, 7))
+    message = _refused(
+        chain + _pillars(64),
+        5,
+        "planner.nodes",
+        "planning v0, v1, v2, v3 and 4 more (8 coupled vehicle(s), 7 rod(s), 0 separation "
+        "pair(s), 64 obstacle(s), 400 nodes) needs about 2041 MiB to build and factorise its "
+        "convex subproblem, more than the limit of 1536 MiB",
+    )
+    assert len(message.splitlines()) == 1
+    parse_mission(chain + _pillars(32))  # ~1.2 GiB estimated
+
+
+def test_groups_of_different_shapes_are_counted_together(direct_backend) -> None:
+    """The planner keeps the subproblems of up to 8 group shapes built: a 4- and a 3-vehicle
+    rod chain around 64 obstacles at 400 nodes measure 812 MiB alone, 1250 MiB together."""
+    chains = _fleet(7, nodes=400, extra="links:\n" + _chain(0, 3) + _chain(4, 6))
+    message = _refused(
+        chains + _pillars(64),
+        5,
+        "planner.nodes",
+        "these 2 need about 1701 MiB together, more than the limit of 1536 MiB",
+        "v0, v1 and 2 more (4 coupled vehicle(s), 3 rod(s)",
+        "~983 MiB",
+        "v4, v5 and 1 more (3 coupled vehicle(s), 2 rod(s)",
+        "~718 MiB",
+    )
+    assert len(message.splitlines()) == 1
+    parse_mission(chains + _pillars(32))
+    # eight pairs of one shape share one built subproblem (measured: 425 MiB, one pair's 369)
+    pairs = "links:\n" + "".join(
+        f"  - {{between: [v{2 * i}, v{2 * i + 1}], length: 3.0}}\n" for i in range(8)
+    )
+    parse_mission(_fleet(16, nodes=400, extra=pairs) + _pillars(64))
+
+
+def test_the_cvxpy_reference_path_keeps_its_estimate(monkeypatch) -> None:
+    """COMPANION_SCVX_BACKEND=cvxpy plans through cvxpy's canonicalisation: ~25 B x variables x
+    parameters (8 vehicles with separation at 30 nodes: 1.7 GiB measured, 16 MiB direct)."""
+    monkeypatch.setenv(LIM.BACKEND_VARIABLE, "cvxpy")
     sep = "separation: 1.0\n"
     message = _refused(
         _fleet(8, nodes=40, extra=sep),
@@ -329,16 +399,13 @@ def test_subproblem_estimate_bounds_the_combination() -> None:
         "planner.nodes",
         "8 coupled vehicle(s)",
         "28 separation pair(s)",
-        "3073 MiB",
+        "3073 MiB to build its convex subproblem through cvxpy (COMPANION_SCVX_BACKEND=cvxpy)",
         "limit of 1536 MiB",
     )
     assert len(message.splitlines()) == 1
+    _refused(_fleet(8, nodes=30, extra=sep), 5, "planner.nodes", "1729 MiB")
     parse_mission(_fleet(8, nodes=28, extra=sep))
-    pillars = "obstacles:\n" + "".join(
-        f"  - {{type: cylinder, center: [{2 * i}, 50], radius: 0.5}}\n" for i in range(16)
-    )
-    _refused(_edit(BASE, "nodes: 20", "nodes: 100") + pillars, 5, "planner.nodes", "16 obstacle(s)")
-    parse_mission(_edit(BASE, "nodes: 20", "nodes: 400"))  # alone, 400 nodes fit
+    _refused(_edit(BASE, "nodes: 20", "nodes: 100") + _pillars(16), 5, "planner.nodes", "16 obstacle(s)")
 
 
 def test_iterations_and_scvx_settings_are_bounded() -> None:
@@ -415,36 +482,78 @@ def test_the_repos_missions_all_validate() -> None:
 # --- the limits follow the planner ---------------------------------------------------------------
 
 
+def _group_mission(k: int, n: int, sep: bool, obstacles: int, rods: int, options: str = ""):
+    """A mission of one coupled group (for rods, obstacles or separation) and its counts; options:
+    "tilt" (a tilt bound on every vehicle), "slope" (on every rod), "norm1" (1-norm trust region),
+    "fixed" (a fixed final time)."""
+    slope = ", max_slope_deg: 15" if "slope" in options else ""
+    text = _fleet(k, nodes=n)
+    if rods:
+        text += "links:\n" + "".join(
+            f"  - {{between: [v{r}, v{r + 1}], length: 3.0{slope}}}\n" for r in range(rods)
+        )
+    if sep:
+        text += "separation: 1.0\n"
+    if obstacles:
+        text += _pillars(obstacles)
+    if "tilt" in options:
+        text = _edit(text, "max_thrust_accel: 15.0}", "max_thrust_accel: 15.0, max_tilt_deg: 35}")
+    if "norm1" in options:
+        text = _edit(text, f"nodes: {n}}}", f"nodes: {n}, scvx: {{trust_region_norm: '1'}}}}")
+    if "fixed" in options:
+        text = _edit(text, "final_time: free", "final_time: 20")
+    pairs = k * (k - 1) // 2 - rods if sep else 0
+    return parse_mission(text), (k, rods, pairs, obstacles, n)
+
+
+CALIBRATION_GROUPS = [(1, 30, False, 0, 0), (3, 20, True, 0, 0), (3, 20, False, 2, 2), (2, 20, True, 2, 1)]
+
+
 def test_subproblem_estimate_counts_match_cvxpy() -> None:
-    """Calibration guard: the estimate's variable and parameter counts against cvxpy's for a
-    few small groups (memory was measured as ~25 B x variables x parameters). If this fails, the
-    planner's formulation changed: re-measure and update _subproblem_estimate."""
+    """Calibration guard of the cvxpy reference path: the estimate's variable and parameter
+    counts against cvxpy's for a few small groups (memory was measured as ~25 B x variables x
+    parameters). If this fails, the planner's formulation changed: re-measure and update
+    limits.cvxpy_subproblem_estimate."""
     from companion.plan.planner import build_problem, coupled_groups
     from companion.scvx.subproblem import ConvexSubproblem
 
-    cases = [(1, 30, False, 0, 0), (3, 20, True, 0, 0), (3, 20, False, 2, 2), (2, 20, True, 2, 1)]
-    for k, n, sep, obstacles, rods in cases:
-        text = _fleet(k, nodes=n)
-        if rods:
-            text += "links:\n" + "".join(
-                f"  - {{between: [v{r}, v{r + 1}], length: 3.0}}\n" for r in range(rods)
-            )
-        if sep:
-            text += "separation: 1.0\n"
-        if obstacles:
-            text += "obstacles:\n" + "".join(
-                f"  - {{type: cylinder, center: [{10 + 2 * j}, -50], radius: 0.5}}\n"
-                for j in range(obstacles)
-            )
-        mission = parse_mission(text)
+    for k, n, sep, obstacles, rods in CALIBRATION_GROUPS:
+        mission, counts = _group_mission(k, n, sep, obstacles, rods)
         group = max(coupled_groups(mission), key=len)
         sub = ConvexSubproblem(build_problem(mission, group), norm="inf")
         data, _, _ = sub.cvx.get_problem_data("CLARABEL")
         variables = data["A"].shape[1]
         parameters = sum(p.size for p in sub.cvx.parameters())
-        pairs = k * (k - 1) // 2 - rods if sep else 0
-        v, p, _ = L._subproblem_estimate(k, rods, pairs, obstacles, n, True)
+        v, p, _ = LIM.cvxpy_subproblem_estimate(*counts, True)
         assert 0.9 < v / variables < 1.25 and 0.9 < p / parameters < 1.25, (k, n, v, variables, p, parameters)
+
+
+@pytest.mark.parametrize("options", ["", "tilt slope norm1", "tilt slope norm1 fixed"])
+def test_direct_nonzeros_bound_the_built_matrix(options: str) -> None:
+    """Calibration guard of the direct path (the default): its memory was measured linear in
+    the constraint matrix's nonzeros (~500 B each), and the estimate counts them for the
+    costliest options. The built matrix has at most that many, and with the costliest options
+    (chord rows included: _pillars lie beside 20 m flights at 20-30 nodes) exactly that many but
+    for a few per vehicle and group. If this fails, the planner's formulation changed:
+    re-count and re-measure limits.direct_subproblem_nonzeros."""
+    from companion.plan.planner import build_problem, coupled_groups
+    from companion.scvx.subproblem import DirectSubproblem
+
+    for k, n, sep, obstacles, rods in CALIBRATION_GROUPS:
+        mission, counts = _group_mission(k, n, sep, obstacles, rods, options)
+        group = max(coupled_groups(mission), key=len)
+        sub = DirectSubproblem(build_problem(mission, group), norm=mission.planner.scvx.trust_region_norm)
+        bound, size = LIM.direct_subproblem_estimate(*counts)
+        assert sub.nnz <= bound, (counts, options, sub.nnz, bound)
+        assert size == LIM.DIRECT_FIXED_BYTES + LIM.DIRECT_BYTES_PER_NONZERO * bound
+        if options == "tilt slope norm1":
+            assert sub.nnz > 0.95 * bound, (counts, sub.nnz, bound)
+
+
+def test_the_planners_cache_size_is_the_loaders() -> None:
+    from companion.scvx import subproblem
+
+    assert subproblem.CACHE_SIZE == LIM.PLANNER_CACHED_SUBPROBLEMS
 
 
 def test_least_flight_time_is_a_lower_bound_on_the_plan(tmp_path: Path) -> None:

@@ -2,12 +2,16 @@
 reason.
 
 Resource limits keep `companion plan` (and the daemon, which plans on arrival) within about
-2 GiB of memory and minutes of time for ANY file that validates. What dominates memory is
-cvxpy's canonicalisation of the SCvx subproblem of the largest coupled group of vehicles:
-measured on this planner (cvxpy 1.x, Clarabel) at ~25 bytes x variables x parameters, i.e.
-quadratic in nodes x vehicles, and worse with separation pairs and obstacles. The single
-counts below are sanity bounds with clear messages; MAX_SUBPROBLEM_BYTES bounds their
-combination (see :func:`subproblem_estimate`).
+2 GiB of memory and minutes of time for ANY file that validates. What dominates memory is the
+SCvx subproblem of a coupled group of vehicles. The planner's default path (the direct Clarabel
+backend, companion/scvx/convex/direct.py) holds its constraint matrix and Clarabel's KKT
+factorisation: measured at ~500 bytes per nonzero, linear in nodes x vehicles and in obstacles
+x nodes x vehicles (:func:`direct_subproblem_estimate`). The cvxpy reference path
+(COMPANION_SCVX_BACKEND=cvxpy) canonicalises a DPP problem at ~25 bytes x variables x
+parameters, quadratic in them and up to 13x the whole process's peak of the direct path at
+the same mission (:func:`cvxpy_subproblem_estimate`). The single counts below are sanity bounds
+with clear messages; MAX_SUBPROBLEM_BYTES bounds their combination (see
+:func:`subproblem_estimate`).
 
 Physical ranges bound every number that reaches the planner. This module holds the numbers
 and the estimates they are compared with; the checks that use them are in
@@ -16,6 +20,8 @@ It imports nothing from the rest of the loader.
 """
 
 from __future__ import annotations
+
+import os
 
 #: Bytes. Real missions are 1-5 KiB and the largest these limits allow ~20 KiB; PyYAML composes
 #: 0.13-0.3 MiB/s on a slow 2-core machine, so this bounds validation to about 2 s (measured: a
@@ -26,7 +32,8 @@ MAX_FILE_BYTES = 256 * 1024
 MAX_PROBLEMS = 100
 #: Characters in the mission name and vehicle names (they go into 50-character STATUSTEXTs).
 MAX_NAME_CHARS = 64
-#: Discretisation nodes. The repo's missions use 20-80; one vehicle at 400 nodes is ~1.5 GiB.
+#: Discretisation nodes. The repo's missions use 20-80. One vehicle at 400 nodes: 17 MiB above
+#: the imports through the direct path, 1.4 GiB through cvxpy (measured).
 MAX_NODES = 400
 #: Vehicles in one mission: the daemon streams 50 Hz setpoints to each one.
 MAX_VEHICLES = 64
@@ -39,8 +46,17 @@ MAX_VEHICLE_NODES = 6400
 #: Separation pairs x nodes: separation couples EVERY pair of vehicles not joined by a rod
 #: (vehicles^2 / 2 pairs), one non-convex constraint per pair per node.
 MAX_SEPARATION_PAIR_NODES = 4000
-#: Estimated bytes to canonicalise the largest coupled group's subproblem (subproblem_estimate).
+#: Estimated bytes of the convex subproblems planning holds (subproblem_estimate): the largest
+#: coupled group's, and the sum over the groups the planner keeps built at once (below).
 MAX_SUBPROBLEM_BYTES = 1536 * 1024**2
+#: The planner keeps this many built subproblems (companion.scvx.subproblem.CACHE_SIZE, one per
+#: distinct group shape; tests/test_mission_limits.py checks they agree): a mission's coupled
+#: groups of different shapes hold their subproblems together (measured: a 4-vehicle and a
+#: 3-vehicle rod chain at 400 nodes around 64 obstacles, 812 MiB alone, 1250 MiB together).
+PLANNER_CACHED_SUBPROBLEMS = 8
+#: The environment variable that selects the planner's convex backend, as
+#: companion.scvx.subproblem reads it ("direct" by default, "cvxpy" for the reference).
+BACKEND_VARIABLE = "COMPANION_SCVX_BACKEND"
 #: SCvx iterations: the planner may resume SCvx up to 6 more times (lambda escalations and dense
 #: refinement rounds), so this caps planning at a few thousand subproblem solves.
 MAX_ITERATIONS = 200
@@ -87,11 +103,96 @@ ROD_LENGTH_TOLERANCE_REL = 1e-3
 ROD_LENGTH_TOLERANCE_ABS = 1e-6
 
 
-def subproblem_estimate(
+#: The direct path's memory model (direct_subproblem_estimate): bytes per nonzero of the
+#: constraint matrix (counted by direct_subproblem_nonzeros) and a fixed part per group.
+DIRECT_BYTES_PER_NONZERO = 600
+DIRECT_FIXED_BYTES = 16 * 1024**2
+
+
+def planner_backend() -> str:
+    """The convex backend the planner runs: "cvxpy" when BACKEND_VARIABLE says so, else the
+    default "direct" (the planner reads the variable at import; the loader at each check)."""
+    return "cvxpy" if os.environ.get(BACKEND_VARIABLE, "direct") == "cvxpy" else "direct"
+
+
+def direct_subproblem_nonzeros(vehicles: int, rods: int, pairs: int, obstacles: int, nodes: int) -> int:
+    """An upper bound on the nonzeros of the direct backend's constraint matrix for one coupled
+    group (companion/scvx/convex/direct.py, "mirror" formulation, the default).
+
+    Counted exactly from the built matrix over 126 small groups of every kind (1-5 vehicles, 5-17
+    nodes, 0-4 rods, separation or not, 0-3 obstacles; no residual), for the costliest options
+    a mission can choose: a free final time (fixed-time dynamics are linear: 32 fewer per
+    vehicle and node), a tilt bound on every vehicle (+5), a slope bound on every rod (+4 per
+    rod and node) and the 1-norm trust region (+9, or +27 with the state trust region; the
+    2-norm 1-3 fewer). Per vehicle and node 87 (dynamics and their virtual control, speed and thrust
+    cones, the thrust trust region), and 30 more when rods, separation or obstacles couple or
+    bend the paths (the state trust region); per rod and node 15; per separation pair and node
+    8; per obstacle, vehicle and node 10 (a node keep-out row, 2 entries, and a chord keep-out
+    row, 4 entries, each with its virtual control; chord rows exist where the nodes are coarse
+    beside the keep-out radius, counted always); per obstacle, rod and node 6. The negative
+    per-vehicle and per-group terms of the exact count are left out."""
+    kn = vehicles * nodes
+    coupled = 30 if (rods or pairs or obstacles) else 0
+    return (
+        (87 + coupled) * kn
+        + 15 * rods * nodes
+        + 8 * pairs * nodes
+        + 10 * obstacles * kn
+        + 6 * obstacles * rods * nodes
+    )
+
+
+def direct_subproblem_estimate(
+    vehicles: int, rods: int, pairs: int, obstacles: int, nodes: int
+) -> tuple[int, float]:
+    """(nonzeros, bytes) of one coupled group's subproblem on the direct Clarabel path, the
+    planner's default: the sparse data, Clarabel's solver (KKT matrix, its LDL factorisation
+    with fill-in, the iterates) and the per-solve lists handed to it.
+
+    Measured: peak RSS of building it and solving it in SCvx steps (or whole plans), minus the
+    126 MiB of a process that only imports companion, numpy, scipy, clarabel and cvxpy; Clarabel
+    0.11, 2 cores. Nonzeros as counted by :func:`direct_subproblem_nonzeros`:
+
+    ========================================================  =========  ==========  =========
+    group (vehicles, rods, separation pairs, obstacles, nodes) nonzeros   measured    estimate
+    ========================================================  =========  ==========  =========
+    1 vehicle, 400 nodes (whole plan)                              35 k      17 MiB     36 MiB
+    1 vehicle, 100 nodes, 64 obstacles (whole plan)                76 k      20 MiB     59 MiB
+    1 vehicle, 400 nodes, 64 obstacles, chords (whole plan)       303 k     152 MiB    189 MiB
+    8 vehicles, 28 pairs, 40 nodes (whole plan)                    46 k      22 MiB     43 MiB
+    8 vehicles, 28 pairs, 80 nodes (whole plan)                    93 k      46 MiB     69 MiB
+    16 vehicles, 120 pairs, 16 nodes (whole plan)                  45 k      25 MiB     42 MiB
+    16 vehicles, 120 pairs, 16 nodes, 64 obstacles                209 k     103 MiB    136 MiB
+    5 vehicles, 10 pairs, 400 nodes                               266 k     117 MiB    168 MiB
+    5 vehicles, 10 pairs, 400 nodes, 64 obstacles                1546 k     757 MiB    901 MiB
+    16 vehicles, 15 rods, 400 nodes                               839 k     388 MiB    496 MiB
+    64 vehicles, 63 rods, 100 nodes                               843 k    ~413 MiB    499 MiB
+    2 vehicles, 1 rod, 400 nodes, 64 obstacles                    765 k     369 MiB    454 MiB
+    4 vehicles, 3 rods, 400 nodes, 64 obstacles                  1690 k     812 MiB    983 MiB
+    8 vehicles, 7 rods, 400 nodes, 64 obstacles                  3540 k    1711 MiB   2041 MiB
+    (the same with tilt, slope and the 1-norm trust region)      3540 k    1752 MiB   2041 MiB
+    64 vehicles, 63 rods, 100 nodes, 32 obstacles                4101 k   ~2069 MiB   2363 MiB
+    16 vehicles, 15 rods, 400 nodes, 64 obstacles                7239 k    3416 MiB   4158 MiB
+    ========================================================  =========  ==========  =========
+
+    (~: Clarabel capped at 2 interior-point iterations, +10 % as measured where both were run.)
+    Memory is linear in the nonzeros: 460-530 bytes per counted nonzero from 0.2 M to 7 M of
+    them, whatever couples the group; the model's 600 bytes and fixed 16 MiB are above every
+    measured point. The fixed-time and smaller trust-region options have fewer nonzeros than
+    counted and measured no more per nonzero (4 vehicles, 3 rods, 400 nodes, 64 obstacles: 791
+    MiB with a fixed final time). A plan's own records (iterates, trajectories, the dense
+    verification) are not in it: 97 MiB for 64 uncoupled vehicles at 100 nodes, whose 64
+    subproblems of 21 MiB share one built subproblem."""
+    nonzeros = direct_subproblem_nonzeros(vehicles, rods, pairs, obstacles, nodes)
+    return nonzeros, DIRECT_FIXED_BYTES + DIRECT_BYTES_PER_NONZERO * nonzeros
+
+
+def cvxpy_subproblem_estimate(
     vehicles: int, rods: int, pairs: int, obstacles: int, nodes: int, free_time: bool
 ) -> tuple[int, int, float]:
     """(variables, parameters, bytes) of one coupled group's convex subproblem as cvxpy
-    canonicalises it (DPP: every Jacobian entry, datum and reference value is a Parameter).
+    canonicalises it (DPP: every Jacobian entry, datum and reference value is a Parameter): the
+    reference path, COMPANION_SCVX_BACKEND=cvxpy.
 
     Calibrated on this planner: per vehicle and node ~23 cvxpy variables (state, thrust,
     virtual control, slacks) and ~17 parameters; per rod or separation pair and node 1
@@ -102,8 +203,13 @@ def subproblem_estimate(
     and node (the reference position and velocity). Peak memory of the canonicalisation was
     measured at 24-25 bytes x variables x parameters for a free final time; fixed-time missions
     have fewer of both but cost up to ~K/5 times more per pair (one cvxpy constraint per
-    vehicle for the fixed-time dynamics). tests/test_mission_limits.py checks the counts against
-    cvxpy's, so a change to the planner that breaks the calibration shows up there."""
+    vehicle for the fixed-time dynamics). Measured above the imports (build and one SCvx step;
+    the direct path's whole plan in brackets): 8 vehicles with separation at 30 nodes 1574 MiB
+    (16 MiB; estimate 1729 MiB); 1 vehicle at 400 nodes 1438 MiB (17 MiB; estimate 1492); 2
+    vehicles, a rod and 16 obstacles at 40 nodes 1717 MiB (14 MiB; estimate 1885); 1 vehicle
+    and 16 obstacles at 100 nodes 623 MiB (8 MiB; estimate 1980). tests/test_mission_limits.py
+    checks the counts against cvxpy's, so a change to the planner that breaks the calibration
+    shows up there."""
     kn = vehicles * nodes
     coupling = (rods + pairs) * nodes
     around, rod_around = obstacles * kn, obstacles * rods * nodes
@@ -112,6 +218,22 @@ def subproblem_estimate(
     parameters = 17 * kn + 7 * coupling + 8 * around + 5 * rod_around + state_trust
     factor = 1.0 if free_time else max(1.0, vehicles / 5)
     return variables, parameters, 25.0 * variables * parameters * factor
+
+
+def subproblem_estimate(
+    vehicles: int,
+    rods: int,
+    pairs: int,
+    obstacles: int,
+    nodes: int,
+    free_time: bool,
+    backend: str | None = None,
+) -> float:
+    """Estimated bytes of one coupled group's convex subproblem on ``backend`` ("direct" or
+    "cvxpy"; default: :func:`planner_backend`), the figure compared with MAX_SUBPROBLEM_BYTES."""
+    if (backend or planner_backend()) == "cvxpy":
+        return cvxpy_subproblem_estimate(vehicles, rods, pairs, obstacles, nodes, free_time)[2]
+    return direct_subproblem_estimate(vehicles, rods, pairs, obstacles, nodes)[1]
 
 
 def dense_samples(vehicles: int, horizon: float, nodes: int, plans: int) -> float:

@@ -75,7 +75,6 @@ from .limits import (  # noqa: F401 - re-exported: every limit, as before the sp
     ROD_LENGTH_TOLERANCE_ABS,
     ROD_LENGTH_TOLERANCE_REL,
 )
-from .limits import subproblem_estimate as _subproblem_estimate  # noqa: F401 - tests use it
 from .model import (  # noqa: F401 - re-exported
     GRAVITY,
     BoundaryState,
@@ -214,7 +213,7 @@ def _read_text(path: str | Path, source: str) -> str:
 def _compose(
     text: str,
     rd: Reader,
-    schema: Record = None,
+    schema: Record | None = None,
     what: str = "a mission",
     needs: str = "name, origin and vehicles",
 ) -> yaml.Node | None:

@@ -11,7 +11,7 @@ missions.
 from __future__ import annotations
 
 import re
-from collections.abc import Sequence
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -123,5 +123,6 @@ def num(x: float) -> str:
     return f"{x:.6g}"
 
 
-def vec(p: Sequence[float]) -> str:
+def vec(p: Iterable[float]) -> str:
+    """A point or vector (any iterable of numbers: a tuple, an array), for messages."""
     return "(" + ", ".join(num(float(c)) for c in p) + ")"

@@ -4,7 +4,9 @@ it would run, checked before the planner sees the mission (the numbers and the e
 
 Single counts first (vehicles x nodes, separation pairs x nodes, the least flight time of each
 vehicle, dense verification samples); the subproblem memory estimate, which combines them, only
-when they pass (one clear reason per mission).
+when they pass (one clear reason per mission). The estimate is the one of the convex backend the
+planner runs (limits.planner_backend: the direct Clarabel path unless COMPANION_SCVX_BACKEND
+selects the cvxpy reference).
 """
 
 from __future__ import annotations
@@ -24,7 +26,9 @@ from .limits import (
     MAX_SEPARATION_PAIR_NODES,
     MAX_SUBPROBLEM_BYTES,
     MAX_VEHICLE_NODES,
+    PLANNER_CACHED_SUBPROBLEMS,
     dense_samples,
+    planner_backend,
     subproblem_estimate,
 )
 from .model import GRAVITY, Link, PlannerSettings, Vehicle
@@ -119,7 +123,8 @@ def check_resources(
         )
     if not fits:
         return
-    _check_subproblems(groups, links, separation is not None, len(raw_obstacles), planner, rd)
+    by_name = {v.name: v for _, v in vehicles}
+    _check_subproblems(groups, by_name, links, separation is not None, len(raw_obstacles), planner, rd)
 
 
 def _check_counts(k: int, n: int, links: list[tuple[int, Link]], separated: bool, rd: Reader) -> bool:
@@ -166,30 +171,77 @@ def _horizon(planner: PlannerSettings, vehicles: list[tuple[int, Vehicle]], rd: 
     return horizon, fits
 
 
+def _shape(members: list[Vehicle], rods: list[Link]) -> tuple:
+    """What decides a group's subproblem structure beyond the mission-wide counts: its vehicles'
+    limits, legs and boundary velocities (the planner's time and length scales, and so which
+    chord keep-out rows exist) and its rods by position in the group. Groups of one shape share
+    one built subproblem; groups that differ here may not, so they are counted apart."""
+    index = {v.name: k for k, v in enumerate(members)}
+    legs = tuple(
+        (
+            v.limits,
+            tuple(g - s for g, s in zip(v.goal.position, v.start.position)),
+            v.start.velocity,
+            v.goal.velocity,
+        )
+        for v in members
+    )
+    return legs, tuple(
+        (index[a], index[b], r.max_slope_deg is not None) for r in rods for a, b in [r.between]
+    )
+
+
 def _check_subproblems(
     groups: list[list[str]],
+    by_name: dict[str, Vehicle],
     links: list[tuple[int, Link]],
     separated: bool,
     obstacles: int,
     planner: PlannerSettings,
     rd: Reader,
 ) -> None:
-    """Each coupled group's subproblem against MAX_SUBPROBLEM_BYTES; reports the first too big."""
-    n = planner.nodes
+    """The coupled groups' subproblems against MAX_SUBPROBLEM_BYTES: each group's on its own,
+    then the groups' together (the planner keeps up to PLANNER_CACHED_SUBPROBLEMS built, one per
+    shape). Reports the first group too big, else the groups too big together."""
+    n, backend = planner.nodes, planner_backend()
+    how = (
+        "to build its convex subproblem through cvxpy (COMPANION_SCVX_BACKEND=cvxpy)"
+        if backend == "cvxpy"
+        else "to build and factorise its convex subproblem"
+    )
+    shapes: dict[tuple, tuple[float, str]] = {}
     for group in groups:
         members = set(group)
-        rods = sum(1 for _, link in links if link.between[0] in members)
-        group_pairs = len(group) * (len(group) - 1) // 2 - rods if separated else 0
-        _, _, size = subproblem_estimate(
-            len(group), rods, group_pairs, obstacles, n, planner.final_time is None
+        rods = [link for _, link in links if link.between[0] in members and link.between[1] in members]
+        group_pairs = len(group) * (len(group) - 1) // 2 - len(rods) if separated else 0
+        counts = (
+            f"{len(group)} coupled vehicle(s), {len(rods)} rod(s), {group_pairs} separation pair(s), "
+            f"{obstacles} obstacle(s), {n} nodes"
+        )
+        size = subproblem_estimate(
+            len(group), len(rods), group_pairs, obstacles, n, planner.final_time is None, backend
         )
         if size > MAX_SUBPROBLEM_BYTES:
             rd.report_at(
                 "planner.nodes",
-                f"planning {_names(group)} ({len(group)} coupled vehicle(s), {rods} rod(s), "
-                f"{group_pairs} separation pair(s), {obstacles} obstacle(s), {n} nodes) needs about "
-                f"{size / 2**20:.0f} MiB to build its convex subproblem, more than the limit of "
-                f"{MAX_SUBPROBLEM_BYTES / 2**20:.0f} MiB: use fewer nodes, obstacles or coupled "
-                f"vehicles",
+                f"planning {_names(group)} ({counts}) needs about {size / 2**20:.0f} MiB {how}, "
+                f"more than the limit of {MAX_SUBPROBLEM_BYTES / 2**20:.0f} MiB: use fewer nodes, "
+                f"obstacles or coupled vehicles",
             )
             return
+        key = (len(group), group_pairs, _shape([by_name[name] for name in group], rods))
+        shapes.setdefault(key, (size, f"{_names(group, 2)} ({counts}): ~{size / 2**20:.0f} MiB"))
+    held = sorted(shapes.values(), key=lambda item: -item[0])[:PLANNER_CACHED_SUBPROBLEMS]
+    total = sum(size for size, _ in held)
+    if total > MAX_SUBPROBLEM_BYTES:
+        shown = "; ".join(text for _, text in held[:3]) + (
+            f"; and {len(held) - 3} more" if len(held) > 3 else ""
+        )
+        rd.report_at(
+            "planner.nodes",
+            f"the planner keeps the convex subproblems of up to {PLANNER_CACHED_SUBPROBLEMS} "
+            f"coupled groups of different shapes built at once: these {len(held)} need about "
+            f"{total / 2**20:.0f} MiB together, more than the limit of "
+            f"{MAX_SUBPROBLEM_BYTES / 2**20:.0f} MiB ({shown}): use fewer nodes or obstacles, or "
+            f"plan the groups as separate missions",
+        )
