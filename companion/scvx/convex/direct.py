@@ -41,15 +41,14 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
-from typing import Any
 
 import clarabel
 import numpy as np
 import scipy.sparse as sp
 
+from companion.scvx.convex.assembly import write
 from companion.scvx.convex.base import BUILDS, SubproblemSolution, trust_radius
-from companion.scvx.problem import AffineRows, ConvexDescription, Evaluation, ScvxProblem, TrustGroup
+from companion.scvx.problem import ConvexDescription, Evaluation, ScvxProblem
 
 #: The reference backend's Clarabel options, with presolve off (data updates need it off).
 SETTINGS = {
@@ -90,269 +89,6 @@ _STATUS = {
     "MaxIterations": "user_limit",
     "MaxTime": "user_limit",
 }
-_CONE_ORDER = {"zero": 0, "nonneg": 1, "soc": 2}
-
-
-@dataclass
-class _Block:
-    """Rows ``M x + c`` of one cone kind: local row numbers, COO entries, constants."""
-
-    cone: str
-    rows: np.ndarray
-    cols: np.ndarray
-    vals: np.ndarray
-    const: np.ndarray
-    soc_dims: tuple = ()
-    row0: int = 0  # first row in A (set by _Program.finish)
-    entry0: int = 0  # first entry in the program's entry list
-
-    @property
-    def row_slice(self) -> slice:
-        return slice(self.row0, self.row0 + self.const.size)
-
-    def entries(self, first: int, count: int) -> np.ndarray:
-        return self.entry0 + first + np.arange(count)
-
-
-class _Program:
-    """The conic program being written: variables allocated in blocks, rows in blocks."""
-
-    def __init__(self, n: int) -> None:
-        self.n_x = n
-        self.blocks: list[_Block] = []
-
-    def variables(self, count: int) -> int:
-        first = self.n_x
-        self.n_x += count
-        return first
-
-    def rows(self, cone: str, rows, cols, vals, const, soc_dims=()) -> _Block:
-        const = np.asarray(const, float).ravel()
-        rows = np.asarray(rows, np.int64).ravel()
-        vals = np.broadcast_to(np.asarray(vals, float), rows.shape).astype(float)
-        block = _Block(cone, rows, np.asarray(cols, np.int64).ravel(), vals, const, tuple(soc_dims))
-        self.blocks.append(block)
-        return block
-
-    def affine(self, cone: str, a: AffineRows, extra=None) -> _Block:
-        """Rows of ``a`` (its entries first), plus extra (rows, cols, vals)."""
-        if extra is None:
-            return self.rows(cone, a.rows, a.cols, a.vals, a.const)
-        r, c, v = extra
-        return self.rows(cone, np.r_[a.rows, r], np.r_[a.cols, c], np.r_[a.vals, v], a.const)
-
-    def finish(self):
-        """Rows numbered in cone order; returns (rows, cols, vals, b, cones)."""
-        ordered = sorted(self.blocks, key=lambda blk: _CONE_ORDER[blk.cone])  # stable
-        row = 0
-        for blk in ordered:
-            blk.row0 = row
-            row += blk.const.size
-        entry = 0
-        for blk in self.blocks:  # entries keep the writing order
-            blk.entry0 = entry
-            entry += blk.rows.size
-        self.m = row
-        rows = (
-            np.concatenate([blk.rows + blk.row0 for blk in self.blocks])
-            if self.blocks
-            else np.zeros(0, np.int64)
-        )
-        cols = np.concatenate([blk.cols for blk in self.blocks]) if self.blocks else np.zeros(0, np.int64)
-        vals = np.concatenate([blk.vals for blk in self.blocks]) if self.blocks else np.zeros(0)
-        b = np.zeros(self.m)
-        for blk in self.blocks:
-            b[blk.row_slice] = blk.const
-        n_zero = sum(blk.const.size for blk in ordered if blk.cone == "zero")
-        n_nonneg = sum(blk.const.size for blk in ordered if blk.cone == "nonneg")
-        cones = (
-            ([clarabel.ZeroConeT(n_zero)] if n_zero else [])
-            + ([clarabel.NonnegativeConeT(n_nonneg)] if n_nonneg else [])
-            + [clarabel.SecondOrderConeT(k) for blk in ordered if blk.cone == "soc" for k in blk.soc_dims]
-        )
-        return rows, cols, vals, b, cones
-
-
-def _norm_cone_rows(nr, head_rows: AffineRows):
-    """Entries and constants of the cones (head_r, block_r), r = 0..count-1, head a row each."""
-    v, dim = nr.vector, nr.dim
-    k = nr.count
-    if head_rows.n_rows != k:
-        raise ValueError("a norm bound needs one bound row per norm")
-    local_v = (v.rows // dim) * (dim + 1) + v.rows % dim + 1
-    const = np.zeros(k * (dim + 1))
-    at = np.arange(v.n_rows)
-    const[(at // dim) * (dim + 1) + at % dim + 1] = v.const
-    const[np.arange(k) * (dim + 1)] = head_rows.const
-    rows = np.r_[local_v, head_rows.rows * (dim + 1)]
-    return rows, np.r_[v.cols, head_rows.cols], np.r_[v.vals, head_rows.vals], const, (dim + 1,) * k
-
-
-class _Layout:
-    """Everything _write() produced: the program and where the per-solve values go."""
-
-    q_parts: list[tuple[np.ndarray, np.ndarray]]  # (variable index array, values)
-    eq_slots: list[tuple[_Block, float]]  # (block, sign) of the linearised equalities
-    in_slots: list[tuple[_Block, float]]
-    nu_eq: slice | None  # the mirror form's nu_eq variables
-    eq_penalty: np.ndarray  # variables penalised by lambda
-    nu_in: slice | None
-    in_penalty: np.ndarray
-    # the program (see _Program.finish)
-    rows: np.ndarray
-    cols: np.ndarray
-    vals: np.ndarray
-    b: np.ndarray
-    cones: list[Any]
-    n_x: int
-    m: int
-    q: np.ndarray
-    # per-solve value slots, as global indices: (A's entries, sign, b's rows)
-    jac_eq: list[tuple[np.ndarray, float, slice]]
-    jac_in: list[tuple[np.ndarray, float, slice]]
-    # (group, kind, z indices, lower/cone rows, upper rows, cap rows)
-    trust_rows: list[tuple[TrustGroup, str, np.ndarray, slice | np.ndarray, slice | None, slice | None]]
-
-
-def _write(problem: ScvxProblem, d: ConvexDescription, norm: str, formulation: str) -> _Layout:
-    """The subproblem's conic program for this problem (positions: structure; values: instance;
-    Jacobian, offset and trust-region slots: zeros, filled by every solve)."""
-    n = problem.n
-    eq_pat, in_pat = problem.equality_pattern, problem.inequality_pattern
-    me, mi = eq_pat.n_rows, in_pat.n_rows
-    prog = _Program(n)
-    lay = _Layout()
-    lay.q_parts = []  # (variable index array, values)
-    compact = formulation == "compact"  # norm bounds as cones of their bound
-    substitute = formulation != "mirror"  # nu_eq substituted
-
-    # the problem's convex rows
-    for a in d.zero:
-        prog.affine("zero", a)
-    for a in d.nonneg:
-        prog.affine("nonneg", a)
-    for nr, bound in d.norm_bounds:
-        if compact:  # (bound, u) in SOC
-            prog.rows("soc", *_norm_cone_rows(nr, bound))
-        else:  # (t, u) in SOC, bound - t >= 0
-            t = prog.variables(nr.count)
-            k = np.arange(nr.count)
-            prog.affine("nonneg", bound, (k, t + k, -np.ones(nr.count)))
-            prog.rows("soc", *_norm_cone_rows(nr, AffineRows.of(t + k)))
-    for nr, weight in d.cost_norms:  # weight * t, (t, u) in SOC
-        t = prog.variables(nr.count)
-        prog.rows("soc", *_norm_cone_rows(nr, AffineRows.of(t + np.arange(nr.count))))
-        lay.q_parts.append((t + np.arange(nr.count), np.full(nr.count, weight)))
-    lay.q_parts.append((d.cost_linear.cols, d.cost_linear.vals))
-
-    # linearised rows: (block, sign): the block's rows read  e + sign * (J z + offset)  (or, for
-    # the mirror's zero rows and nu_in's, J z + offset - nu and nu - (J z + offset))
-    lay.eq_slots, lay.in_slots = [], []
-    lay.nu_eq = None
-    if me:
-        r = np.arange(me)
-        if substitute:
-            e = prog.variables(me)
-            for sign in (-1.0, 1.0):  # e + sign * (J z + off) >= 0
-                blk = prog.rows(
-                    "nonneg",
-                    np.r_[eq_pat.rows, r],
-                    np.r_[eq_pat.cols, e + r],
-                    np.r_[np.zeros(eq_pat.nnz), np.ones(me)],
-                    np.zeros(me),
-                )
-                lay.eq_slots.append((blk, sign))
-        else:
-            nu = prog.variables(me)
-            e = prog.variables(me)
-            blk = prog.rows(
-                "zero",
-                np.r_[eq_pat.rows, r],
-                np.r_[eq_pat.cols, nu + r],
-                np.r_[np.zeros(eq_pat.nnz), -np.ones(me)],
-                np.zeros(me),
-            )
-            lay.eq_slots.append((blk, 1.0))
-            prog.rows(
-                "nonneg", np.r_[r, r], np.r_[e + r, nu + r], np.r_[np.ones(me), -np.ones(me)], np.zeros(me)
-            )
-            prog.rows("nonneg", np.r_[r, r], np.r_[e + r, nu + r], np.ones(2 * me), np.zeros(me))
-            lay.nu_eq = slice(nu, nu + me)
-        lay.eq_penalty = e + r
-    else:
-        lay.eq_penalty = np.zeros(0, np.int64)
-    lay.nu_in = None
-    if mi:
-        r = np.arange(mi)
-        nu = prog.variables(mi)
-        blk = prog.rows(
-            "nonneg",
-            np.r_[in_pat.rows, r],
-            np.r_[in_pat.cols, nu + r],
-            np.r_[np.zeros(in_pat.nnz), np.ones(mi)],
-            np.zeros(mi),
-        )
-        lay.in_slots.append((blk, -1.0))
-        prog.rows("nonneg", r, nu + r, np.ones(mi), np.zeros(mi))
-        lay.nu_in = slice(nu, nu + mi)
-        lay.in_penalty = nu + r
-    else:
-        lay.in_penalty = np.zeros(0, np.int64)
-
-    # trust region: rows whose constants are r +- zr; (group, kind, z indices, lower block or
-    # the cone, upper block or the cone's body rows, cap block)
-    trust: list[tuple[TrustGroup, str, np.ndarray, _Block, _Block | np.ndarray, _Block | None]] = []
-    for group in problem.trust_groups():
-        idx = group.blocks.ravel()
-        m = idx.size
-        r = np.arange(m)
-        nb, bs = group.blocks.shape
-        if norm == "inf" or bs == 1:
-            lo = prog.rows("nonneg", r, idx, -np.ones(m), np.zeros(m))  # r + zr - z >= 0
-            hi = prog.rows("nonneg", r, idx, np.ones(m), np.zeros(m))  # r - zr + z >= 0
-            trust.append((group, "box", idx, lo, hi, None))
-        elif norm == "1":
-            w = prog.variables(m)
-            lo = prog.rows(
-                "nonneg", np.r_[r, r], np.r_[w + r, idx], np.r_[np.ones(m), -np.ones(m)], np.zeros(m)
-            )
-            hi = prog.rows("nonneg", np.r_[r, r], np.r_[w + r, idx], np.ones(2 * m), np.zeros(m))
-            cap = prog.rows("nonneg", np.repeat(np.arange(nb), bs), w + r, -np.ones(m), np.zeros(nb))
-            trust.append((group, "l1", idx, lo, hi, cap))
-        elif norm == "2":
-            t = prog.variables(nb)
-            cap = prog.rows("nonneg", np.arange(nb), t + np.arange(nb), -np.ones(nb), np.zeros(nb))
-            heads = np.arange(nb) * (bs + 1)
-            body = (r // bs) * (bs + 1) + r % bs + 1
-            cone = prog.rows(
-                "soc",
-                np.r_[heads, body],
-                np.r_[t + np.arange(nb), idx],
-                np.ones(nb + m),
-                np.zeros(nb * (bs + 1)),
-                (bs + 1,) * nb,
-            )
-            trust.append((group, "l2", idx, cone, body, cap))
-        else:
-            raise ValueError(f"unknown trust-region norm {norm!r}")
-
-    lay.rows, lay.cols, lay.vals, lay.b, lay.cones = prog.finish()
-    lay.n_x, lay.m = prog.n_x, prog.m
-    q = np.zeros(prog.n_x)
-    for index, values in lay.q_parts:
-        np.add.at(q, index, values)
-    lay.q = q
-    # per-solve value slots, as global indices
-    lay.jac_eq = [(blk.entries(0, eq_pat.nnz), sign, blk.row_slice) for blk, sign in lay.eq_slots]
-    lay.jac_in = [(blk.entries(0, in_pat.nnz), sign, blk.row_slice) for blk, sign in lay.in_slots]
-    lay.trust_rows = []
-    for group, kind, idx, first, second, cap_blk in trust:
-        cap_rows = cap_blk.row_slice if cap_blk is not None else None  # l1, l2 (box: none)
-        if isinstance(second, _Block):  # box, l1: the lower and upper blocks
-            lay.trust_rows.append((group, kind, idx, first.row_slice, second.row_slice, cap_rows))
-        else:  # l2: the cone and its body rows
-            lay.trust_rows.append((group, kind, idx, first.row0 + second, None, cap_rows))
-    return lay
 
 
 class DirectSubproblem:
@@ -380,7 +116,7 @@ class DirectSubproblem:
         BUILDS.add("direct")
         self.problem, self.norm, self.formulation = problem, norm, formulation
         self.refresh_every = refresh_every
-        lay = self._lay = _write(problem, description, norm, formulation)
+        lay = self._lay = write(problem, description, norm, formulation)
         self.n_x, self.m, self.cones = lay.n_x, lay.m, lay.cones
         # the CSC pattern of A = -M: entries sorted by (column, row), duplicates summed
         key = lay.cols * lay.m + lay.rows
@@ -419,7 +155,7 @@ class DirectSubproblem:
         description = problem.convex_description()
         if description is None:
             raise ValueError("the direct backend needs the problem's convex_description()")
-        lay = _write(problem, description, self.norm, self.formulation)
+        lay = write(problem, description, self.norm, self.formulation)
         if not (np.array_equal(lay.rows, self._lay.rows) and np.array_equal(lay.cols, self._lay.cols)):
             raise ValueError("the convex description's sparsity differs within one structure_key")
         self.problem, self._lay = problem, lay
