@@ -179,6 +179,27 @@ class DirectSubproblem:
     ) -> SubproblemSolution:
         """Solve the subproblem linearised at ``z_ref`` (with ``eq``/``ineq`` evaluated there)."""
         start = time.perf_counter()
+        self._linearise(z_ref, eq, ineq)
+        self._trust_bounds(z_ref, radius, radius_factors)
+        if weight != self._weight:
+            self._q[self._lay.eq_penalty] = weight
+            self._q[self._lay.in_penalty] = weight
+            self._weight, self._q_dirty = weight, True
+        assembly = time.perf_counter() - start
+        x, status, solver_time = self._run_clarabel()
+        if x is None:
+            wall = time.perf_counter() - start
+            nan = np.full(self.problem.n, np.nan)
+            return SubproblemSolution(
+                nan, np.zeros(0), np.zeros(0), float("inf"), status, solver_time, wall, assembly
+            )
+        z, nu_eq, nu_in = self._unpack(x, z_ref, eq)
+        linear_cost = self.problem.cost(z) + weight * (np.abs(nu_eq).sum() + nu_in.sum())
+        wall = time.perf_counter() - start
+        return SubproblemSolution(z, nu_eq, nu_in, float(linear_cost), status, solver_time, wall, assembly)
+
+    def _linearise(self, z_ref: np.ndarray, eq: Evaluation, ineq: Evaluation) -> None:
+        """The Jacobian entries into A and the linearisation offsets into b."""
         lay, b = self._lay, self._b
         for slots, pat, ev in ((lay.jac_eq, self._eq_pat, eq), (lay.jac_in, self._in_pat, ineq)):
             if not slots:
@@ -195,7 +216,13 @@ class DirectSubproblem:
                 self._data[pos] = self._vals[entries]
         else:
             self._scatter()
-        for group, kind, idx, lo, hi, cap in lay.trust_rows:
+
+    def _trust_bounds(
+        self, z_ref: np.ndarray, radius: float, radius_factors: dict[str, float] | None
+    ) -> None:
+        """The trust region's constants ``r +- zr`` into b."""
+        b = self._b
+        for group, kind, idx, lo, hi, cap in self._lay.trust_rows:
             r = trust_radius(group, radius, radius_factors)
             zr = z_ref[idx]
             if kind == "box":
@@ -204,11 +231,9 @@ class DirectSubproblem:
                 b[lo], b[hi], b[cap] = zr, -zr, r
             else:
                 b[lo], b[cap] = -zr, r
-        if weight != self._weight:
-            self._q[lay.eq_penalty] = weight
-            self._q[lay.in_penalty] = weight
-            self._weight, self._q_dirty = weight, True
-        assembly = time.perf_counter() - start
+
+    def _run_clarabel(self) -> tuple[np.ndarray | None, str, float]:
+        """(x or None when there is no solution, status in cvxpy's words, Clarabel's time)."""
         solver_time = math.nan
         try:
             solver = self._push()
@@ -225,12 +250,12 @@ class DirectSubproblem:
             status = f"solver_error: {type(exc).__name__}: {exc}"
         self._solves += 1
         if status not in ("optimal", "optimal_inaccurate"):
-            wall = time.perf_counter() - start
-            nan = np.full(self.problem.n, np.nan)
-            return SubproblemSolution(
-                nan, np.zeros(0), np.zeros(0), float("inf"), status, solver_time, wall, assembly
-            )
-        x = np.asarray(result.x, dtype=float)
+            return None, status, solver_time
+        return np.asarray(result.x, dtype=float), status, solver_time
+
+    def _unpack(self, x: np.ndarray, z_ref: np.ndarray, eq: Evaluation):
+        """(z, nu_eq, nu_in) from Clarabel's x."""
+        lay = self._lay
         z = x[: self.problem.n].copy()
         if lay.nu_eq is not None:
             nu_eq = x[lay.nu_eq].copy()
@@ -243,9 +268,7 @@ class DirectSubproblem:
         else:
             nu_eq = np.zeros(0)
         nu_in = np.maximum(x[lay.nu_in], 0.0) if lay.nu_in is not None else np.zeros(0)
-        linear_cost = self.problem.cost(z) + weight * (np.abs(nu_eq).sum() + nu_in.sum())
-        wall = time.perf_counter() - start
-        return SubproblemSolution(z, nu_eq, nu_in, float(linear_cost), status, solver_time, wall, assembly)
+        return z, nu_eq, nu_in
 
     def _push(self) -> clarabel.DefaultSolver:
         """Hand the current data to Clarabel: an in-place update of A's values, b and, if lambda
