@@ -27,6 +27,19 @@ ORIGIN = GeoPoint(47.397742, 8.545594, 488.0)
 ROOT = Path(__file__).resolve().parent.parent
 MISSION_CONFIGS = ROOT / "mission_configs"
 
+#: The smallest valid mission file as text: one vehicle, a short hop (tests edit it in place).
+HOP_MISSION = """\
+name: hop
+origin: {lat: 47.397742, lon: 8.545594, alt: 488.0}
+defaults:
+  limits: {max_speed: 5.0, max_thrust_accel: 15.0}
+planner: {final_time: free, nodes: 20}
+vehicles:
+  - name: alpha
+    start: {position: [0, 0, -2], velocity: [0, 0, 0]}
+    goal:  {position: [8, 3, -4], velocity: [0, 0, 0]}
+"""
+
 
 def vehicle(name: str, start, goal, v0=(0, 0, 0), vf=(0, 0, 0), vmax=5.0, amax=15.0) -> Vehicle:
     f = lambda x: tuple(float(c) for c in x)  # noqa: E731

@@ -11,18 +11,9 @@ import pytest
 
 from companion.cli import main
 from companion.constants import GRAVITY
+from tests.helpers import HOP_MISSION
 
-GOOD = """\
-name: hop
-origin: {lat: 47.397742, lon: 8.545594, alt: 488.0}
-defaults:
-  limits: {max_speed: 5.0, max_thrust_accel: 15.0}
-planner: {final_time: free, nodes: 20}
-vehicles:
-  - name: alpha
-    start: {position: [0, 0, -2], velocity: [0, 0, 0]}
-    goal:  {position: [8, 3, -4], velocity: [0, 0, 0]}
-"""
+GOOD = HOP_MISSION
 
 
 def _write(tmp_path: Path, text: str, name: str = "m.yaml") -> str:

@@ -19,21 +19,11 @@ from companion.mission import MissionError, load_mission, parse_mission
 from companion.mission import limits as LIM
 from companion.mission import load as L
 from companion.mission.errors import Problem, printable
+from tests.helpers import HOP_MISSION, ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 SRC = "m.yaml"
 
-BASE = """\
-name: hop
-origin: {lat: 47.397742, lon: 8.545594, alt: 488.0}
-defaults:
-  limits: {max_speed: 5.0, max_thrust_accel: 15.0}
-planner: {final_time: free, nodes: 20}
-vehicles:
-  - name: alpha
-    start: {position: [0, 0, -2], velocity: [0, 0, 0]}
-    goal:  {position: [8, 3, -4], velocity: [0, 0, 0]}
-"""
+BASE = HOP_MISSION
 
 
 def _fleet(count: int, nodes: int = 40, extra: str = "") -> str:
