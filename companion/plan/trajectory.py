@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
@@ -48,6 +49,26 @@ class VehicleTrajectory:
     @property
     def accel_setpoint(self) -> np.ndarray:
         return self.thrust_accel + G_NED
+
+    @cached_property
+    def _kinematic_accel(self) -> np.ndarray:
+        """``thrust_accel + g`` per node, computed once (position_at's hot path)."""
+        return self.thrust_accel + G_NED
+
+    def position_at(self, times) -> np.ndarray:
+        """Positions (M, 3) at the given times: exactly ``sample(times).position`` (the same
+        arithmetic), without the rest of the state. The dense checks call this some forty
+        times per constraint (each golden-section step of continuous_minimum), on arrays of a
+        few elements, so it avoids numpy's slower generic calls (np.clip)."""
+        t = np.asarray(times, dtype=float).reshape(-1)
+        first, last = self.t[0], self.t[-1]
+        t = np.minimum(np.maximum(t, first), last)
+        if last <= first:
+            return np.tile(self.position[0], (t.size, 1))
+        i = np.searchsorted(self.t, t, side="right")
+        i = np.minimum(np.maximum(i, 1), self.t.size - 1)
+        s = (t - self.t[i - 1])[:, None]
+        return self.position[i - 1] + self.velocity[i - 1] * s + self._kinematic_accel[i] * s * s / 2
 
     def sample(self, times) -> Sample:
         """Exact state at the given times; outside [0, final_time] the vehicle HOLDS the end

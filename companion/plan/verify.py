@@ -141,7 +141,7 @@ def obstacle_margin(
     centre = np.asarray(center, float)
 
     def margin(t):
-        p = tr.sample(t).position
+        p = tr.position_at(t)
         return np.where(
             in_height_band(p[:, 2], z_range), np.linalg.norm(p[:, :2] - centre, axis=1) - keep_out, math.inf
         )
@@ -156,10 +156,7 @@ def rod_obstacle_margin(
     centre = np.asarray(center, float)
 
     def margin(t):
-        return (
-            band_segment_distance(tr_a.sample(t).position, tr_b.sample(t).position, centre, z_range)
-            - keep_out
-        )
+        return band_segment_distance(tr_a.position_at(t), tr_b.position_at(t), centre, z_range) - keep_out
 
     return margin
 
@@ -170,7 +167,7 @@ def separation_margin(
     """t -> distance between two vehicles minus the separation."""
 
     def margin(t):
-        return np.linalg.norm(tr_a.sample(t).position - tr_b.sample(t).position, axis=1) - distance
+        return np.linalg.norm(tr_a.position_at(t) - tr_b.position_at(t), axis=1) - distance
 
     return margin
 
@@ -189,9 +186,7 @@ def verify(
     _check_links(c, mission, nodes, "nodes", tol)
     _check_separation(c, mission, nodes, "nodes", tol)
     _check_obstacles_continuous(c, mission, trajectories, times, tol)
-    _check_links(
-        c, mission, {name: tr.sample(times).position for name, tr in trajectories.items()}, "dense", tol
-    )
+    _check_links(c, mission, {name: tr.position_at(times) for name, tr in trajectories.items()}, "dense", tol)
     _check_separation_continuous(c, mission, trajectories, times, tol)
     return Verification(not c.violations, c.margins, c.violations)
 
