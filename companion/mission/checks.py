@@ -138,9 +138,9 @@ def _check_rod_geometry(link: Link, path: str, vehicles: dict[str, Vehicle], rd:
                 f"at {end}, {a.name!r} and {b.name!r} are {num(distance)} m apart, not the rod "
                 f"length {show(link.length)} m (tolerance {num(tolerance)} m)",
             )
-        if link.max_slope_deg is not None:
+        allowed = link.max_height_difference
+        if allowed is not None:
             rise = abs(float(pa[2] - pb[2]))
-            allowed = link.length * math.sin(math.radians(link.max_slope_deg))
             if rise > allowed + tolerance:
                 slope = math.degrees(math.asin(min(1.0, rise / link.length)))
                 rd.report_at(

@@ -6,6 +6,7 @@ These dataclasses carry already-validated values: the loader is the only place t
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from companion.constants import GRAVITY, GeoPoint  # noqa: F401 - re-exported: their one home
@@ -52,6 +53,13 @@ class Link:
     between: tuple[str, str]
     length: float  # m
     max_slope_deg: float | None = None  # None = no slope bound
+
+    @property
+    def max_height_difference(self) -> float | None:
+        """The largest |z_a - z_b| the slope bound allows, m (None: no bound)."""
+        if self.max_slope_deg is None:
+            return None
+        return self.length * math.sin(math.radians(self.max_slope_deg))
 
 
 @dataclass(frozen=True)

@@ -172,7 +172,7 @@ def build_problem(mission: Mission, vehicles: Sequence[Vehicle]) -> TrajectoryPr
             index[link.between[0]],
             index[link.between[1]],
             link.length,
-            None if link.max_slope_deg is None else link.length * math.sin(math.radians(link.max_slope_deg)),
+            link.max_height_difference,
         )
         for link in mission.links
         if link.between[0] in index

@@ -309,8 +309,8 @@ def _check_links(
         c.worst(f"rod_length_error_{where}_m", err, smaller_is_worse=False)
         if err > rel * link.length:
             c.fail(f"rod {a}-{b} length off by {err:.4f} m ({where}; allowed {rel * link.length:.4f})")
-        if link.max_slope_deg is not None and where == "nodes":
-            allowed = link.length * np.sin(np.radians(link.max_slope_deg))
+        allowed = link.max_height_difference
+        if allowed is not None and where == "nodes":
             slope_margin = (allowed - np.abs(diff[:, 2])).min()
             c.worst("rod_slope_margin_m", slope_margin)
             if slope_margin < -tol.clearance_m:
