@@ -234,3 +234,27 @@ def test_a_slow_time_hint_costs_no_iteration(unhinted):
     _sound(m, plan)
     assert plan.iterations <= unhinted["single"].iterations
     assert plan.final_time == pytest.approx(unhinted["single"].final_time, rel=1e-9)
+
+
+OVERLAPPING_PILLARS = """\
+name: pillars_097
+origin: {lat: 47.397742, lon: 8.545594, alt: 488.0}
+defaults:
+  limits: {max_speed: 7.636847, max_thrust_accel: 16.824493}
+planner: {final_time: free, nodes: 30}
+vehicles:
+  - name: a
+    start: {position: [-6.628999, 6.677544, -2.319534]}
+    goal:  {position: [-25.480252, 20.021950, -3.006949]}
+obstacles:
+  - {type: cylinder, center: [-10.636990, 11.558126], radius: 1.684426, margin: 0.337890}
+  - {type: cylinder, center: [-13.405452, 10.034098], radius: 1.365580, margin: 0.473993}
+"""
+
+
+def test_two_pillars_whose_keep_outs_overlap_are_passed_as_one_wall():
+    """The random sweep's one failure (tools/robustness.py seed 0): the guess went round the
+    first pillar into the second, and SCvx converged 0.7 m inside it (44 iterations)."""
+    m, plan = _plan(OVERLAPPING_PILLARS)
+    _sound(m, plan)
+    assert plan.iterations <= 20

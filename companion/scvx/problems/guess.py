@@ -83,22 +83,65 @@ def _cluster_shift(centroid: np.ndarray, extent: float, s: np.ndarray, spec: Tra
     if spec.separations:
         gap = max(sp_.distance for sp_ in spec.separations)
         shift += -left * gap * np.sin(np.pi * s)[:, None]  # keep right
-    for cyl in spec.cylinders:
+    for group in _walls(spec, extent):
         path = centroid[:, :2] + shift
-        need = 1.3 * (cyl.keep_out + extent)
-        # closest approach of the polyline (its chords, not just its nodes: coarse
-        # nodes can straddle a pillar)
-        i, u = _closest_chord(path, np.asarray(cyl.center))
-        closest = path[i] + u * (path[i + 1] - path[i])
-        rel = closest - np.asarray(cyl.center)
-        peak = s[i] + u * (s[i + 1] - s[i])
-        if np.linalg.norm(rel) >= need or peak <= 0.0 or peak >= 1.0:
+        passes = [_pass(path, s, cyl, extent) for cyl in group]
+        near = [ps for ps in passes if ps is not None and ps[0] < ps[1]]
+        if not near:
             continue
-        # push sideways (across the direction of travel), to the side it passes on
-        lateral = float(rel @ left)
-        away = left if lateral >= 0 else -left
-        shift += away * (need - abs(lateral)) * _bump(s, peak)[:, None]
+        if len(group) == 1:  # push sideways (across the direction of travel), to the side it passes on
+            _, need, rel, peak = near[0]
+            lateral = float(rel @ left)
+            away = left if lateral >= 0 else -left
+            shift += away * (need - abs(lateral)) * _bump(s, peak)[:, None]
+            continue
+        # Pillars whose keep-outs overlap are one wall: pushed round one of them, the path
+        # would go into the next (a guess inside a keep-out is a local point SCvx may keep).
+        # Round all of them, on the side that needs the smaller push.
+        crossing = [ps for ps in passes if ps is not None]
+        pushes = {
+            side: max(need - float(rel @ (sign * left)) for _, need, rel, _ in crossing)
+            for side, sign in (("left", 1.0), ("right", -1.0))
+        }
+        side = min(pushes, key=lambda k: pushes[k])
+        away = left if side == "left" else -left
+        peak = float(np.mean([ps[3] for ps in crossing]))
+        shift += away * max(pushes[side], 0.0) * _bump(s, peak)[:, None]
     return shift
+
+
+#: The guess passes a pillar at this many times its keep-out (plus the cluster's extent): a
+#: margin, so that the first linearisation sees the pillar from outside.
+PASS_MARGIN = 1.3
+
+
+def _pass(path: np.ndarray, s: np.ndarray, cyl, extent: float):
+    """(distance, need, rel, peak) of a path's closest approach to a pillar: the distance of the
+    closest point of its chords (not just its nodes: coarse nodes can straddle a pillar), the
+    distance it should keep, the offset from the axis, and where along the path (0..1); None
+    when the closest approach is at an end (nothing to bend)."""
+    need = PASS_MARGIN * (cyl.keep_out + extent)
+    i, u = _closest_chord(path, np.asarray(cyl.center))
+    closest = path[i] + u * (path[i + 1] - path[i])
+    rel = closest - np.asarray(cyl.center)
+    peak = s[i] + u * (s[i + 1] - s[i])
+    if peak <= 0.0 or peak >= 1.0:
+        return None
+    return float(np.linalg.norm(rel)), need, rel, peak
+
+
+def _walls(spec: TrajectorySpec, extent: float) -> list[list]:
+    """The pillars in groups whose passing distances (PASS_MARGIN x (keep-out + extent))
+    overlap: each group is passed as one wall, in the order of the mission's first member."""
+    cyls = list(spec.cylinders)
+    reach = [PASS_MARGIN * (c.keep_out + extent) for c in cyls]
+    edges = [
+        (a, b)
+        for a in range(len(cyls))
+        for b in range(a + 1, len(cyls))
+        if np.hypot(*(np.asarray(cyls[a].center) - np.asarray(cyls[b].center))) < reach[a] + reach[b]
+    ]
+    return [[cyls[k] for k in sorted(group)] for group in connected_components(len(cyls), edges)]
 
 
 def _kinematics(p: np.ndarray, vs: Sequence[VehicleSpec], dt: float) -> tuple[np.ndarray, np.ndarray]:
