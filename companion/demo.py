@@ -65,17 +65,7 @@ def run_demo(mission_path: Path, flavor: str, out: Path) -> int:
     origin, specs = mission_specs(mission, flavor)
     base = free_udp_ports(len(specs))
     gcs_port = free_udp_ports(1)
-    config = DaemonConfig(
-        vehicles=tuple(
-            VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", flavor, drag_per_s=SIM_DRAG_PER_S)
-            for i, v in enumerate(mission.vehicles)
-        ),
-        gcs=f"udpout:127.0.0.1:{gcs_port}",
-        log_dir=out,
-        mission_dir=out / "missions",
-        hold_then_land_s=3.0,
-        source="<demo>",
-    )
+    config = _demo_config(mission, flavor, base, gcs_port, out)
     ground_url = f"udpin:127.0.0.1:{gcs_port}"
     print(
         f"demo: {mission.name} on {len(specs)} simulated {flavor} vehicle(s), output in {out}/",
@@ -100,8 +90,30 @@ def run_demo(mission_path: Path, flavor: str, out: Path) -> int:
         final = daemon.wait(states=(MissionState.FINISHED, MissionState.FAILED), timeout=LANDING_TIMEOUT_S)
         outcome = run.executor.outcome
         state = run.executor.state
+    _report(daemon, mission, run, out, completed, final, outcome.reason or state.value)
+    return EXIT_OK if completed and final is MissionState.FINISHED else EXIT_FAILED
+
+
+def _demo_config(mission, flavor: str, base: int, gcs_port: int, out: Path) -> DaemonConfig:
+    """The daemon's configuration for the demo: one loopback link per simulated vehicle, the
+    ground link, logs and missions under ``out``."""
+    return DaemonConfig(
+        vehicles=tuple(
+            VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", flavor, drag_per_s=SIM_DRAG_PER_S)
+            for i, v in enumerate(mission.vehicles)
+        ),
+        gcs=f"udpout:127.0.0.1:{gcs_port}",
+        log_dir=out,
+        mission_dir=out / "missions",
+        hold_then_land_s=3.0,
+        source="<demo>",
+    )
+
+
+def _report(daemon, mission, run, out: Path, completed: bool, final, why_not: str) -> None:
+    """The summary (printed and written to summary.txt) and the flight plots."""
     lines = [
-        f"mission {mission.name}: {'completed' if completed else 'NOT completed: ' + (outcome.reason or state.value)}"
+        f"mission {mission.name}: {'completed' if completed else 'NOT completed: ' + why_not}"
         f", {'landed' if final is MissionState.FINISHED else 'not landed'}",
         f"plan: final time {run.plan.final_time:.3f} s, {run.plan.iterations} SCvx iterations, "
         f"plan time {run.plan.plan_time_s * 1e3:.0f} ms",
@@ -118,7 +130,6 @@ def run_demo(mission_path: Path, flavor: str, out: Path) -> int:
     text = "\n".join(lines)
     print(text)
     (out / "summary.txt").write_text(text + "\n")
-    return EXIT_OK if completed and final is MissionState.FINISHED else EXIT_FAILED
 
 
 def land_over_mavlink(url: str) -> None:
