@@ -81,6 +81,11 @@ def band_segment_distance(pa: np.ndarray, pb: np.ndarray, c: np.ndarray, z_range
     return np.where(keep, segment_point_distance(a[:, :2], b[:, :2], c), np.inf)
 
 
+#: A floor on a segment's squared length (m^2) in rod_clearance: a rod is metres long, so this
+#: only keeps a degenerate segment (both ends at one point, 1 um apart) from dividing by zero.
+MIN_SQUARED_LENGTH = 1e-12
+
+
 def rod_clearance(p1: np.ndarray, p2: np.ndarray, c: np.ndarray, r: float):
     """The seed's (appendix A) windowed rod-vs-cylinder constraint, in the horizontal plane.
 
@@ -108,7 +113,7 @@ def rod_clearance(p1: np.ndarray, p2: np.ndarray, c: np.ndarray, r: float):
         ds/dp  = w' (z_line - z_end) dx/dp + w dz_line/dp + (1 - w) dz_end/dp
     """
     d = p2 - p1
-    dd = np.maximum(np.sum(d * d, axis=-1, keepdims=True), 1e-12)
+    dd = np.maximum(np.sum(d * d, axis=-1, keepdims=True), MIN_SQUARED_LENGTH)
     num = np.sum((c - p1) * d, axis=-1, keepdims=True)
     x = num / dd
     Y = p1 + d * x - c
