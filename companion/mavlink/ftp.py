@@ -56,6 +56,10 @@ most ``max_entries * max_file_bytes`` bytes; ``max_write_sessions`` uploads and
 ``MAX_WRITE_RANGES`` disjoint pieces per upload; the last reply of ``REPLY_CACHE_SENDERS``
 senders. Only regular files are opened, read or truncated: a FIFO or device node inside
 ``root`` (put there by other means) would block the server in open() or read for ever.
+
+This module holds the opcode handlers (:class:`FtpServer`) and the link glue
+(:class:`FtpEndpoint`); the request plumbing, path confinement, sessions, uploads and replies
+are in :mod:`companion.mavlink.ftp_server`.
 """
 
 from __future__ import annotations
@@ -64,151 +68,44 @@ import errno as errno_codes
 import logging
 import os
 import struct
-import tempfile
-import threading
-import time
-from collections import Counter, OrderedDict
-from collections.abc import Callable
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import IO
 
 from .ftp_protocol import HEADER_LEN, MAX_DATA, PAYLOAD_LEN, ErrorCode, FtpPayload, Opcode, crc32
+from .ftp_server import uploads
+from .ftp_server.core import FtpStats, Handler, ServerCore
+from .ftp_server.nak import Nak as _Nak
+from .ftp_server.nak import nak_for_oserror as _nak_for_oserror
+from .ftp_server.paths import TEMP_PREFIX
+from .ftp_server.replies import REPLY_CACHE_SENDERS, ack
+from .ftp_server.sessions import MAX_READ_SESSIONS, MAX_WRITE_RANGES, ByteRanges, Sender, Session
+
+__all__ = [
+    "HEADER_LEN",
+    "MAX_DATA",
+    "PAYLOAD_LEN",
+    "ErrorCode",
+    "FtpPayload",
+    "Opcode",
+    "crc32",
+    "MAX_READ_SESSIONS",
+    "MAX_WRITE_RANGES",
+    "REPLY_CACHE_SENDERS",
+    "TEMP_PREFIX",
+    "ByteRanges",
+    "Sender",
+    "Session",
+    "FtpStats",
+    "FtpServer",
+    "FtpEndpoint",
+]
 
 log = logging.getLogger("companion.mavlink.ftp")
 
-Sender = tuple[int, int]  # (system id, component id) of the requester
 
-MAX_READ_SESSIONS = 2  # downloads are rare on a companion; uploads are limited by the caller
-TEMP_PREFIX = ".ftp-upload-"  # hidden, refused as a client path, skipped in listings
-MAX_WRITE_RANGES = 4096  # disjoint written ranges tracked per upload (bounds memory and time)
-REPLY_CACHE_SENDERS = 32  # senders whose last reply is kept for retransmission
-
-
-class _Nak(Exception):
-    """Raised by a handler to answer NAK ``code`` (with ``errno`` for FailErrno)."""
-
-    def __init__(self, code: ErrorCode, err: int = 0, why: str = "") -> None:
-        super().__init__(why or code.name)
-        self.code = code
-        self.errno = err
-
-
-def _nak_for_oserror(err: OSError) -> _Nak:
-    """PX4 ``_process_request``: EEXIST → FileExists, ENOENT → FileNotFound, else FailErrno."""
-    if err.errno == errno_codes.EEXIST:
-        return _Nak(ErrorCode.FILE_EXISTS, why=str(err))
-    if err.errno == errno_codes.ENOENT:
-        return _Nak(ErrorCode.FILE_NOT_FOUND, why=str(err))
-    return _Nak(ErrorCode.FAIL_ERRNO, (err.errno or errno_codes.EIO) & 0xFF, str(err))
-
-
-class ByteRanges:
-    """Disjoint, sorted [start, end) ranges written so far (an upload may arrive out of order:
-    pymavlink keeps several writes in flight and repeats lost ones)."""
-
-    def __init__(self) -> None:
-        self.ranges: list[tuple[int, int]] = []
-
-    def add(self, start: int, end: int) -> None:
-        if end <= start:
-            return
-        kept: list[tuple[int, int]] = []
-        for a, b in self.ranges:
-            if b < start or a > end:  # disjoint and not touching
-                kept.append((a, b))
-            else:
-                start, end = min(a, start), max(b, end)
-        kept.append((start, end))
-        kept.sort()
-        self.ranges = kept
-
-    def covers(self, length: int) -> bool:
-        """True if exactly [0, length) is written, with no hole."""
-        return self.ranges == ([(0, length)] if length else [])
-
-
-@dataclass
-class Session:
-    """An open file: a download (``fh`` on the file) or an upload (``fh`` on its temp file)."""
-
-    id: int
-    owner: Sender
-    writing: bool
-    path: Path  # the file read, or the upload's final name
-    fh: IO[bytes]
-    last_activity: float
-    size: int = 0  # file size (read), or bytes up to the furthest write (upload)
-    temp: Path | None = None
-    written: ByteRanges = field(default_factory=ByteRanges)
-    failed: str = ""  # why an upload can no longer be committed
-
-    def close(self) -> None:
-        try:
-            self.fh.close()
-        except OSError:
-            pass
-
-    def discard(self) -> None:
-        """Close; an upload's temp file is removed, so nothing of it is left in root."""
-        self.close()
-        if self.temp is not None:
-            try:
-                self.temp.unlink()
-            except FileNotFoundError:
-                pass
-            except OSError as err:
-                log.warning("ftp: could not remove %s: %s", self.temp, err)
-
-
-@dataclass
-class FtpStats:
-    requests: int = 0
-    retransmitted: int = 0  # repeated requests answered from the reply cache
-    ignored: int = 0  # too short/long, or a reply (ACK/NAK) sent to us
-    naks: Counter = field(default_factory=Counter)  # by ErrorCode name
-    files_written: int = 0
-    sessions_expired: int = 0
-    internal_errors: int = 0  # bugs: must stay 0 (the fuzz test checks it)
-
-
-@dataclass
-class _CachedReply:
-    request: bytes  # header + data[:size] of the request answered
-    reply: bytes
-
-
-class FtpServer:
+class FtpServer(ServerCore):
     """MAVLink FTP confined to ``root`` (see module docstring). Thread-safe."""
 
-    def __init__(
-        self,
-        root: Path,
-        *,
-        max_file_bytes: int = 1_000_000,
-        max_write_sessions: int = 1,
-        max_entries: int = 256,
-        session_timeout_s: float = 10.0,
-        write_allowed: Callable[[], str | None] = lambda: None,
-        on_file_written: Callable[[Path], None] = lambda p: None,
-        clock: Callable[[], float] = time.monotonic,
-    ) -> None:
-        root = Path(root)
-        root.mkdir(parents=True, exist_ok=True)
-        self.root = root.resolve(strict=True)
-        self.max_file_bytes = int(max_file_bytes)
-        self.max_write_sessions = int(max_write_sessions)
-        self.max_entries = int(max_entries)
-        self.session_timeout_s = float(session_timeout_s)
-        self.write_allowed = write_allowed
-        self.on_file_written = on_file_written
-        self.clock = clock
-        self.stats = FtpStats()
-        self.sessions: dict[int, Session] = {}
-        self._replies: OrderedDict[Sender, _CachedReply] = OrderedDict()
-        self._written: list[Path] = []  # notifications to deliver outside the lock
-        self._lock = threading.RLock()
-        self._handlers: dict[int, Callable[[FtpPayload, Sender], FtpPayload]] = {
+    def opcode_handlers(self) -> dict[int, Handler]:
+        return {
             Opcode.NONE: self._op_none,
             Opcode.TERMINATE_SESSION: self._op_terminate,
             Opcode.RESET_SESSIONS: self._op_reset,
@@ -227,239 +124,32 @@ class FtpServer:
             Opcode.CALC_FILE_CRC32: self._op_crc,
         }
 
-    # ------------------------------------------------------------------ entry points
-    def handle(self, payload: bytes, sender: tuple[int, int]) -> bytes | None:
-        """Answer one request payload from ``sender`` = (system, component): the 251-byte reply
-        payload, or None when there is nothing to answer (not a request). Never raises."""
-        try:
-            with self._lock:
-                return self._handle_locked(bytes(payload), (int(sender[0]), int(sender[1])))
-        except Exception:  # a bug must not take the link down with it; counted, tested for
-            self.stats.internal_errors += 1
-            log.exception("ftp: internal error handling a request")
-            return None
-        finally:
-            self._deliver_written()
-
-    def service(self) -> int:
-        """Close sessions idle for more than ``session_timeout_s`` (an abandoned upload leaves
-        nothing). Call it periodically; :meth:`handle` calls it too. Returns how many closed."""
-        with self._lock:
-            return self._expire(self.clock())
-
-    def close(self) -> None:
-        """Discard every open session (daemon shutdown): unfinished uploads leave nothing."""
-        with self._lock:
-            for session in list(self.sessions.values()):
-                session.discard()
-            self.sessions.clear()
-
-    # ------------------------------------------------------------------ request plumbing
-    def _handle_locked(self, payload: bytes, sender: Sender) -> bytes | None:
-        if not HEADER_LEN <= len(payload) <= PAYLOAD_LEN:
-            self.stats.ignored += 1  # no header to answer, or not a MAVLink payload at all
-            return None
-        req = FtpPayload.unpack(payload)
-        if req.opcode in (Opcode.ACK, Opcode.NAK):
-            self.stats.ignored += 1  # a reply looped back: answering it could ping-pong
-            return None
-        self.stats.requests += 1
-        self._expire(self.clock())
-        key = payload[:HEADER_LEN] + req.body
-        cached = self._replies.get(sender)
-        if cached is not None and cached.request == key:
-            self.stats.retransmitted += 1  # our reply was lost; do not act twice
-            return cached.reply
-        reply = self._dispatch(req, sender).pack()
-        self._remember(sender, key, reply)
-        return reply
-
-    def _remember(self, sender: Sender, key: bytes, reply: bytes) -> None:
-        self._replies[sender] = _CachedReply(key, reply)
-        self._replies.move_to_end(sender)
-        while len(self._replies) > REPLY_CACHE_SENDERS:
-            self._replies.popitem(last=False)
-
-    def _dispatch(self, req: FtpPayload, sender: Sender) -> FtpPayload:
-        try:
-            if req.size > MAX_DATA:  # PX4: "basic sanity checks; must validate length before use"
-                raise _Nak(ErrorCode.INVALID_DATA_SIZE)
-            handler = self._handlers.get(req.opcode)
-            if handler is None:
-                raise _Nak(ErrorCode.UNKNOWN_COMMAND)
-            return handler(req, sender)
-        except _Nak as nak:
-            return self._nak(req, nak)
-
-    @staticmethod
-    def _ack(
-        req: FtpPayload, data: bytes = b"", *, session: int | None = None, burst_complete: int = 0
-    ) -> FtpPayload:
-        return FtpPayload(
-            seq_number=(req.seq_number + 1) & 0xFFFF,
-            session=req.session if session is None else session,
-            opcode=Opcode.ACK,
-            size=len(data),
-            req_opcode=req.opcode,
-            burst_complete=burst_complete,
-            offset=req.offset,
-            data=data,
-        )
-
-    def _nak(self, req: FtpPayload, nak: _Nak) -> FtpPayload:
-        self.stats.naks[nak.code.name] += 1
-        data = bytes([nak.code]) + (bytes([nak.errno & 0xFF]) if nak.code == ErrorCode.FAIL_ERRNO else b"")
-        log.debug("ftp: NAK %s to opcode %d: %s", nak.code.name, req.opcode, nak)
-        return FtpPayload(
-            seq_number=(req.seq_number + 1) & 0xFFFF,
-            session=req.session,
-            opcode=Opcode.NAK,
-            size=len(data),
-            req_opcode=req.opcode & 0xFF,
-            offset=req.offset,
-            data=data,
-        )
-
-    def _deliver_written(self) -> None:
-        with self._lock:
-            paths, self._written = self._written, []
-        for path in paths:
-            try:
-                self.on_file_written(path)
-            except Exception:  # the daemon's business, not the protocol's
-                log.exception("ftp: on_file_written(%s) failed", path)
-
-    # ------------------------------------------------------------------ paths
-    def _parse_path(self, raw: bytes, *, allow_root: bool = False) -> Path:
-        """A client path → a path inside root, or NAK. Leading '/' means root (see docstring)."""
-        raw = raw.rstrip(b"\0")  # MAVSDK counts the C string's terminator in size
-        if b"\0" in raw:
-            raise _Nak(ErrorCode.FAIL_ERRNO, errno_codes.EINVAL, "NUL inside a path")
-        try:
-            text = raw.decode("utf-8")
-        except UnicodeDecodeError:
-            raise _Nak(ErrorCode.FAIL_ERRNO, errno_codes.EINVAL, "path is not UTF-8") from None
-        parts = [p for p in text.split("/") if p not in ("", ".")]
-        if any(p == ".." for p in parts):
-            raise _Nak(ErrorCode.FILE_PROTECTED, why="'..' in a path")
-        if any(p.startswith(TEMP_PREFIX) for p in parts):
-            raise _Nak(ErrorCode.FILE_PROTECTED, why="an upload in progress")
-        if not parts and not allow_root:
-            raise _Nak(ErrorCode.FAIL_ERRNO, errno_codes.EINVAL, "empty path")
-        path = self.root.joinpath(*parts)
-        self._check_inside(path)
-        return path
-
-    def _check_inside(self, path: Path) -> None:
-        """Refuse a path that resolves (through symlinks) outside root."""
-        try:
-            resolved = path.resolve(strict=False)
-        except (OSError, RuntimeError):  # symlink loop and the like
-            raise _Nak(ErrorCode.FILE_PROTECTED, why="unresolvable path") from None
-        if resolved != self.root and self.root not in resolved.parents:
-            raise _Nak(ErrorCode.FILE_PROTECTED, why="outside root")
-
-    def _existing_file(self, req: FtpPayload) -> Path:
-        path = self._parse_path(req.body)
-        if not path.exists():
-            raise _Nak(ErrorCode.FILE_NOT_FOUND)
-        if path.is_dir():
-            raise _Nak(ErrorCode.FAIL_ERRNO, errno_codes.EISDIR)
-        if not path.is_file():  # a FIFO would block open() for ever (see module docstring)
-            raise _Nak(ErrorCode.FAIL_ERRNO, errno_codes.EINVAL, "not a regular file")
-        return path
-
-    def _count_entries(self) -> int:
-        """Files and directories under root, every level, symlinks not followed; uploads in
-        progress (temp files) not counted: they are bounded by the session limit."""
-        count = 0
-        for _folder, dirs, files in os.walk(self.root):
-            count += len(dirs) + sum(not f.startswith(TEMP_PREFIX) for f in files)
-        return count
-
-    def _check_room(self, new_name: Path) -> None:
-        """NAK ENOSPC if making ``new_name`` (which does not exist yet) would put more than
-        ``max_entries`` entries under root."""
-        if new_name.exists() or new_name.is_symlink():
-            return  # replacing, not adding
-        if self._count_entries() >= self.max_entries:
-            raise _Nak(
-                ErrorCode.FAIL_ERRNO,
-                errno_codes.ENOSPC,
-                f"{self.max_entries} files and directories already stored",
-            )
-
-    # ------------------------------------------------------------------ sessions
-    def _session_for(self, req: FtpPayload, sender: Sender, *, writing: bool | None = None) -> Session:
-        session = self.sessions.get(req.session)
-        if session is None or session.owner != sender or (writing is not None and session.writing != writing):
-            raise _Nak(ErrorCode.INVALID_SESSION)
-        session.last_activity = self.clock()
-        return session
-
-    def _new_session_id(self, writing: bool) -> int:
-        open_same = sum(s.writing == writing for s in self.sessions.values())
-        limit = self.max_write_sessions if writing else MAX_READ_SESSIONS
-        if open_same >= limit:
-            raise _Nak(ErrorCode.NO_SESSIONS_AVAILABLE)
-        # lowest free id: MAVSDK never reads the id from the ACK and always uses session 0
-        return next(i for i in range(256) if i not in self.sessions)
-
-    def _expire(self, now: float) -> int:
-        expired = [s for s in self.sessions.values() if now - s.last_activity > self.session_timeout_s]
-        for session in expired:
-            log.warning(
-                "ftp: session %d of %s closed after %.0f s without activity%s",
-                session.id,
-                session.owner,
-                self.session_timeout_s,
-                " (upload discarded)" if session.writing else "",
-            )
-            self._drop(session)
-            self._replies.pop(session.owner, None)  # PX4 send(): _last_reply_valid = false
-        self.stats.sessions_expired += len(expired)
-        return len(expired)
-
-    def _drop(self, session: Session) -> None:
-        self.sessions.pop(session.id, None)
-        session.discard()
-
-    def _check_writable(self) -> None:
-        """NAK FileProtected while the daemon says no (a mission flying)."""
-        try:
-            reason = self.write_allowed()
-        except Exception:  # fail closed
-            log.exception("ftp: write_allowed() failed; refusing the write")
-            reason = "write_allowed() failed"
-        if reason:
-            raise _Nak(ErrorCode.FILE_PROTECTED, why=str(reason))
-
     # ------------------------------------------------------------------ opcodes: sessions
     def _op_none(self, req: FtpPayload, sender: Sender) -> FtpPayload:
-        return self._ack(req)  # PX4: "ignored, always acked"
+        return ack(req)  # PX4: "ignored, always acked"
 
     def _op_terminate(self, req: FtpPayload, sender: Sender) -> FtpPayload:
         session = self._session_for(req, sender)
         self.sessions.pop(session.id, None)
         if not session.writing:
             session.close()
-            return self._ack(req)
+            return ack(req)
         self._commit(session)
-        return self._ack(req)
+        return ack(req)
 
     def _op_reset(self, req: FtpPayload, sender: Sender) -> FtpPayload:
         for session in [s for s in self.sessions.values() if s.owner == sender]:
             self._drop(session)  # only the sender's own sessions (see module docstring)
-        return self._ack(req)
+        return ack(req)
 
     # ------------------------------------------------------------------ opcodes: reading
     def _op_list(self, req: FtpPayload, sender: Sender) -> FtpPayload:
-        directory = self._parse_path(req.body, allow_root=True)
+        directory = self.jail.parse(req.body, allow_root=True)
         if not directory.exists():
             raise _Nak(ErrorCode.FILE_NOT_FOUND)
         if not directory.is_dir():
             raise _Nak(ErrorCode.FAIL_ERRNO, errno_codes.ENOTDIR)
-        entries = self._list_entries(directory)
+        entries = self.jail.list_entries(directory)
         data = b""
         for entry in entries[req.offset :]:
             if len(data) + len(entry) > MAX_DATA:
@@ -467,40 +157,10 @@ class FtpServer:
             data += entry
         if not data:  # nothing from this offset on (see module docstring)
             raise _Nak(ErrorCode.EOF)
-        return self._ack(req, data)
-
-    def _list_entries(self, directory: Path) -> list[bytes]:
-        """PX4 ``_workList`` entries, sorted so an offset means the same entry every time:
-        ``F<name>\\t<size>\\0`` or ``D<name>\\0``; hidden: uploads in progress, anything that
-        resolves outside root, anything else than files and directories, and names too long
-        to fit one reply."""
-        try:
-            children = sorted(directory.iterdir(), key=lambda p: p.name)
-        except OSError as err:
-            raise _nak_for_oserror(err) from None
-        entries = []
-        for child in children:
-            entry = self._list_entry(child)
-            if entry is not None and len(entry) <= MAX_DATA:
-                entries.append(entry)
-        return entries
-
-    def _list_entry(self, child: Path) -> bytes | None:
-        if child.name.startswith(TEMP_PREFIX):
-            return None
-        try:
-            self._check_inside(child)
-            name = child.name.encode("utf-8")
-            if child.is_dir():
-                return b"D" + name + b"\0"
-            if child.is_file():
-                return b"F" + name + b"\t" + str(child.stat().st_size).encode() + b"\0"
-        except (_Nak, OSError, UnicodeEncodeError):
-            pass
-        return None
+        return ack(req, data)
 
     def _op_open_ro(self, req: FtpPayload, sender: Sender) -> FtpPayload:
-        path = self._existing_file(req)
+        path = self.jail.existing_file(req.body)
         session_id = self._new_session_id(writing=False)
         try:
             fh = open(path, "rb")
@@ -508,7 +168,7 @@ class FtpServer:
         except OSError as err:
             raise _nak_for_oserror(err) from None
         self.sessions[session_id] = Session(session_id, sender, False, path, fh, self.clock(), size=size)
-        return self._ack(req, struct.pack("<I", size & 0xFFFFFFFF), session=session_id)
+        return ack(req, struct.pack("<I", size & 0xFFFFFFFF), session=session_id)
 
     def _read_chunk(self, req: FtpPayload, sender: Sender) -> bytes:
         session = self._session_for(req, sender, writing=False)
@@ -524,13 +184,13 @@ class FtpServer:
             raise _nak_for_oserror(err) from None
 
     def _op_read(self, req: FtpPayload, sender: Sender) -> FtpPayload:
-        return self._ack(req, self._read_chunk(req, sender))
+        return ack(req, self._read_chunk(req, sender))
 
     def _op_burst(self, req: FtpPayload, sender: Sender) -> FtpPayload:
-        return self._ack(req, self._read_chunk(req, sender), burst_complete=1)
+        return ack(req, self._read_chunk(req, sender), burst_complete=1)
 
     def _op_crc(self, req: FtpPayload, sender: Sender) -> FtpPayload:
-        path = self._existing_file(req)
+        path = self.jail.existing_file(req.body)
         value = 0
         try:
             with open(path, "rb") as fh:
@@ -538,7 +198,7 @@ class FtpServer:
                     value = crc32(chunk, value)
         except OSError as err:
             raise _nak_for_oserror(err) from None
-        return self._ack(req, struct.pack("<I", value))
+        return ack(req, struct.pack("<I", value))
 
     # ------------------------------------------------------------------ opcodes: writing
     def _op_create(self, req: FtpPayload, sender: Sender) -> FtpPayload:
@@ -551,88 +211,42 @@ class FtpServer:
         """CreateFile (PX4: O_CREAT|O_TRUNC, so an upload replaces the file) and OpenFileWO
         (O_CREAT, content kept): both into a temp file beside the target, see _commit."""
         self._check_writable()
-        target = self._parse_path(req.body)
+        target = self.jail.parse(req.body)
         if target.is_dir():
             raise _Nak(ErrorCode.FAIL_ERRNO, errno_codes.EISDIR)
         if not target.parent.is_dir():
             raise _Nak(ErrorCode.FILE_NOT_FOUND, why="no such directory")
         self._check_room(target)
         session_id = self._new_session_id(writing=True)
-        fh, temp = self._temp_file(target)
+        fh, temp = uploads.temp_file(target)
         session = Session(session_id, sender, True, target, fh, self.clock(), temp=temp)
         if keep_content and target.exists():
             if not target.is_file():  # not a regular file: nothing to keep (and never read)
                 session.discard()
                 raise _Nak(ErrorCode.FAIL_ERRNO, errno_codes.EINVAL, "not a regular file")
-            self._copy_existing(session)
+            uploads.copy_existing(session, self.max_file_bytes)
         self.sessions[session_id] = session
-        return self._ack(req, struct.pack("<I", session.size & 0xFFFFFFFF), session=session_id)
-
-    def _temp_file(self, target: Path) -> tuple[IO[bytes], Path]:
-        try:
-            fd, name = tempfile.mkstemp(prefix=TEMP_PREFIX, suffix=".part", dir=target.parent)
-        except OSError as err:
-            raise _nak_for_oserror(err) from None
-        return os.fdopen(fd, "r+b"), Path(name)
-
-    def _copy_existing(self, session: Session) -> None:
-        """OpenFileWO keeps the content: the temp file starts as a copy of it."""
-        try:
-            if session.path.stat().st_size > self.max_file_bytes:
-                raise _Nak(ErrorCode.FAIL_ERRNO, errno_codes.EFBIG)
-            data = session.path.read_bytes()
-            session.fh.write(data)
-        except (_Nak, OSError) as err:
-            session.discard()
-            raise err if isinstance(err, _Nak) else _nak_for_oserror(err) from None
-        session.size = len(data)
-        session.written.add(0, len(data))
+        return ack(req, struct.pack("<I", session.size & 0xFFFFFFFF), session=session_id)
 
     def _op_write(self, req: FtpPayload, sender: Sender) -> FtpPayload:
         session = self._session_for(req, sender, writing=True)
         try:
             self._check_writable()
-            self._write(session, req.offset, req.body)
-        except _Nak as nak:
-            session.failed = session.failed or str(nak)  # never commit a partly refused upload
+            uploads.write(session, req.offset, req.body, self.max_file_bytes)
+        except _Nak as refusal:
+            session.failed = session.failed or str(refusal)  # never commit a partly refused upload
             raise
         # PX4 _workWrite: the ACK carries the number of bytes written
-        return self._ack(req, struct.pack("<I", len(req.body)))
-
-    def _write(self, session: Session, offset: int, data: bytes) -> None:
-        end = offset + len(data)
-        if end > self.max_file_bytes:
-            raise _Nak(
-                ErrorCode.FAIL_ERRNO,
-                errno_codes.EFBIG,
-                f"{session.path.name}: larger than {self.max_file_bytes} bytes",
-            )
-        if len(session.written.ranges) >= MAX_WRITE_RANGES:
-            raise _Nak(ErrorCode.FAIL, why="too fragmented")
-        try:
-            session.fh.seek(offset)
-            session.fh.write(data)
-        except OSError as err:
-            raise _nak_for_oserror(err) from None
-        session.written.add(offset, end)
-        session.size = max(session.size, end)
+        return ack(req, struct.pack("<I", len(req.body)))
 
     def _commit(self, session: Session) -> None:
         """Rename a cleanly finished upload into place, or discard it and NAK why."""
         try:
-            if session.temp is None:  # every writing session has its temp file (_open_for_writing)
-                raise _Nak(ErrorCode.FAIL, why="not an upload")
-            if session.failed:
-                raise _Nak(ErrorCode.FAIL, why=f"upload had a refused write: {session.failed}")
-            if not session.written.covers(session.size):
-                raise _Nak(ErrorCode.FAIL, why="upload has holes")
+            uploads.check_complete(session)
             self._check_writable()
-            self._check_inside(session.path)  # the directory could have changed meanwhile
+            self.jail.check_inside(session.path)  # the directory could have changed meanwhile
             self._check_room(session.path)  # another upload may have taken the last place
-            session.fh.flush()
-            os.fsync(session.fh.fileno())  # a companion computer loses power, not just links
-            session.close()
-            os.replace(session.temp, session.path)
+            uploads.install(session)
         except _Nak:
             session.discard()
             raise
@@ -646,40 +260,40 @@ class FtpServer:
     # ------------------------------------------------------------------ opcodes: file system
     def _op_remove_file(self, req: FtpPayload, sender: Sender) -> FtpPayload:
         self._check_writable()
-        path = self._parse_path(req.body)
+        path = self.jail.parse(req.body)
         if path.is_dir() and not path.is_symlink():
             raise _Nak(ErrorCode.FAIL_ERRNO, errno_codes.EISDIR)
         try:
             path.unlink()
         except OSError as err:
             raise _nak_for_oserror(err) from None
-        return self._ack(req)
+        return ack(req)
 
     def _op_mkdir(self, req: FtpPayload, sender: Sender) -> FtpPayload:
         self._check_writable()
-        path = self._parse_path(req.body)
+        path = self.jail.parse(req.body)
         self._check_room(path)
         try:
             path.mkdir()
         except OSError as err:
             raise _nak_for_oserror(err) from None
-        return self._ack(req)
+        return ack(req)
 
     def _op_rmdir(self, req: FtpPayload, sender: Sender) -> FtpPayload:
         self._check_writable()
-        path = self._parse_path(req.body, allow_root=True)
+        path = self.jail.parse(req.body, allow_root=True)
         if path == self.root:
             raise _Nak(ErrorCode.FILE_PROTECTED, why="root")
         try:
             path.rmdir()
         except OSError as err:
             raise _nak_for_oserror(err) from None
-        return self._ack(req)
+        return ack(req)
 
     def _op_truncate(self, req: FtpPayload, sender: Sender) -> FtpPayload:
         """PX4 _workTruncateFile: the file at <path> to <offset> bytes."""
         self._check_writable()
-        path = self._existing_file(req)
+        path = self.jail.existing_file(req.body)
         if req.offset > self.max_file_bytes:
             raise _Nak(ErrorCode.FAIL_ERRNO, errno_codes.EFBIG)
         try:
@@ -687,7 +301,7 @@ class FtpServer:
         except OSError as err:
             raise _nak_for_oserror(err) from None
         self._written.append(path)
-        return self._ack(req)
+        return ack(req)
 
     def _op_rename(self, req: FtpPayload, sender: Sender) -> FtpPayload:
         """PX4 _workRename: data is ``old\\0new``."""
@@ -695,7 +309,7 @@ class FtpServer:
         old_raw, sep, new_raw = req.body.partition(b"\0")
         if not sep or not new_raw.strip(b"\0"):
             raise _Nak(ErrorCode.FAIL_ERRNO, errno_codes.EINVAL, "no new path")
-        old, new = self._parse_path(old_raw), self._parse_path(new_raw)
+        old, new = self.jail.parse(old_raw), self.jail.parse(new_raw)
         if not old.exists() and not old.is_symlink():
             raise _Nak(ErrorCode.FILE_NOT_FOUND)
         try:
@@ -704,7 +318,7 @@ class FtpServer:
             raise _nak_for_oserror(err) from None
         if new.is_file():
             self._written.append(new)
-        return self._ack(req)
+        return ack(req)
 
 
 class FtpEndpoint:

@@ -17,20 +17,51 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from companion.mavlink.setpoint import MAV_FRAME_LOCAL_NED, LocalSetpoint, type_mask_for
 
-from .physics import quaternion_from_euler
-from .vec3 import vec
+from .battery import Battery
+from .controller import Setpoint
+from .geo import GeoPoint, LocalProjection
+from .physics import AirframeParams, Quadrotor, quaternion_from_euler
+from .vec3 import Vec, vec
 from .wire import INT16, INT32, UINT16, clamp_int, sat_f32
 
-if TYPE_CHECKING:  # pragma: no cover
-    from .vehicle import SimVehicle
 
-Builder = Callable[["SimVehicle"], mav.MAVLink_message | None]
+class VehicleView(Protocol):
+    """What the builders read of a vehicle (:class:`companion.sim.vehicle.SimVehicle` is one):
+    a protocol, so that this module does not import the vehicle that imports it."""
+
+    AUTOPILOT: int
+    PREARM_BIT_PRESENT: bool
+    LOCAL_POSITION_BEFORE_ORIGIN: bool
+    GLOBAL_POSITION_BEFORE_FIX: bool
+    t: float
+    boot_time: float
+    armed: bool
+    gps_fix: bool
+    battery: Battery
+    body: Quadrotor
+    airframe: AirframeParams
+    projection: LocalProjection | None
+    home: GeoPoint | None
+    home_local: Vec | None
+    home_yaw: float
+    est_pos: Vec
+    est_vel: Vec
+    setpoint: Setpoint
+
+    def heartbeat_fields(self) -> tuple[int, int, int]: ...
+    def battery_critical(self) -> float: ...
+    def arming_blockers(self) -> list[str]: ...
+    def landed_state(self) -> int: ...
+    def autopilot_version(self) -> mav.MAVLink_message: ...
+
+
+Builder = Callable[[VehicleView], mav.MAVLink_message | None]
 
 # MAV_SYS_STATUS_SENSOR bits the simulator reports.
 S = mav
@@ -71,12 +102,12 @@ def message_name(msg_id: int) -> str:
     return getattr(cls, "msgname", None) or str(msg_id)
 
 
-def _ms(v: SimVehicle) -> int:
+def _ms(v: VehicleView) -> int:
     """time_boot_ms: since this boot (a power cycle restarts it)."""
     return int((v.t - v.boot_time) * 1000) & 0xFFFFFFFF
 
 
-def _us(v: SimVehicle) -> int:
+def _us(v: VehicleView) -> int:
     return int((v.t - v.boot_time) * 1e6)
 
 
@@ -99,14 +130,14 @@ def _cdeg(yaw: float) -> int:
     return clamp_int(math.degrees(yaw) % 360.0 * 100, UINT16) % 36000 if yaw == yaw else 0
 
 
-def heartbeat(v: SimVehicle) -> mav.MAVLink_message:
+def heartbeat(v: VehicleView) -> mav.MAVLink_message:
     base_mode, custom_mode, system_status = v.heartbeat_fields()
     return mav.MAVLink_heartbeat_message(
         mav.MAV_TYPE_QUADROTOR, v.AUTOPILOT, base_mode, custom_mode, system_status, 3
     )
 
 
-def sys_status(v: SimVehicle) -> mav.MAVLink_message:
+def sys_status(v: VehicleView) -> mav.MAVLink_message:
     health = SENSORS_ALWAYS_OK
     if v.gps_fix:
         health |= SENSOR_GPS
@@ -133,16 +164,16 @@ def sys_status(v: SimVehicle) -> mav.MAVLink_message:
     )
 
 
-def extended_sys_state(v: SimVehicle) -> mav.MAVLink_message:
+def extended_sys_state(v: VehicleView) -> mav.MAVLink_message:
     return mav.MAVLink_extended_sys_state_message(mav.MAV_VTOL_STATE_UNDEFINED, v.landed_state())
 
 
-def attitude(v: SimVehicle) -> mav.MAVLink_message:
+def attitude(v: VehicleView) -> mav.MAVLink_message:
     s = v.body.state
     return mav.MAVLink_attitude_message(_ms(v), s.roll, s.pitch, s.yaw, s.roll_rate, s.pitch_rate, s.yaw_rate)
 
 
-def attitude_quaternion(v: SimVehicle) -> mav.MAVLink_message:
+def attitude_quaternion(v: VehicleView) -> mav.MAVLink_message:
     s = v.body.state
     q = quaternion_from_euler(s.roll, s.pitch, s.yaw)
     return mav.MAVLink_attitude_quaternion_message(
@@ -150,7 +181,7 @@ def attitude_quaternion(v: SimVehicle) -> mav.MAVLink_message:
     )
 
 
-def local_position_ned(v: SimVehicle) -> mav.MAVLink_message | None:
+def local_position_ned(v: VehicleView) -> mav.MAVLink_message | None:
     # PX4 sends vehicle_local_position from boot (EKF2 has a local frame before the GPS
     # origin); ArduPilot only once the EKF origin is set (send_local_position).
     if v.projection is None and not v.LOCAL_POSITION_BEFORE_ORIGIN:
@@ -159,7 +190,7 @@ def local_position_ned(v: SimVehicle) -> mav.MAVLink_message | None:
     return mav.MAVLink_local_position_ned_message(_ms(v), p[0], p[1], p[2], vel[0], vel[1], vel[2])
 
 
-def global_position_int(v: SimVehicle) -> mav.MAVLink_message | None:
+def global_position_int(v: VehicleView) -> mav.MAVLink_message | None:
     if v.projection is None:
         if not v.GLOBAL_POSITION_BEFORE_FIX:
             return None
@@ -185,7 +216,7 @@ def global_position_int(v: SimVehicle) -> mav.MAVLink_message | None:
     )
 
 
-def gps_raw_int(v: SimVehicle) -> mav.MAVLink_message:
+def gps_raw_int(v: VehicleView) -> mav.MAVLink_message:
     if not v.gps_fix or v.projection is None:
         return mav.MAVLink_gps_raw_int_message(_us(v), mav.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 9999, 9999, 0, 0, 3)
     p, vel = v.est_pos, v.est_vel
@@ -212,7 +243,7 @@ def gps_raw_int(v: SimVehicle) -> mav.MAVLink_message:
     )
 
 
-def home_position(v: SimVehicle) -> mav.MAVLink_message | None:
+def home_position(v: VehicleView) -> mav.MAVLink_message | None:
     if v.home is None or v.home_local is None:
         return None
     h, hl = v.home, v.home_local
@@ -232,14 +263,14 @@ def home_position(v: SimVehicle) -> mav.MAVLink_message | None:
     )
 
 
-def gps_global_origin(v: SimVehicle) -> mav.MAVLink_message | None:
+def gps_global_origin(v: VehicleView) -> mav.MAVLink_message | None:
     if v.projection is None:
         return None
     o = v.projection.origin
     return mav.MAVLink_gps_global_origin_message(_e7(o.lat), _e7(o.lon), _mm(o.alt), _us(v))
 
 
-def position_target_local_ned(v: SimVehicle) -> mav.MAVLink_message | None:
+def position_target_local_ned(v: VehicleView) -> mav.MAVLink_message | None:
     if v.projection is None or not v.armed:
         return None
     sp = v.setpoint
@@ -274,7 +305,7 @@ def position_target_local_ned(v: SimVehicle) -> mav.MAVLink_message | None:
     )
 
 
-def battery_status(v: SimVehicle) -> mav.MAVLink_message:
+def battery_status(v: VehicleView) -> mav.MAVLink_message:
     b = v.battery
     cells = [clamp_int(b.voltage * 1000 / b.cells, UINT16)] * b.cells + [65535] * (10 - b.cells)
     return mav.MAVLink_battery_status_message(
@@ -290,7 +321,7 @@ def battery_status(v: SimVehicle) -> mav.MAVLink_message:
     )
 
 
-def altitude(v: SimVehicle) -> mav.MAVLink_message | None:
+def altitude(v: VehicleView) -> mav.MAVLink_message | None:
     if v.projection is None:
         return None
     z = float(v.est_pos[2])
@@ -300,7 +331,7 @@ def altitude(v: SimVehicle) -> mav.MAVLink_message | None:
     return mav.MAVLink_altitude_message(_us(v), amsl, amsl, -z, amsl - home_alt, clearance, clearance)
 
 
-def vfr_hud(v: SimVehicle) -> mav.MAVLink_message:
+def vfr_hud(v: VehicleView) -> mav.MAVLink_message:
     vel = v.est_vel
     alt = v.projection.origin.alt - float(v.est_pos[2]) if v.projection else 0.0
     s = v.body.state
@@ -311,16 +342,16 @@ def vfr_hud(v: SimVehicle) -> mav.MAVLink_message:
     )
 
 
-def system_time(v: SimVehicle) -> mav.MAVLink_message:
+def system_time(v: VehicleView) -> mav.MAVLink_message:
     return mav.MAVLink_system_time_message(int(time.time() * 1e6), _ms(v))
 
 
-def timesync_request(v: SimVehicle) -> mav.MAVLink_message:
+def timesync_request(v: VehicleView) -> mav.MAVLink_message:
     """A TIMESYNC request (tc1 = 0, ts1 = our clock in ns), as ArduPilot sends every 10 s."""
     return mav.MAVLink_timesync_message(0, int(v.t * 1e9))
 
 
-def ekf_status_report(v: SimVehicle) -> mav.MAVLink_message:
+def ekf_status_report(v: VehicleView) -> mav.MAVLink_message:
     # ArduPilot's EKF flags: attitude, velocities, positions valid once GPS has a fix.
     flags = mav.EKF_ATTITUDE | mav.EKF_VELOCITY_VERT | mav.EKF_POS_VERT_ABS
     if v.gps_fix:
@@ -334,7 +365,7 @@ def ekf_status_report(v: SimVehicle) -> mav.MAVLink_message:
     return mav.MAVLink_ekf_status_report_message(flags, 0.05, 0.05, 0.05, 0.05, 0.0, 0.0)
 
 
-def autopilot_version(v: SimVehicle) -> mav.MAVLink_message:
+def autopilot_version(v: VehicleView) -> mav.MAVLink_message:
     return v.autopilot_version()
 
 
