@@ -91,6 +91,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--flavor", default="px4", help="px4 or ardupilot; a comma list assigns flavors to vehicles in turn"
     )
+    _port_options(p)
+    _placement_options(p)
+    _environment_options(p)
+    _simulation_options(p)
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    p.add_argument("-q", "--quiet", action="store_true", help="warnings only")
+    return p
+
+
+def _port_options(p: argparse.ArgumentParser) -> None:
+    """Where each vehicle's links go (PX4 SITL's port convention)."""
     ports = p.add_argument_group("ports (PX4 SITL convention)")
     ports.add_argument(
         "--base-port",
@@ -118,6 +129,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ports.add_argument("--host", default="127.0.0.1", help="address the vehicles send to")
     ports.add_argument("--bind", default="127.0.0.1", help="address the vehicles bind to")
+
+
+def _placement_options(p: argparse.ArgumentParser) -> None:
+    """Where the vehicles stand."""
     place = p.add_argument_group("placement")
     place.add_argument(
         "--home",
@@ -126,6 +141,10 @@ def build_parser() -> argparse.ArgumentParser:
         f"{DEFAULT_HOME.alt}); others are --spacing m east of it",
     )
     place.add_argument("--spacing", type=float, default=3.0, help="m between vehicles (east)")
+
+
+def _environment_options(p: argparse.ArgumentParser) -> None:
+    """Wind, navigation noise and link impairments."""
     env = p.add_argument_group("environment and impairments")
     env.add_argument("--wind", metavar="N,E,D", help="mean wind velocity, m/s (NED)")
     env.add_argument("--gust", type=float, default=0.0, help="gust standard deviation, m/s")
@@ -145,6 +164,10 @@ def build_parser() -> argparse.ArgumentParser:
     env.add_argument(
         "--gps-delay", type=float, default=0.0, help="seconds until GPS fix (no home / arming refused before)"
     )
+
+
+def _simulation_options(p: argparse.ArgumentParser) -> None:
+    """Speed, physics rate, parameters, logs and duration."""
     sim = p.add_argument_group("simulation")
     sim.add_argument("--speedup", type=float, default=1.0, help="x real time (default 1)")
     sim.add_argument("--physics-rate", type=float, default=250.0, help="Hz, >= 200")
@@ -163,9 +186,6 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="stop after this many seconds (default: run until signalled)",
     )
-    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
-    p.add_argument("-q", "--quiet", action="store_true", help="warnings only")
-    return p
 
 
 def _specs_from_args(args: argparse.Namespace) -> tuple[list[VehicleSpec], GeoPoint | None]:
@@ -207,6 +227,49 @@ def _stop(fleet: SimFleet, log: logging.Logger) -> bool:
     return False
 
 
+def _fleet_from_args(args: argparse.Namespace) -> SimFleet:
+    """The SimFleet the options describe (raises BadMission, ValueError or OSError)."""
+    specs, origin = _specs_from_args(args)
+    home = DEFAULT_HOME
+    if args.home:
+        lat, lon, alt = _floats(args.home, (3,), "--home")
+        home = GeoPoint(lat, lon, alt)
+    wind = WindSpec(
+        mean=tuple(_floats(args.wind, (3,), "--wind")) if args.wind else (0.0, 0.0, 0.0),
+        gust_std=args.gust,
+    )
+    noise = NoiseSpec()
+    if args.noise:
+        nv = _floats(args.noise, (1, 2), "--noise")
+        noise = NoiseSpec(position_std=nv[0], velocity_std=nv[1] if len(nv) > 1 else 0.0)
+    impairment = Impairment(
+        loss=args.loss,
+        latency=args.latency,
+        jitter=args.jitter,
+        duplicate=args.duplicate,
+        reorder=args.reorder,
+    )
+    return SimFleet(
+        specs,
+        physics_rate=args.physics_rate,
+        speedup=args.speedup,
+        api_port_base=args.base_port,
+        api_local_port_base=args.local_port_base or None,
+        gcs_port=args.gcs_port or None,
+        gcs_local_port_base=args.gcs_local_port_base or None,
+        remote_host=args.host,
+        bind_host=args.bind,
+        wind=wind,
+        noise=noise,
+        impairment=impairment,
+        spacing=args.spacing,
+        default_home=home,
+        mission_origin=origin,
+        tlog_dir=args.tlog,
+        seed=args.seed,
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -216,45 +279,7 @@ def main(argv: list[str] | None = None) -> int:
         stream=sys.stderr,
     )
     try:
-        specs, origin = _specs_from_args(args)
-        home = DEFAULT_HOME
-        if args.home:
-            lat, lon, alt = _floats(args.home, (3,), "--home")
-            home = GeoPoint(lat, lon, alt)
-        wind = WindSpec(
-            mean=tuple(_floats(args.wind, (3,), "--wind")) if args.wind else (0.0, 0.0, 0.0),
-            gust_std=args.gust,
-        )
-        noise = NoiseSpec()
-        if args.noise:
-            nv = _floats(args.noise, (1, 2), "--noise")
-            noise = NoiseSpec(position_std=nv[0], velocity_std=nv[1] if len(nv) > 1 else 0.0)
-        impairment = Impairment(
-            loss=args.loss,
-            latency=args.latency,
-            jitter=args.jitter,
-            duplicate=args.duplicate,
-            reorder=args.reorder,
-        )
-        fleet = SimFleet(
-            specs,
-            physics_rate=args.physics_rate,
-            speedup=args.speedup,
-            api_port_base=args.base_port,
-            api_local_port_base=args.local_port_base or None,
-            gcs_port=args.gcs_port or None,
-            gcs_local_port_base=args.gcs_local_port_base or None,
-            remote_host=args.host,
-            bind_host=args.bind,
-            wind=wind,
-            noise=noise,
-            impairment=impairment,
-            spacing=args.spacing,
-            default_home=home,
-            mission_origin=origin,
-            tlog_dir=args.tlog,
-            seed=args.seed,
-        )
+        fleet = _fleet_from_args(args)
     except BadMission as exc:
         print(exc, file=sys.stderr)
         return 2
@@ -268,15 +293,22 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 1
+    log = logging.getLogger("companion.sim")
+    if _run(fleet, args, log):
+        return 1
+    _report(fleet, log)
+    return 0
 
+
+def _run(fleet: SimFleet, args: argparse.Namespace, log: logging.Logger) -> bool:
+    """Run the fleet until SIGINT/SIGTERM, --duration or its own end; True if it crashed."""
     stop = threading.Event()
 
     def on_signal(signum, _frame) -> None:
-        logging.getLogger("companion.sim").info("signal %d: shutting down", signum)
+        log.info("signal %d: shutting down", signum)
         stop.set()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    log = logging.getLogger("companion.sim")
     try:
         fleet.start()
         for line in fleet.describe():
@@ -296,8 +328,11 @@ def main(argv: list[str] | None = None) -> int:
         crashed = _stop(fleet, log)
         for s, handler in previous.items():
             signal.signal(s, handler)
-    if crashed:
-        return 1
+    return crashed
+
+
+def _report(fleet: SimFleet, log: logging.Logger) -> None:
+    """The run's statistics, and its isolated faults if there were any."""
     st = fleet.stats
     log.info(
         "stopped after %.1f s: %d physics steps, worst step lateness %.1f ms, fleet thread CPU %.0f%%",
@@ -314,7 +349,6 @@ def main(argv: list[str] | None = None) -> int:
             st.step_errors,
             st.link_errors,
         )
-    return 0
 
 
 if __name__ == "__main__":  # python -m companion.sim.cli
