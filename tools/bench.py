@@ -9,9 +9,10 @@ the iteration count as a measured quantity: a sweep of seeded random missions of
     python tools/bench.py --sweep-count 0          # the timing table, replan and scaling only
     python tools/bench.py --skip-scaling           # without the scaling sweeps and their plots
 
-"cold" is the first plan of its shape in the process (it includes cvxpy's one-off
-canonicalisation of the subproblem); "warm" is a re-plan of a mission of the same shape, which
-reuses the canonicalised subproblem from the cache (companion.scvx.subproblem.subproblem_for).
+"cold" is the first plan of its shape in the process (it includes the one-off build of the
+subproblem: the direct path's Clarabel data, or cvxpy's canonicalisation on the reference
+path); "warm" is a re-plan of a mission of the same shape, which reuses the built subproblem
+from the cache (companion.scvx.subproblem.subproblem_for).
 """
 
 from __future__ import annotations
@@ -184,10 +185,10 @@ def timing_table(repeats: int) -> None:
             f"{1e3 * r['median_s']:.0f} | {r['solver_per_iter_ms']:.1f} | {r['wall_per_iter_ms']:.1f} |"
         )
     print()
-    print("cold = the first plan of its shape in the process (includes cvxpy's canonicalisation);")
-    print("warm = a re-plan of the same shape (the subproblem cache skips canonicalisation);")
+    print("cold = the first plan of its shape in the process (includes building the subproblem);")
+    print("warm = a re-plan of the same shape (the subproblem cache skips the build);")
     print("solver/iter = Clarabel's own time per subproblem;")
-    print("wall/iter = one later iteration end to end (parameter update, cvxpy data mapping, solve, merit).")
+    print("wall/iter = one later iteration end to end (data update, solve, linearisation, merit).")
 
 
 #: The disturbance the replan benchmark applies: 0.5 m, horizontal, to every vehicle at once.
