@@ -152,19 +152,27 @@ class PositionController:
         self._acc_f[0] = self._acc_f[1] = self._acc_f[2] = 0.0
 
     def update(self, sp: Setpoint, pos: Vec, vel: Vec, acc: Vec, dt: float) -> Vec:
-        """Specific-thrust vector (NED, m/s^2) that tracks ``sp`` from the estimate."""
+        """Specific-thrust vector (NED, m/s^2) that tracks ``sp`` from the estimate: PX4's
+        PositionControl::update, its three stages in turn."""
         g = self.gains
-        kp = (g.pos_p_xy, g.pos_p_xy, g.pos_p_z)
-        kv = (g.vel_p_xy, g.vel_p_xy, g.vel_p_z)
-        ki = (g.vel_i_xy, g.vel_i_xy, g.vel_i_z)
-        kd = (g.vel_d_xy, g.vel_d_xy, g.vel_d_z)
-        vi = self.vel_int
         af = self._acc_f
         k_lp = 1.0 - math.exp(-2.0 * math.pi * g.vel_deriv_lp_hz * dt) if g.vel_deriv_lp_hz > 0 else 1.0
         for i in range(3):
             af[i] += k_lp * (acc[i] - af[i])
+        vel_sp = self._position_control(sp, pos)
+        vel_err, acc_sp = self._velocity_control(sp, vel, vel_sp)
+        tx, ty, tz = self._acceleration_control(acc_sp, vel_err)
+        self._integrate(vel_err, acc_sp, tx, ty, dt)
+        self.vel_sp = tuple(v if v == v else vel[i] for i, v in enumerate(vel_sp))  # type: ignore[assignment]  # tuple() over 3 components: mypy sees tuple[float, ...]
+        self.acc_sp = (acc_sp[0], acc_sp[1], acc_sp[2])
+        full = self._full
+        self.thrust_sp = (tx * full, ty * full, tz * full)
+        return self.thrust_sp
 
-        # _positionControl: P on position added to the velocity feed-forward.
+    def _position_control(self, sp: Setpoint, pos: Vec) -> list[float]:
+        """_positionControl: P on position added to the velocity feed-forward, limited."""
+        g = self.gains
+        kp = (g.pos_p_xy, g.pos_p_xy, g.pos_p_z)
         vel_pos = [kp[i] * (sp.position[i] - pos[i]) for i in range(3)]
         vel_sp = [_nan_add(sp.velocity[i], vel_pos[i]) for i in range(3)]
         if vel_sp[0] == vel_sp[0] and vel_sp[1] == vel_sp[1]:
@@ -173,15 +181,28 @@ class PositionController:
             vel_sp[0], vel_sp[1] = _constrain_xy(p0x, p0y, vel_sp[0] - p0x, vel_sp[1] - p0y, g.vel_max_xy)
         if vel_sp[2] == vel_sp[2]:
             vel_sp[2] = min(max(vel_sp[2], -g.vel_max_up), g.vel_max_down)
+        return vel_sp
 
-        # _velocityControl: PID added to the acceleration feed-forward.
+    def _velocity_control(
+        self, sp: Setpoint, vel: Vec, vel_sp: list[float]
+    ) -> tuple[list[float], list[float]]:
+        """_velocityControl: PID added to the acceleration feed-forward. (velocity error,
+        acceleration setpoint)."""
+        g = self.gains
+        kv = (g.vel_p_xy, g.vel_p_xy, g.vel_p_z)
+        kd = (g.vel_d_xy, g.vel_d_xy, g.vel_d_z)
+        vi, af = self.vel_int, self._acc_f
         vel_err = [vel_sp[i] - vel[i] for i in range(3)]
         acc_sp = []
         for i in range(3):
             a = _nan_add(sp.acceleration[i], kv[i] * vel_err[i] + vi[i] - kd[i] * af[i])
             acc_sp.append(a if a == a else 0.0)
+        return vel_err, acc_sp
 
-        # _accelerationControl, in normalized thrust (1 = full thrust).
+    def _acceleration_control(self, acc_sp: list[float], vel_err: list[float]) -> tuple[float, float, float]:
+        """_accelerationControl, in normalized thrust (1 = full thrust): the tilt limit, the
+        vertical anti-windup (on ``vel_err``, in place) and vertical priority."""
+        g = self.gains
         hover = g.hover_thrust
         bx, by, bz = -acc_sp[0], -acc_sp[1], GRAVITY
         n = math.sqrt(bx * bx + by * by + bz * bz)
@@ -207,15 +228,23 @@ class PositionController:
         txy_max = math.sqrt(max(t_max2 - tz * tz, 0.0))
         if txy > txy_max:
             tx, ty = tx * txy_max / txy, ty * txy_max / txy
+        return tx, ty, tz
 
-        # Horizontal tracking anti-reset-windup on the acceleration actually produced.
+    def _integrate(self, vel_err: list[float], acc_sp: list[float], tx: float, ty: float, dt: float) -> None:
+        """The velocity integral, with horizontal anti-reset-windup on the acceleration
+        actually produced."""
+        g = self.gains
+        hover = g.hover_thrust
+        kv0 = g.vel_p_xy
+        ki = (g.vel_i_xy, g.vel_i_xy, g.vel_i_z)
+        vi = self.vel_int
         prod_x, prod_y = tx * (GRAVITY / hover), ty * (GRAVITY / hover)
         if acc_sp[0] * acc_sp[0] + acc_sp[1] * acc_sp[1] > prod_x * prod_x + prod_y * prod_y:
             lim_x, lim_y = prod_x, prod_y
         else:
             lim_x, lim_y = acc_sp[0], acc_sp[1]
         ex, ey, ez = ((e if e == e else 0.0) for e in vel_err)
-        arw = 2.0 / kv[0]
+        arw = 2.0 / kv0
         if vel_err[0] == vel_err[0]:
             ex -= arw * (acc_sp[0] - lim_x)
         if vel_err[1] == vel_err[1]:
@@ -223,9 +252,3 @@ class PositionController:
         vi[0] += ki[0] * ex * dt
         vi[1] += ki[1] * ey * dt
         vi[2] = max(-GRAVITY, min(GRAVITY, vi[2] + ki[2] * ez * dt))
-
-        self.vel_sp = tuple(v if v == v else vel[i] for i, v in enumerate(vel_sp))  # type: ignore[assignment]  # tuple() over 3 components: mypy sees tuple[float, ...]
-        self.acc_sp = (acc_sp[0], acc_sp[1], acc_sp[2])
-        full = self._full
-        self.thrust_sp = (tx * full, ty * full, tz * full)
-        return self.thrust_sp
