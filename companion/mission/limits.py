@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import os
 
+from companion.scvx.settings import BACKEND_VARIABLE, SUBPROBLEM_CACHE_SIZE
+
 #: Bytes. Real missions are 1-5 KiB and the largest these limits allow ~20 KiB; PyYAML composes
 #: 0.13-0.3 MiB/s on a slow 2-core machine, so this bounds validation to about 2 s (measured: a
 #: 256 KiB file of keys or aliases). Checked on the file's size before it is read, so a huge
@@ -49,15 +51,12 @@ MAX_SEPARATION_PAIR_NODES = 4000
 #: Estimated bytes of the convex subproblems planning holds (subproblem_estimate): the largest
 #: coupled group's, and the sum over the groups the planner keeps built at once (below).
 MAX_SUBPROBLEM_BYTES = 1536 * 1024**2
-#: The planner keeps this many built subproblems (companion.scvx.subproblem.CACHE_SIZE, one per
-#: distinct group shape; tests/test_mission_limits.py checks they agree): a mission's coupled
-#: groups of different shapes hold their subproblems together (measured: a 4-vehicle and a
-#: 3-vehicle rod chain at 400 nodes around 64 obstacles, 812 MiB alone, 1250 MiB together).
-PLANNER_CACHED_SUBPROBLEMS = 8
-#: The environment variable that selects the planner's convex backend, as
-#: companion.scvx.subproblem reads it ("direct" by default, "cvxpy" for the reference).
-BACKEND_VARIABLE = "COMPANION_SCVX_BACKEND"
-#: SCvx iterations: the planner may resume SCvx up to 6 more times (lambda escalations and dense
+#: The planner keeps this many built subproblems (one per distinct group shape): a mission's
+#: coupled groups of different shapes hold their subproblems together (measured: a 4-vehicle
+#: and a 3-vehicle rod chain at 400 nodes around 64 obstacles, 812 MiB alone, 1250 MiB
+#: together). BACKEND_VARIABLE selects the planner's convex backend. Both from scvx.settings.
+PLANNER_CACHED_SUBPROBLEMS = SUBPROBLEM_CACHE_SIZE
+#: SCvx iterations: the planner may resume SCvx up to 10 more times (lambda escalations and dense
 #: refinement rounds), so this caps planning at a few thousand subproblem solves.
 MAX_ITERATIONS = 200
 #: Seconds: a fixed final time, a time guess, and the least flight time of a free-time mission.

@@ -20,6 +20,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from ..mission.model import BoundaryState, Mission, Vehicle
+from .planner import Plan, ProgressCallback, plan_mission
 from .trajectory import VehicleTrajectory
 
 #: A remainder shorter than this is not worth a warm start (the straight-line guess is as good).
@@ -85,14 +86,12 @@ def replan(
     previous: Mapping[str, VehicleTrajectory],
     at: float,
     states: Mapping[str, MeasuredState],
-    on_iteration=None,
-):
+    on_iteration: ProgressCallback | None = None,
+) -> Plan:
     """Plan ``mission`` again from the vehicles' measured ``states``, ``at`` seconds into the
     flight of ``previous`` (trajectories by name, mission frame), warm-started from its
     remainder. Vehicles without a state start where ``mission`` says. Returns a Plan, verified
     like any other; the new plan's time 0 is the moment of the states."""
-    from .planner import plan_mission  # the planner does not know about replanning
-
     moved = mission_from_states(mission, states)
     starts = {v.name: v.start for v in moved.vehicles}
 

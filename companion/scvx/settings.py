@@ -6,6 +6,14 @@ from dataclasses import dataclass
 
 TRUST_REGION_NORMS = ("1", "2", "inf")
 
+#: The environment variable that selects the planner's convex backend ("direct" by default,
+#: "cvxpy" for the reference path): read by companion.scvx.subproblem and by the mission
+#: loader's memory check (companion.mission.limits), named here once for both.
+BACKEND_VARIABLE = "COMPANION_SCVX_BACKEND"
+#: How many built subproblems the planner keeps (companion.scvx.subproblem's cache, one per
+#: distinct group shape); the loader's memory check adds up that many.
+SUBPROBLEM_CACHE_SIZE = 8
+
 
 @dataclass(frozen=True)
 class ScvxSettings:

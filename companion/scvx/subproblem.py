@@ -33,6 +33,7 @@ from companion.scvx.convex.base import BACKENDS, BUILDS, ConvexBackend, Subprobl
 from companion.scvx.convex.direct import DirectSubproblem
 from companion.scvx.convex.reference import SOLVER_OPTIONS, ConvexSubproblem
 from companion.scvx.problem import ScvxProblem
+from companion.scvx.settings import BACKEND_VARIABLE, SUBPROBLEM_CACHE_SIZE
 
 __all__ = [
     "BACKENDS",
@@ -53,13 +54,13 @@ __all__ = [
     "use_backend",
 ]
 
-DEFAULT_BACKEND = os.environ.get("COMPANION_SCVX_BACKEND", "direct")
+DEFAULT_BACKEND = os.environ.get(BACKEND_VARIABLE, "direct")
 if DEFAULT_BACKEND not in BACKENDS:
-    raise ValueError(f"COMPANION_SCVX_BACKEND={DEFAULT_BACKEND!r}: expected one of {BACKENDS}")
+    raise ValueError(f"{BACKEND_VARIABLE}={DEFAULT_BACKEND!r}: expected one of {BACKENDS}")
 
 _BACKEND: contextvars.ContextVar[str | None] = contextvars.ContextVar("scvx_backend", default=None)
 
-CACHE_SIZE = 8
+CACHE_SIZE = SUBPROBLEM_CACHE_SIZE
 
 
 def current_backend() -> str:
