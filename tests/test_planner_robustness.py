@@ -19,7 +19,7 @@ from companion.mission import parse_mission
 from companion.mission.model import Cylinder
 from companion.plan.planner import plan_mission, vehicle_spec
 from companion.plan.trajectory import VehicleTrajectory
-from companion.plan.verify import continuous_minimum, verify
+from companion.plan.verify import ZOOM_INTERVALS, continuous_minimum, verify
 from companion.scvx.problems.trajectory import G_NED, time_lower_bound
 from tests.helpers import bisect_min_time, mission, vehicle
 
@@ -201,7 +201,8 @@ def test_continuous_minimum_finds_the_dip_between_samples_and_skips_plateaus():
         return np.maximum(np.asarray(t, float) - 0.5, 0.0) + 1.0
 
     value, _ = continuous_minimum(hold, np.linspace(0.0, 1.0, 2001))
-    assert value == pytest.approx(1.0) and max(calls[1:]) == 1
+    # (each refining call samples one bracket)
+    assert value == pytest.approx(1.0) and max(calls[1:]) == ZOOM_INTERVALS + 1
 
 
 def test_seeded_sweep_has_no_silently_wrong_plan_and_no_crash():

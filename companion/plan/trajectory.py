@@ -57,9 +57,9 @@ class VehicleTrajectory:
 
     def position_at(self, times) -> np.ndarray:
         """Positions (M, 3) at the given times: exactly ``sample(times).position`` (the same
-        arithmetic), without the rest of the state. The dense checks call this some forty
-        times per constraint (each golden-section step of continuous_minimum), on arrays of a
-        few elements, so it avoids numpy's slower generic calls (np.clip)."""
+        arithmetic), without the rest of the state. The dense checks call this some ten
+        times per constraint (each zoom step of continuous_minimum), on small
+        arrays, so it avoids numpy's slower generic calls (np.clip)."""
         t = np.asarray(times, dtype=float).reshape(-1)
         first, last = self.t[0], self.t[-1]
         t = np.minimum(np.maximum(t, first), last)

@@ -8,7 +8,7 @@ Dense checks evaluate the trajectories with the same interpolation the daemon st
 (:meth:`VehicleTrajectory.sample`), on a grid at ``dense_rate_hz`` (the setpoint rate) plus
 ``SAMPLES_PER_INTERVAL`` points inside every interval. Obstacle clearance (vehicles and rods)
 and separation are continuous in time: every local minimum of the sampled margin is refined by
-golden-section search, so a chord that dips into a keep-out between two samples is caught
+a zooming search (ZOOM_INTERVALS), so a chord that dips into a keep-out between two samples is caught
 (a 50 Hz sampling alone misses cuts of a fraction of a millimetre between its samples).
 """
 
@@ -72,9 +72,17 @@ class _Checker:
 #: Points inside every interval on top of the setpoint-rate grid (see the module docstring);
 #: defined with the limits, where `validate` bounds the cost of these checks.
 SAMPLES_PER_INTERVAL = DENSE_SAMPLES_PER_INTERVAL
-#: Golden-section steps refining each local minimum: the bracket (two grid steps) shrinks by
-#: 0.618 per step, to below a nanosecond.
-GOLDEN_STEPS = 40
+#: Each local minimum is refined by zooming: its bracket (two grid steps) is sampled at
+#: ZOOM_INTERVALS + 1 evenly spaced points in one call of the margin, and the two intervals
+#: around the lowest sample are the next bracket (a unimodal function's minimum lies in them,
+#: the same guarantee as a golden-section step). The bracket shrinks by ZOOM_INTERVALS / 2 per
+#: call where golden-section search shrinks it by 0.618 per call: the calls, not the points,
+#: are what the checks pay for (each is a few numpy operations on small arrays).
+ZOOM_INTERVALS = 16
+#: ... ZOOM_STEPS times: (2/16)^10 = 9e-10, the 40 golden-section steps' 0.618^40 = 4e-9 or
+#: better, so a 40 ms bracket ends below 40 ps (a margin changing at 10 m/s then moves by less
+#: than a nanometre across it, and at a smooth minimum by far less).
+ZOOM_STEPS = 10
 #: Only local minima of a sampled margin below this (m) are refined: between two samples of
 #: this grid a margin cannot fall by anything near 0.1 m (that would take a curvature of
 #: thousands of m/s^2), so higher ones cannot hide a violation. Hold phases and parallel
@@ -92,7 +100,7 @@ def continuous_minimum(
     f: Callable[[np.ndarray], np.ndarray], times: np.ndarray, refine_below: float = math.inf
 ) -> tuple[float, float]:
     """(min, where) of f over [times[0], times[-1]]: the sampled minimum, with every local
-    minimum of the samples below ``refine_below`` refined by golden-section search over its two
+    minimum of the samples below ``refine_below`` refined by zooming in on its two
     neighbouring grid steps (a plateau once, at its start; the MAX_REFINED lowest if there are
     more). ``f`` maps an array of times to values (+inf where it does not apply); ``where`` is
     nan if f never applies."""
@@ -111,25 +119,18 @@ def continuous_minimum(
     if k.size > MAX_REFINED:
         k = k[np.argsort(v[k], kind="stable")[:MAX_REFINED]]
     a, b = t[np.maximum(k - 1, 0)], t[np.minimum(k + 1, t.size - 1)]
-    r = (math.sqrt(5.0) - 1.0) / 2.0
-    c, d = b - r * (b - a), a + r * (b - a)
-    fc, fd = np.asarray(f(c), float), np.asarray(f(d), float)
-    for _ in range(GOLDEN_STEPS):
-        lower = fc < fd  # the minimum is in [a, d]: drop (d, b]
-        b = np.where(lower, d, b)
-        a = np.where(lower, a, c)
-        new = np.where(lower, b - r * (b - a), a + r * (b - a))
-        f_new = np.asarray(f(new), float)
-        c, d, fc, fd = (
-            np.where(lower, new, d),
-            np.where(lower, c, new),
-            np.where(lower, f_new, fd),
-            np.where(lower, fc, f_new),
-        )
-    for x, fx in ((c, fc), (d, fd)):
-        j = int(np.argmin(fx))
-        if fx[j] < best:
-            best, at = float(fx[j]), float(x[j])
+    fractions = np.linspace(0.0, 1.0, ZOOM_INTERVALS + 1)
+    rows = np.arange(k.size)
+    for _ in range(ZOOM_STEPS):
+        x = a[:, None] + (b - a)[:, None] * fractions  # (brackets, ZOOM_INTERVALS + 1)
+        fx = np.asarray(f(x.reshape(-1)), float).reshape(x.shape)
+        j = np.argmin(fx, axis=1)
+        low = fx[rows, j]
+        i = int(np.argmin(low))
+        if low[i] < best:
+            best, at = float(low[i]), float(x[i, j[i]])
+        a = x[rows, np.maximum(j - 1, 0)]
+        b = x[rows, np.minimum(j + 1, ZOOM_INTERVALS)]
     return best, at
 
 
