@@ -192,16 +192,20 @@ def test_direct_is_the_default_backend():
 
 @pytest.mark.parametrize("norm", ["inf", "1", "2"])
 def test_one_subproblem_solve_agrees_with_the_reference(norm):
-    """The same conic program: one solve from the same reference point, every trust-region norm."""
+    """The same conic program: one solve from the same reference point, every trust-region norm,
+    with the loop's proximal term (without it the optimum can be a face, and the two paths stop
+    at different points of it: 1e-3 apart in a thrust)."""
     m = load_mission(MISSION_CONFIGS / "rod_around_pillar.yaml")
     problem = build_problem(m, m.vehicles)
     z = problem.initial_guess()
     ev = (problem.equalities(z), problem.inequalities(z))
     ref = subproblem.ConvexSubproblem(problem, norm=norm)
     direct = DirectSubproblem(problem, norm=norm)
-    for radius, weight in ((1.0, 10.0), (0.3, 100.0)):  # a second solve: values updated in place
-        a = ref.solve(z, *ev, radius, weight)
-        b = direct.solve(z, *ev, radius, weight)
+    w = ScvxSettings().proximal_weight
+    # a second and third solve: values updated in place, the proximal weight changed too
+    for radius, weight, prox in ((1.0, 10.0, w), (0.3, 100.0, w), (0.3, 100.0, 10 * w)):
+        a = ref.solve(z, *ev, radius, weight, proximal=prox)
+        b = direct.solve(z, *ev, radius, weight, proximal=prox)
         assert a.status == b.status == "optimal"
         assert b.linear_cost == pytest.approx(a.linear_cost, rel=1e-7)
         assert np.abs(b.z - a.z).max() < 1e-5
@@ -242,8 +246,11 @@ def test_rebinding_changes_every_instance_number_including_matrix_values():
     assert cache.subproblem_for(problem) is sub and cache.builds == 1
     z = problem.initial_guess()
     ev = (problem.equalities(z), problem.inequalities(z))
-    rebound = sub.solve(z, *ev, 1e6, 10.0)
-    fresh = subproblem.ConvexSubproblem(problem).solve(z, *ev, 1e6, 10.0)
+    # (with the loop's proximal term: the minimum-energy optimum is a face, whose points the
+    # two solves could stop at apart)
+    w = ScvxSettings().proximal_weight
+    rebound = sub.solve(z, *ev, 1e6, 10.0, proximal=w)
+    fresh = subproblem.ConvexSubproblem(problem).solve(z, *ev, 1e6, 10.0, proximal=w)
     assert rebound.status == fresh.status == "optimal"
     assert rebound.linear_cost == pytest.approx(fresh.linear_cost, rel=1e-7)
     assert np.abs(rebound.z - fresh.z).max() < 1e-5

@@ -379,8 +379,9 @@ def test_groups_of_different_shapes_are_counted_together(direct_backend) -> None
 
 
 def test_the_cvxpy_reference_path_keeps_its_estimate(monkeypatch) -> None:
-    """COMPANION_SCVX_BACKEND=cvxpy plans through cvxpy's canonicalisation: ~25 B x variables x
-    parameters (8 vehicles with separation at 30 nodes: 1.7 GiB measured, 16 MiB direct)."""
+    """COMPANION_SCVX_BACKEND=cvxpy plans through cvxpy's canonicalisation: up to ~33 B x
+    variables x parameters (8 vehicles with separation at 30 nodes: 2.5-3.5 GiB measured, 16 MiB
+    direct)."""
     monkeypatch.setenv(LIM.BACKEND_VARIABLE, "cvxpy")
     sep = "separation: 1.0\n"
     message = _refused(
@@ -389,12 +390,13 @@ def test_the_cvxpy_reference_path_keeps_its_estimate(monkeypatch) -> None:
         "planner.nodes",
         "8 coupled vehicle(s)",
         "28 separation pair(s)",
-        "3073 MiB to build its convex subproblem through cvxpy (COMPANION_SCVX_BACKEND=cvxpy)",
+        "6465 MiB to build its convex subproblem through cvxpy (COMPANION_SCVX_BACKEND=cvxpy)",
         "limit of 1536 MiB",
     )
     assert len(message.splitlines()) == 1
-    _refused(_fleet(8, nodes=30, extra=sep), 5, "planner.nodes", "1729 MiB")
-    parse_mission(_fleet(8, nodes=28, extra=sep))
+    _refused(_fleet(8, nodes=30, extra=sep), 5, "planner.nodes", "3637 MiB")
+    _refused(_fleet(8, nodes=20, extra=sep), 5, "planner.nodes", "1617 MiB")
+    parse_mission(_fleet(8, nodes=19, extra=sep))
     _refused(_edit(BASE, "nodes: 20", "nodes: 100") + _pillars(16), 5, "planner.nodes", "16 obstacle(s)")
 
 

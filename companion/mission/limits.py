@@ -7,8 +7,8 @@ SCvx subproblem of a coupled group of vehicles. The planner's default path (the 
 backend, companion/scvx/convex/direct.py) holds its constraint matrix and Clarabel's KKT
 factorisation: measured at ~500 bytes per nonzero, linear in nodes x vehicles and in obstacles
 x nodes x vehicles (:func:`direct_subproblem_estimate`). The cvxpy reference path
-(COMPANION_SCVX_BACKEND=cvxpy) canonicalises a DPP problem at ~25 bytes x variables x
-parameters, quadratic in them and up to 13x the whole process's peak of the direct path at
+(COMPANION_SCVX_BACKEND=cvxpy) canonicalises a DPP problem at up to ~33 bytes x variables x
+parameters, quadratic in them and over 10x the whole process's peak of the direct path at
 the same mission (:func:`cvxpy_subproblem_estimate`). The single counts below are sanity bounds
 with clear messages; MAX_SUBPROBLEM_BYTES bounds their combination (see
 :func:`subproblem_estimate`).
@@ -186,6 +186,10 @@ def direct_subproblem_estimate(
     return nonzeros, DIRECT_FIXED_BYTES + DIRECT_BYTES_PER_NONZERO * nonzeros
 
 
+#: Bytes of cvxpy's canonicalisation per variable x parameter (cvxpy_subproblem_estimate).
+CVXPY_BYTES_PER_PRODUCT = 33.0
+
+
 def cvxpy_subproblem_estimate(
     vehicles: int, rods: int, pairs: int, obstacles: int, nodes: int, free_time: bool
 ) -> tuple[int, int, float]:
@@ -199,24 +203,29 @@ def cvxpy_subproblem_estimate(
     obstacle, vehicle and node 2 rows (node keep-out and chord keep-out) with 2 variables and 8
     parameters; per obstacle, rod and node 1 and 5; and when anything couples or bends the
     paths (rods, separation, obstacles) the state trust region adds ~6 parameters per vehicle
-    and node (the reference position and velocity). Peak memory of the canonicalisation was
-    measured at 24-25 bytes x variables x parameters for a free final time; fixed-time missions
-    have fewer of both but cost up to ~K/5 times more per pair (one cvxpy constraint per
-    vehicle for the fixed-time dynamics). Measured above the imports (build and one SCvx step;
-    the direct path's whole plan in brackets): 8 vehicles with separation at 30 nodes 1574 MiB
-    (16 MiB; estimate 1729 MiB); 1 vehicle at 400 nodes 1438 MiB (17 MiB; estimate 1492); 2
-    vehicles, a rod and 16 obstacles at 40 nodes 1717 MiB (14 MiB; estimate 1885); 1 vehicle
-    and 16 obstacles at 100 nodes 623 MiB (8 MiB; estimate 1980). tests/test_mission_limits.py
+    and node (the reference position and velocity); the proximal term (ScvxSettings.proximal_weight)
+    adds a variable and a parameter per trust-region variable (3 per vehicle and node, the thrust,
+    or 9 with the state trust region, and the time step). Peak memory of the canonicalisation was
+    measured at 9-32 bytes x variables x parameters for a free final time (the most with tilt
+    bounds, which tools/bench_solver.py's swaps have); the model's 33 is above every point.
+    Fixed-time missions have fewer of both but cost up to ~K/5 times more per pair (one cvxpy
+    constraint per vehicle for the fixed-time dynamics). Measured above the imports (build and one
+    subproblem solve, cvxpy 1.7, with the proximal term): 8 vehicles with separation at 30 nodes
+    2536 MiB (estimate 3637), with tilt bounds (bench_solver's swap) 3538 MiB; 8 at 20 nodes 1104
+    MiB (1617); 4 with separation at 40 nodes 823 MiB (1148); 1 vehicle at 400 nodes 1913 MiB
+    (2619); 2 vehicles, a rod and 16 obstacles at 40 nodes 2061 MiB (2973); 1 vehicle and 16
+    obstacles at 100 nodes 868 MiB (3224). tests/test_mission_limits.py
     checks the counts against cvxpy's, so a change to the planner that breaks the calibration
     shows up there."""
     kn = vehicles * nodes
     coupling = (rods + pairs) * nodes
     around, rod_around = obstacles * kn, obstacles * rods * nodes
-    variables = 23 * kn + coupling + 2 * around + rod_around
     state_trust = 6 * kn if (rods or pairs or obstacles) else 0
-    parameters = 17 * kn + 7 * coupling + 8 * around + 5 * rod_around + state_trust
+    proximal = 3 * kn + state_trust + 1
+    variables = 23 * kn + coupling + 2 * around + rod_around + proximal
+    parameters = 17 * kn + 7 * coupling + 8 * around + 5 * rod_around + state_trust + proximal + 1
     factor = 1.0 if free_time else max(1.0, vehicles / 5)
-    return variables, parameters, 25.0 * variables * parameters * factor
+    return variables, parameters, CVXPY_BYTES_PER_PRODUCT * variables * parameters * factor
 
 
 def subproblem_estimate(

@@ -65,3 +65,12 @@ class ScvxSettings:
     filter_ratio: float = 20.0
     # A rejected step that stayed inside the trust region cuts the radius below its own length.
     shrink_from_step: bool = True
+    # A proximal term proximal_weight x ||z - zr||^2 (scaled units) in the subproblem's objective,
+    # over the trust region's variables. Minimum time rarely pins every thrust, so the model's
+    # optimum is often a face, not a point, and an interior-point solver returns the face's
+    # centre: a step along the face that gains nothing and meets the curvature of the rods and
+    # keep-outs (rejected at rho = -3 to -30, radius cut to 0.003, 21 iterations on one rod
+    # pair). The term picks the point of the face nearest the reference. It vanishes at a fixed
+    # point (z = zr), so a converged point is one of the same problem; it is not part of the
+    # model's prediction L. Small beside every real gain: a step of 0.1 costs 1e-7.
+    proximal_weight: float = 1e-5

@@ -23,7 +23,10 @@ The loop stops, converged, when
   pairs up to 44 (21), stepping on after the flight time had settled to chase merit within the
   verifier's tolerances. The predicted-merit part keeps it from stopping after a step that
   mostly removed violation (the model at a point far from feasible sees little of the cost it
-  could still gain: stopping there cost a swap 3 % of its flight time).
+  could still gain: stopping there cost a swap 3 % of its flight time), unless the model was
+  exact on that step (its prediction within ``tolerance`` of the actual decrease): then the
+  linearisation did not bend under it, and the next model, at its point, sees what this one
+  saw. A dense-refinement round of an 8-vehicle swap stops after one step instead of two.
 
 Refinements of Mao et al.'s update, each against a measured stall (README, "How the planner
 works"):
@@ -41,6 +44,13 @@ works"):
   as the new reference without its restoration, at most ``filter_steps`` times per solve (the
   next step removes what it left, and the finish restores the rest): a filter in the sense of
   Fletcher and Leyffer, which saves a restoration solve per step in the swaps.
+* **Proximal term.** The subproblem's objective has ``proximal_weight x ||z - zr||^2`` (1e-5,
+  scaled) over the trust region's variables. A minimum-time model's optimum is often a face
+  (not every thrust is pinned), and an interior-point solver returns its centre: a step along
+  the face that gains nothing but meets the curvature of the rods and keep-outs. One rod pair
+  took 21 iterations so, every step from iteration 4 rejected (rho -3 to -30, the radius cut
+  to 0.003); with the term it takes 8, and a 0.2 % shorter flight. Over 50 random rod pairs
+  the solves fell from 336 to 219. The term vanishes at a fixed point and is not part of L.
 * **Rejection cuts from the step, not from the radius.** A rejected step that did not reach the
   trust-region boundary is followed by a radius below that step's own length: halving a radius
   the step never touched repeats the same step (the same predicted decrease, eleven times).

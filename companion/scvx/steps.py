@@ -83,7 +83,9 @@ class ScvxSteps:
         """A trust-region step from the reference, judged (see the module docstring)."""
         state.iterations += 1
         radius = state.radius
-        sol = self._solve(state.z_ref, state.ref_eval, radius, state.weight)
+        # (a convex problem is solved once, exactly: no proximal term to pull it to the guess)
+        proximal = 0.0 if state.convex else self.settings.proximal_weight
+        sol = self._solve(state.z_ref, state.ref_eval, radius, state.weight, proximal=proximal)
         if not np.all(np.isfinite(sol.z)):
             return self._failed_solve(state, sol, radius)
         state.failures = 0
@@ -202,7 +204,14 @@ class ScvxSteps:
         state.pending = None
         state.iterations += 1
         frozen = {name: 0.0 for name in self.settings.frozen_groups}
-        sol = self._solve(pend.z, pend.evaluation, pend.radius, state.weight, radius_factors=frozen)
+        sol = self._solve(
+            pend.z,
+            pend.evaluation,
+            pend.radius,
+            state.weight,
+            radius_factors=frozen,
+            proximal=self.settings.proximal_weight,
+        )
         if not np.all(np.isfinite(sol.z)):
             rec = failed_record(state.iterations, sol, pend.radius, pend.predicted, "restoration")
             self._emit(state, rec)
@@ -334,6 +343,7 @@ class ScvxSteps:
         radius: float,
         weight: float,
         radius_factors: dict[str, float] | None = None,
+        proximal: float = 0.0,
     ) -> SubproblemSolution:
         # A cached subproblem serves every problem of its structure and holds the data of the
         # last one bound to it: an engine stepped in turn with another of the same structure
@@ -341,7 +351,7 @@ class ScvxSteps:
         if self.sub.problem is not self.problem:
             self.sub.bind(self.problem)
         eq, ineq = evaluation
-        return self.sub.solve(z, eq, ineq, radius, weight, radius_factors=radius_factors)
+        return self.sub.solve(z, eq, ineq, radius, weight, radius_factors=radius_factors, proximal=proximal)
 
     def _trial(
         self,

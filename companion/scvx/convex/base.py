@@ -37,8 +37,10 @@ class ConvexBackend(Protocol):
 
     Construction builds it (``Backend(problem, norm=..., solver=...)``): everything that depends
     on the structure only. ``bind`` points it at another problem of the same structure_key
-    (instance numbers only), ``solve`` solves it linearised at ``z_ref``. A built backend is
-    state: use it from one thread at a time.
+    (instance numbers only), ``solve`` solves it linearised at ``z_ref``, with ``proximal`` x
+    ``||z - z_ref||^2`` over the trust region's variables added to its objective (not to the
+    linear cost it reports: ScvxSettings.proximal_weight says why). A built backend is state:
+    use it from one thread at a time.
     """
 
     name: str
@@ -54,6 +56,7 @@ class ConvexBackend(Protocol):
         radius: float,
         weight: float,
         radius_factors: dict[str, float] | None = None,
+        proximal: float = 0.0,
     ) -> SubproblemSolution: ...
 
 

@@ -1,7 +1,8 @@
 """The direct backend: the SCvx subproblem assembled here as Clarabel data, no cvxpy.
 
-Clarabel solves ``min q'x  s.t.  A x + s = b, s in K`` (P = 0 here: every cost is linear or a
-norm in epigraph form). Every row is written ``M x + c in K`` (A = -M, b = c), in the order
+Clarabel solves ``min x'Px/2 + q'x  s.t.  A x + s = b, s in K``. Every cost is linear or a norm
+in epigraph form; P is the proximal term's diagonal ``2 w`` on the trust region's variables
+(``w ||z - zr||^2``: P and ``q -= 2 w zr``; ScvxSettings.proximal_weight). Every row is written ``M x + c in K`` (A = -M, b = c), in the order
 Clarabel wants the cones: zero, non-negative, second-order. The variable x is::
 
     [ z | t: one per norm (see FORMULATIONS) | nu_eq (mirror form) | e: |nu_eq| <= e | nu_in
@@ -26,7 +27,8 @@ Jacobian patterns); a solve changes only values, in place, in one persistent Cla
 
 * A: the Jacobian entries (one scatter into the nonzero array, positions precomputed);
 * b: the linearisation offsets and the trust-region bounds ``r +- zr``;
-* q: lambda on the virtual control, when it changed;
+* q: lambda on the virtual control, when it changed, and the proximal term's ``-2 w zr``;
+* P: the proximal term's diagonal, when w changed;
 * on ``bind`` (another mission of the same shape): the description's values, constants, cost.
 
 ``DefaultSolver.update`` needs presolve off (it refuses otherwise; presolve would remove only
@@ -132,6 +134,11 @@ class DirectSubproblem:
         self._scatter()
         self._eq_pat, self._in_pat = problem.equality_pattern, problem.inequality_pattern
         self._jac_pos = [self._pos[e] for e, _, _ in lay.jac_eq + lay.jac_in]
+        # the proximal term's variables: the trust region's (the reference backend's z_ref entries)
+        self._prox_index = np.unique(np.concatenate([g.blocks.ravel() for g in problem.trust_groups()]))
+        self._prox = 0.0
+        self._q_prox: np.ndarray | None = None
+        self._P_dirty = True
         self._solver: clarabel.DefaultSolver | None = None
         self._solves = 0
         self._weight: float | None = None
@@ -176,8 +183,10 @@ class DirectSubproblem:
         radius: float,
         weight: float,
         radius_factors: dict[str, float] | None = None,
+        proximal: float = 0.0,
     ) -> SubproblemSolution:
-        """Solve the subproblem linearised at ``z_ref`` (with ``eq``/``ineq`` evaluated there)."""
+        """Solve the subproblem linearised at ``z_ref`` (with ``eq``/``ineq`` evaluated there),
+        ``proximal`` x ||z - z_ref||^2 added to its objective."""
         start = time.perf_counter()
         self._linearise(z_ref, eq, ineq)
         self._trust_bounds(z_ref, radius, radius_factors)
@@ -185,6 +194,15 @@ class DirectSubproblem:
             self._q[self._lay.eq_penalty] = weight
             self._q[self._lay.in_penalty] = weight
             self._weight, self._q_dirty = weight, True
+        if proximal != self._prox:
+            self._prox, self._P_dirty = proximal, True
+        if proximal:
+            # the linear part of w ||z - zr||^2, added to q when it is pushed (the constant
+            # w ||zr||^2 is left out)
+            self._q_prox = -2.0 * proximal * z_ref[self._prox_index]
+            self._q_dirty = True
+        elif self._q_prox is not None:
+            self._q_prox, self._q_dirty = None, True
         assembly = time.perf_counter() - start
         x, status, solver_time = self._run_clarabel()
         if x is None:
@@ -271,13 +289,15 @@ class DirectSubproblem:
         return z, nu_eq, nu_in
 
     def _push(self) -> clarabel.DefaultSolver:
-        """Hand the current data to Clarabel: an in-place update of A's values, b and, if lambda
-        or the instance changed, q; into a new solver the first time (and every refresh_every
+        """Hand the current data to Clarabel: an in-place update of A's values, b and, if lambda,
+        the instance or the proximal term changed, q (and P if its weight did); into a new solver the first time (and every refresh_every
         solves). Returns the solver."""
         solver = self._solver
         if solver is None or (self.refresh_every and self._solves % self.refresh_every == 0):
             A = sp.csc_matrix((self._data.copy(), self._indices, self._indptr), shape=(self.m, self.n_x))
-            P = sp.csc_matrix((self.n_x, self.n_x))
+            # the proximal diagonal is in the pattern whatever w is (P updates keep the pattern)
+            idx = self._prox_index
+            P = sp.csc_matrix((np.full(idx.size, 2.0 * self._prox), (idx, idx)), shape=(self.n_x, self.n_x))
             settings = clarabel.DefaultSettings()
             for key, value in SETTINGS.items():
                 setattr(settings, key, value)
@@ -288,11 +308,17 @@ class DirectSubproblem:
             # data by repeated scaling, an update applies the final scaling at once, which rounds
             # differently. Every solve then sees its data as an update does, so a re-plan on the
             # cached subproblem repeats the first plan to the last bit.
-            self._q_dirty = True
+            self._q_dirty = self._P_dirty = True
         # Python lists: Clarabel's binding reads a list about twice as fast as an ndarray
         data = {"A": self._data.tolist(), "b": self._b.tolist()}
         if self._q_dirty:
-            data["q"] = self._q.tolist()
+            q = self._q
+            if self._q_prox is not None:
+                q = q.copy()
+                q[self._prox_index] += self._q_prox
+            data["q"] = q.tolist()
+        if self._P_dirty:
+            data["P"] = [2.0 * self._prox] * self._prox_index.size
         solver.update(**data)
-        self._q_dirty = False
+        self._q_dirty = self._P_dirty = False
         return solver

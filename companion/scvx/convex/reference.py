@@ -91,7 +91,16 @@ class ConvexSubproblem:
                 blocks = cp.reshape(step, group.blocks.shape, order="C")
                 constraints.append(cp.norm(blocks, 1 if norm == "1" else 2, axis=1) <= radius)
 
-        objective = problem.cost_expression(self.z) + self.weight * penalty
+        # the proximal term w ||z - zr||^2 over the trust region's variables, written DPP and
+        # cheap to canonicalise: w ||z||^2 - 2 (w zr)'z (the constant w ||zr||^2 left out), with
+        # w and w zr as parameters. (||sqrt(w) z - sqrt(w) zr||^2 is DPP too, but cvxpy then
+        # makes a variable and a parameterised row per entry: twice the canonicalisation's
+        # memory on an 8-vehicle swap.)
+        trusted = self.z[self._trust_index]
+        self.prox_weight = cp.Parameter(nonneg=True, name="proximal_weight")
+        self.prox_linear = cp.Parameter(self._trust_index.size, name="proximal_linear")
+        proximal = self.prox_weight * cp.sum_squares(trusted) - 2 * (self.prox_linear @ trusted)
+        objective = problem.cost_expression(self.z) + self.weight * penalty + proximal
         self.cvx = cp.Problem(cp.Minimize(objective), constraints)
         BUILDS.add("cvxpy_problem")
         if not self.cvx.is_dcp(dpp=True):  # type: ignore[call-arg]  # cvxpy's @compute_once typing drops dpp
@@ -159,11 +168,15 @@ class ConvexSubproblem:
         radius: float,
         weight: float,
         radius_factors: dict[str, float] | None = None,
+        proximal: float = 0.0,
     ) -> SubproblemSolution:
-        """Solve the subproblem linearised at ``z_ref`` (with ``eq``/``ineq`` evaluated there)."""
+        """Solve the subproblem linearised at ``z_ref`` (with ``eq``/``ineq`` evaluated there),
+        ``proximal`` x ||z - z_ref||^2 added to its objective."""
         start = time.perf_counter()
         self.z_ref.value = z_ref[self._trust_index]
         self.weight.value = weight
+        self.prox_weight.value = proximal
+        self.prox_linear.value = proximal * z_ref[self._trust_index]
         self._set_linearisation(self._eq, eq, z_ref)
         self._set_linearisation(self._in, ineq, z_ref)
         for group, param in zip(self._groups, self.radii):
