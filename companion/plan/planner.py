@@ -244,10 +244,10 @@ def plan_mission(
                 on_iteration(_label, dataclasses.replace(rec, iteration=_count[0]), rec.cost * _scale)
 
         z0 = initial_guess(problem, vehicles) if initial_guess is not None else None
-        result, history, iterates = solve_with_dense_refinement(
+        result, history, iterates, flown = solve_with_dense_refinement(
             problem, settings, vehicles, report, scale, z0
         )
-        trajectories.update(trajectories_from(problem, result.z, vehicles))
+        trajectories.update(flown if flown is not None else trajectories_from(problem, result.z, vehicles))
         positions = [{v.name: p for v, p in zip(vehicles, problem.unpack(z)["p"])} for z in iterates]
         groups.append(
             GroupPlan(

@@ -65,6 +65,8 @@ class _Candidate:
     #: between them: what the final verification will find
     feasible: bool
     stage: str  # which solve: "the first solve", "lambda escalation 1", ...
+    #: the trajectories of result.z if the dense check computed them (the planner's too)
+    trajectories: dict[str, VehicleTrajectory] | None = None
 
 
 def solve_with_dense_refinement(
@@ -74,7 +76,7 @@ def solve_with_dense_refinement(
     report: scvx.IterationCallback,
     scale: float,
     z0: np.ndarray | None = None,
-) -> tuple[scvx.ScvxResult, list[dict], list[np.ndarray]]:
+) -> tuple[scvx.ScvxResult, list[dict], list[np.ndarray], dict[str, VehicleTrajectory] | None]:
     """SCvx, then two repairs of a converged point, each resuming SCvx from it on the same,
     already-canonicalised subproblem:
 
@@ -90,7 +92,8 @@ def solve_with_dense_refinement(
     Every converged result is a candidate, and the one returned is the best (_kept): a repair
     round that does not converge does not lose the converged point it started from. History
     and iterates hold every round's rows. The final verification is the judge; this only
-    makes it pass where it can. Returns (result, history rows, iterates).
+    makes it pass where it can. Returns (result, history rows, iterates, the result's
+    trajectories if the dense check made them, else None).
     """
     sub = scvx.subproblem_for(problem, norm=settings.trust_region_norm)
     result = scvx.solve(problem, settings, z0=z0, subproblem=sub, on_iteration=report)
@@ -107,9 +110,11 @@ def solve_with_dense_refinement(
             weight *= LAMBDA_ESCALATION_FACTOR
             stage = f"lambda escalation {escalations}"
         else:
-            deficits = _dense_deficits(problem, trajectories_from(problem, result.z, vehicles))
+            # (nothing to check between the nodes: no keep-out, rod or separation terms)
+            flown = trajectories_from(problem, result.z, vehicles) if _has_dense_terms(problem) else None
+            deficits = _dense_deficits(problem, flown) if flown is not None else []
             short = any(deficit > 0 for _, deficit, _ in deficits)
-            candidates.append(_Candidate(result, result.feasible and not short, stage))
+            candidates.append(_Candidate(result, result.feasible and not short, stage, flown))
             if not short or rounds >= DENSE_REFINEMENT_ROUNDS:
                 break
             if not _inflate(deficits):
@@ -129,7 +134,13 @@ def solve_with_dense_refinement(
             for n, rec in enumerate(result.history)
         ]
         iterates += result.iterates
-    return _kept(problem, candidates, result, stage), history, iterates
+    kept = _kept(problem, candidates, result, stage)
+    flown = next((c.trajectories for c in candidates if c.result.z is kept.z), None)
+    return kept, history, iterates, flown
+
+
+def _has_dense_terms(problem: TrajectoryProblem) -> bool:
+    return bool(problem.keep_out_terms or problem.rod_keep_out_terms or problem.separation_terms)
 
 
 def _inflate(deficits: list) -> bool:
