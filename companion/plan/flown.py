@@ -78,11 +78,10 @@ def _flown(p: np.ndarray, v: np.ndarray, a: np.ndarray, dt: float):
     acc = a[1:] + G_NED  # kinematic acceleration per interval 1..N-1
 
     def integrate(acc):
-        pos, vel = np.empty_like(p), np.empty_like(v)
-        pos[0], vel[0] = p[0], v[0]
-        for i in range(1, n):
-            pos[i] = pos[i - 1] + vel[i - 1] * dt + acc[i - 1] * dt * dt / 2
-            vel[i] = vel[i - 1] + acc[i - 1] * dt
+        # exact integration of piecewise-constant acceleration, as running sums (numpy's cumsum
+        # adds in order: the velocities are the loop's to the bit, the positions to rounding)
+        vel = np.cumsum(np.vstack([v[:1], acc * dt]), axis=0)
+        pos = np.cumsum(np.vstack([p[:1], vel[:-1] * dt + acc * dt * dt / 2]), axis=0)
         return pos, vel
 
     pos, vel = integrate(acc)
