@@ -146,7 +146,7 @@ class ScvxSteps:
             if (
                 rho >= s.rho0
                 and state.failed_finishes < MAX_FAILED_FINISHES
-                and self._cost_converged(state, t.sol.z, t.used, t.predicted)
+                and self._cost_converged(state, t.sol.z, t.used, t.predicted, t.actual)
             ):
                 return self._cost_settled(state, t, rho)
             if rho < s.rho0 and self._filter_takes(state, t.sol.z, t.merit):
@@ -169,7 +169,7 @@ class ScvxSteps:
             accept
             and not inaccurate
             and self._ratio(t.evaluation) <= 1.0
-            and self._cost_converged(state, t.sol.z, t.used, t.predicted)
+            and self._cost_converged(state, t.sol.z, t.used, t.predicted, t.actual)
         )
         if accept:
             self._take_trial(state, t)
@@ -271,15 +271,32 @@ class ScvxSteps:
         return rec
 
     # --- rules ---------------------------------------------------------------------------
-    def _cost_converged(self, state: ScvxState, z: np.ndarray, used: float, predicted: float) -> bool:
+    def _cost_converged(
+        self,
+        state: ScvxState,
+        z: np.ndarray,
+        used: float,
+        predicted: float,
+        actual: float | None = None,
+    ) -> bool:
         """The step was predicted to lower the merit by no more than tolerance +
-        relative_tolerance x |J(zr)| (so it was not a step that mostly removes violation: the
-        model at a point far from feasible sees little of the cost it could still gain) and
-        changes the cost by no more than tolerance + relative_tolerance x |cost|, and the trust
-        region did not hold it back (the step stayed inside it, or at least in the frozen
-        groups, which carry a free-time problem's cost)."""
+        relative_tolerance x |J(zr)|, or the model was exact on it (its prediction missed the
+        actual decrease by no more than tolerance: ``actual`` given), and it changes the cost
+        by no more than tolerance + relative_tolerance x |cost|, and the trust region did not
+        hold it back (the step stayed inside it, or at least in the frozen groups, which carry
+        a free-time problem's cost).
+
+        The predicted-merit part keeps the loop from stopping after a step that mostly removed
+        violation while the linearisation was still bending under it: the model at such a point
+        sees little of the cost it could still gain. A step on which the model was exact is not
+        that step: the linearisation did not bend over it, the step's point is the optimum of a
+        model that is right there, and the next model (at that point) differs from it by no
+        more than that error. Measured: a dense-refinement round of an 8-vehicle swap, whose
+        first step removes the millimetres of violation the inflation added (predicted 0.052,
+        error 2e-5), stops after it instead of after a second solve that finds nothing (2e-5)."""
         s = self.settings
-        if predicted > s.tolerance + s.relative_tolerance * abs(state.j_ref):
+        model_exact = actual is not None and abs(actual - predicted) <= s.tolerance
+        if predicted > s.tolerance + s.relative_tolerance * abs(state.j_ref) and not model_exact:
             return False
         c_ref = self.problem.cost(state.z_ref)
         if abs(c_ref - self.problem.cost(z)) > s.tolerance + s.relative_tolerance * abs(c_ref):
