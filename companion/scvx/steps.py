@@ -146,7 +146,7 @@ class ScvxSteps:
             if (
                 rho >= s.rho0
                 and state.failed_finishes < MAX_FAILED_FINISHES
-                and self._cost_converged(state, t.sol.z, t.used, t.predicted, t.actual)
+                and self._cost_converged(state, t.sol.z, t.used, t.predicted, self._model_exact(t))
             ):
                 return self._cost_settled(state, t, rho)
             if rho < s.rho0 and self._filter_takes(state, t.sol.z, t.merit):
@@ -169,7 +169,7 @@ class ScvxSteps:
             accept
             and not inaccurate
             and self._ratio(t.evaluation) <= 1.0
-            and self._cost_converged(state, t.sol.z, t.used, t.predicted, t.actual)
+            and self._cost_converged(state, t.sol.z, t.used, t.predicted, self._model_exact(t))
         )
         if accept:
             self._take_trial(state, t)
@@ -277,13 +277,12 @@ class ScvxSteps:
         z: np.ndarray,
         used: float,
         predicted: float,
-        actual: float | None = None,
+        model_exact: bool = False,
     ) -> bool:
         """The step was predicted to lower the merit by no more than tolerance +
-        relative_tolerance x |J(zr)|, or the model was exact on it (its prediction missed the
-        actual decrease by no more than tolerance: ``actual`` given), and it changes the cost
-        by no more than tolerance + relative_tolerance x |cost|, and the trust region did not
-        hold it back (the step stayed inside it, or at least in the frozen groups, which carry
+        relative_tolerance x |J(zr)|, or the model was exact on it (``model_exact``, see
+        _model_exact), and it changes the cost by no more than tolerance + relative_tolerance x
+        |cost|, and the trust region did not hold it back (the step stayed inside it, or at least in the frozen groups, which carry
         a free-time problem's cost).
 
         The predicted-merit part keeps the loop from stopping after a step that mostly removed
@@ -295,7 +294,6 @@ class ScvxSteps:
         first step removes the millimetres of violation the inflation added (predicted 0.052,
         error 2e-5), stops after it instead of after a second solve that finds nothing (2e-5)."""
         s = self.settings
-        model_exact = actual is not None and abs(actual - predicted) <= s.tolerance
         if predicted > s.tolerance + s.relative_tolerance * abs(state.j_ref) and not model_exact:
             return False
         c_ref = self.problem.cost(state.z_ref)
@@ -305,6 +303,14 @@ class ScvxSteps:
         if frozen:
             return inside_trust_region(step_length(frozen, s.trust_region_norm, z, state.z_ref, state.radius))
         return inside_trust_region(used)
+
+    def _model_exact(self, t: _Trial) -> bool:
+        """The model was exact on this step: its prediction missed the actual decrease by no
+        more than tolerance, and the step's point meets the non-linear constraints. (A point
+        that still misses them would stop after a finishing restoration, whose residue is the
+        solver's precision rather than a step's: on one random pillar mission that residue, of
+        one sign all along, re-integrated to 4.5e-5 m off the plan.)"""
+        return abs(t.actual - t.predicted) <= self.settings.tolerance and self._ratio(t.evaluation) <= 1.0
 
     def _filter_takes(self, state: ScvxState, z: np.ndarray, j_new: float) -> bool:
         """A rejected step the filter takes: it lowers the cost, its violation x lambda is
