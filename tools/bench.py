@@ -185,10 +185,67 @@ def timing_table(repeats: int) -> None:
             f"{1e3 * r['median_s']:.0f} | {r['solver_per_iter_ms']:.1f} | {r['wall_per_iter_ms']:.1f} |"
         )
     print()
+    bisection_line(cases[1][2], repeats)
+    print()
     print("cold = the first plan of its shape in the process (includes building the subproblem);")
     print("warm = a re-plan of the same shape (the subproblem cache skips the build);")
     print("solver/iter = Clarabel's own time per subproblem;")
     print("wall/iter = one later iteration end to end (data update, solve, linearisation, merit).")
+
+
+#: Bisection on T stops when its bracket is this narrow (relative): SCvx's plan is within 1e-6
+#: of the discretised optimum (tests/test_min_time.py), so this is a looser bisection than that.
+BISECTION_REL_TOL = 1e-4
+
+
+def bisect_final_time(mission) -> tuple[float, int]:
+    """The free-time mission's discretised minimum time by bisection on a fixed final time: the
+    fixed-T problem is convex (one solve, on the cached subproblem of its shape: only values
+    change between steps) and feasibility is monotone in T. Returns (T, solves)."""
+    from companion.plan.planner import build_problem
+    from companion.scvx import solver as scvx
+
+    def feasible(T: float) -> bool:
+        fixed = dataclasses.replace(mission, planner=dataclasses.replace(mission.planner, final_time=T))
+        problem = build_problem(fixed, fixed.vehicles)
+        result = scvx.solve(problem, fixed.planner.scvx, subproblem=subproblem.subproblem_for(problem))
+        return result.converged and result.feasible
+
+    solves, lo, hi = 0, 0.0, 1.0
+    while not feasible(hi):
+        solves += 1
+        lo, hi = hi, 2 * hi
+    solves += 1
+    while hi - lo > BISECTION_REL_TOL * hi:
+        mid = 0.5 * (lo + hi)
+        solves += 1
+        if feasible(mid):
+            hi = mid
+        else:
+            lo = mid
+    return hi, solves
+
+
+def bisection_line(mission, repeats: int) -> None:
+    """Issue 10's "50x faster than bisection on T", against an efficient bisection (the fixed-T
+    subproblem built once, re-solved with new values), both paths warm."""
+    bisect_final_time(mission)  # builds and caches the fixed-time subproblem
+    walls, found = [], (math.nan, 0)
+    for _ in range(max(3, repeats // 2)):
+        start = time.perf_counter()
+        found = bisect_final_time(mission)
+        walls.append(time.perf_counter() - start)
+    plans = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        plan = plan_mission(mission)
+        plans.append(time.perf_counter() - start)
+    b, w = statistics.median(walls), statistics.median(plans)
+    print(
+        f"bisection on T (1 vehicle, N={mission.planner.nodes}, to {BISECTION_REL_TOL:g} relative, "
+        f"{found[1]} fixed-T solves on a cached subproblem): {1e3 * b:.0f} ms, T = {found[0]:.4f} s; "
+        f"the SCvx plan: {1e3 * w:.1f} ms, T = {plan.final_time:.4f} s: {b / w:.1f}x faster"
+    )
 
 
 #: The disturbance the replan benchmark applies: 0.5 m, horizontal, to every vehicle at once.
