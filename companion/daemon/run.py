@@ -8,11 +8,10 @@ Exit codes: 0 stopped cleanly (and, with ``--fly``, the mission completed and la
 from __future__ import annotations
 
 import logging
-import signal
 import sys
-import threading
 
 from companion.mission import MissionError, load_mission
+from companion.stop_signal import StopSignal
 
 from .config import load_config
 from .executor import MissionState
@@ -29,13 +28,7 @@ def run_daemon(config_path: str, fly: str | None = None) -> int:
     except MissionError as err:
         print(err, file=sys.stderr)
         return EXIT_BAD_INPUT
-    stop = threading.Event()
-
-    def on_signal(signum, _frame) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = StopSignal().install()  # (not a threading.Event: see companion.stop_signal)
     try:
         daemon = Daemon(config)
     except OSError as err:  # a port in use, a serial device missing

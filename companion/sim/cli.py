@@ -13,13 +13,12 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
-import threading
 import time
 from collections.abc import Sequence
 
 from companion.mavlink.impairment import Impairment
+from companion.stop_signal import StopSignal
 
 from .environment import NoiseSpec, WindSpec
 from .fleet import (
@@ -302,13 +301,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(fleet: SimFleet, args: argparse.Namespace, log: logging.Logger) -> bool:
     """Run the fleet until SIGINT/SIGTERM, --duration or its own end; True if it crashed."""
-    stop = threading.Event()
-
-    def on_signal(signum, _frame) -> None:
-        log.info("signal %d: shutting down", signum)
-        stop.set()
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    stop = StopSignal().install()
     try:
         fleet.start()
         for line in fleet.describe():
@@ -324,10 +317,11 @@ def _run(fleet: SimFleet, args: argparse.Namespace, log: logging.Logger) -> bool
             if deadline is not None and time.monotonic() >= deadline:
                 break
             stop.wait(0.2 if deadline is None else max(0.0, min(0.2, deadline - time.monotonic())))
+        if stop.signum is not None:
+            log.info("signal %d: shutting down", stop.signum)
     finally:
         crashed = _stop(fleet, log)
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+        stop.restore()
     return crashed
 
 
