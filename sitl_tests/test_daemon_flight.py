@@ -82,7 +82,12 @@ def test_link_cut_mid_flight_others_hold_within_1s(tmp_path):
 def test_pilot_mode_change_all_hold(tmp_path):
     mission = load_mission(MISSIONS / "rod_around_pillar.yaml")
     gcs = free_port_block(1)
-    with flying(mission, "px4", tmp_path, gcs_port=gcs) as (fleet, daemon, _recorder):
+    # (a pilot with an RC: PX4 runs position mode only with manual control)
+    with flying(mission, "px4", tmp_path, gcs_port=gcs, vehicle_spec={"manual_control": True}) as (
+        fleet,
+        daemon,
+        _recorder,
+    ):
         client = MavClient(gcs, target_system=2)
         try:
             run = daemon.fly(mission)

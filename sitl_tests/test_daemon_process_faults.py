@@ -57,6 +57,9 @@ def _setpoints_sent(tlog: Path):
 def test_daemon_killed_in_flight_restarted_takes_nothing_over(tmp_path):
     mission = load_mission(ROD)
     origin, specs = mission_specs(mission, "px4")
+    # COM_OBL_RC_ACT 5 (Hold), as the README tells users to set it: the default (position
+    # mode) falls back to RTL without an RC, as here
+    specs = [replace(sp, params={"COM_OBL_RC_ACT": 5}) for sp in specs]
     base = free_port_block(len(specs))
     vehicles = [
         VehicleConfig(v.name, f"udpin:127.0.0.1:{base + i}", "px4", drag_per_s=SIM_DRAG_PER_S)
@@ -102,28 +105,30 @@ def test_daemon_killed_in_flight_restarted_takes_nothing_over(tmp_path):
             stderr.close()
         killed_at = [np.array(fleet.mission_position(i)) for i in range(2)]
         # Each vehicle falls into its own offboard-loss failsafe (COM_OF_LOSS_T, then
-        # COM_OBL_RC_ACT: POSCTL, which brakes and holds) and stays in the air.
-        assert fleet.wait_until(lambda f: all(truth_mode(f, i) == "POSCTL" for i in range(2)), timeout=5.0), [
-            truth_mode(fleet, i) for i in range(2)
-        ]
+        # COM_OBL_RC_ACT: Hold) and stays in the air.
+        assert fleet.wait_until(
+            lambda f: all(truth_mode(f, i) == "AUTO.LOITER" for i in range(2)), timeout=5.0
+        ), [truth_mode(fleet, i) for i in range(2)]
         modes = [truth_mode(fleet, i) for i in range(2)]
 
         cfg = DaemonConfig(
             vehicles=tuple(vehicles), log_dir=tmp_path / "second", mission_dir=tmp_path, health_timeout_s=30.0
         )
-        time.sleep(2.0)  # braked to a stop
+        time.sleep(2.0)  # stopped at the hold point
         settled = [np.array(fleet.mission_position(i)) for i in range(2)]
         with Daemon(cfg, run_name="restarted") as daemon:
             assert wait_for(lambda: len(daemon.events.find("vehicle_found_flying")) == 2, 10.0), (
                 daemon.events.find("vehicle_found") + daemon.events.find("vehicle_found_flying")
             )
             found = {e["vehicle"]: e for e in daemon.events.find("vehicle_found_flying")}
-            assert found["alpha"]["armed"] and found["alpha"]["mode"] == "POSCTL"
+            assert found["alpha"]["armed"] and found["alpha"]["mode"] == "AUTO.LOITER"
             assert found["alpha"]["landed_state"] == "MAV_LANDED_STATE_IN_AIR"
             # asked to fly again, it refuses: these vehicles are airborne and not its own
             run = daemon.fly(mission)
             assert daemon.wait(states=(MissionState.FAILED,), timeout=10) is MissionState.FAILED
-            assert "already airborne in POSCTL" in run.executor.outcome.reason, run.executor.outcome.reason
+            assert "already airborne in AUTO.LOITER" in run.executor.outcome.reason, (
+                run.executor.outcome.reason
+            )
             time.sleep(1.0)
             tlog = daemon.tlog_path
         assert [truth_mode(fleet, i) for i in range(2)] == modes  # nobody commanded them
@@ -131,7 +136,7 @@ def test_daemon_killed_in_flight_restarted_takes_nothing_over(tmp_path):
         held = [np.array(fleet.mission_position(i)) for i in range(2)]
     assert _setpoints_sent(tlog) == 0
     for i in range(2):
-        # coasted on the last setpoint for COM_OF_LOSS_T (1 s at up to 3 m/s), braked, held there
+        # coasted on the last setpoint for COM_OF_LOSS_T (1 s at up to 3 m/s), stopped, held there
         assert np.linalg.norm(settled[i] - killed_at[i]) < 6.0, (killed_at[i], settled[i])
         # and the restarted daemon moved it nowhere
         assert np.linalg.norm(held[i] - settled[i]) < 0.3, (settled[i], held[i])

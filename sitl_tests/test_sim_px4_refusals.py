@@ -109,10 +109,11 @@ def test_px4_offboard_position_setpoint_needs_a_position_estimate(lockstep):
 
 
 @pytest.mark.timeout(30)
-def test_px4_offboard_loss_goes_to_position_mode_which_brakes_then_holds(lockstep):
-    # COM_OBL_RC_ACT 0: position mode; with centred sticks it brakes from the speed it had
-    # at MPC_ACC_HOR and then holds (FlightTaskManualAcceleration). Lockstep.
-    ls = lockstep([VehicleSpec(flavor="px4", params=FAST)])
+def test_px4_offboard_loss_with_rc_goes_to_position_mode_which_brakes_then_holds(lockstep):
+    # COM_OBL_RC_ACT 0: position mode, which a pilot's RC makes possible; with centred sticks
+    # it brakes from the speed it had at MPC_ACC_HOR and then holds
+    # (FlightTaskManualAcceleration). Lockstep.
+    ls = lockstep([VehicleSpec(flavor="px4", params=FAST, manual_control=True)])
     c = ls.client
     ls.takeoff_px4(3.0)
     c.set_position_target(velocity=(2.0, 0.0, 0.0), yaw=0.0)
@@ -144,6 +145,65 @@ def test_px4_offboard_loss_goes_to_position_mode_which_brakes_then_holds(lockste
     # A commanded mode change clears the failsafe.
     assert ls.set_mode("AUTO.LOITER") == ACCEPTED
     assert ls.wait_message("HEARTBEAT", lambda hb: hb.system_status == mav.MAV_STATE_ACTIVE)
+
+
+@pytest.mark.timeout(30)
+def test_px4_offboard_loss_without_rc_falls_back_to_rtl_and_position_mode_is_refused(lockstep):
+    # COM_OBL_RC_ACT 0 without manual control: position mode cannot run (mode_requirements.cpp),
+    # and failsafe.cpp's checkModeFallback ends in RTL: the vehicle climbs to RTL_RETURN_ALT
+    # and flies home. Commanded, POSCTL and ALTCTL are refused. Lockstep.
+    ls = lockstep([VehicleSpec(flavor="px4", params=FAST)])
+    c = ls.client
+    ls.takeoff_px4(3.0)
+    assert ls.set_mode("POSCTL") == REJECTED and ls.set_mode("ALTCTL") == REJECTED
+    here = tuple(ls.fleet.truth(0).position)
+    c.set_position_target((here[0] + 20.0, here[1], here[2]), (0.0, 0.0, 0.0), yaw=0.0)
+    assert ls.set_mode("OFFBOARD") == ACCEPTED
+    for _ in range(100):  # 5 s towards a point 20 m north
+        c.set_position_target((here[0] + 20.0, here[1], here[2]), (0.0, 0.0, 0.0), yaw=0.0)
+        ls.fleet.advance(0.05)
+    away = ls.fleet.truth(0).position
+    assert away[0] - here[0] > 5.0
+    last = ls.fleet.call(lambda v: v.external.received_at, 0)
+    switched = ls.advance_until(lambda s: s.mode != "OFFBOARD", 3.0)
+    assert switched is not None and switched.mode == "AUTO.RTL" and switched.failsafe
+    assert switched.time - last == pytest.approx(1.0, abs=0.05)  # COM_OF_LOSS_T
+    # on its way home: it climbs above where it was and comes back towards home
+    ls.fleet.advance(6.0)
+    now = ls.fleet.truth(0)
+    assert now.mode == "AUTO.RTL" and now.armed and now.position[2] < away[2] - 1.0
+    assert ls.wait_message(
+        "HEARTBEAT",
+        lambda hb: hb.custom_mode == px4_mode("AUTO.RTL") and hb.system_status == mav.MAV_STATE_CRITICAL,
+    )
+
+
+@pytest.mark.timeout(30)
+def test_px4_hold_entered_in_flight_stops_at_the_braking_point_without_going_back(lockstep):
+    # Loiter::on_activation: a multirotor loiters at its braking stop, v (v / (2 MPC_ACC_HOR)
+    # + 0.6 s) ahead (2 m/s: 1.87 m), instead of overshooting its entry point and coming back.
+    ls = lockstep([VehicleSpec(flavor="px4", params=FAST)])
+    c = ls.client
+    ls.takeoff_px4(3.0)
+    c.set_position_target(velocity=(2.0, 0.0, 0.0), yaw=0.0)
+    assert ls.set_mode("OFFBOARD") == ACCEPTED
+    for _ in range(120):  # 6 s of 2 m/s north
+        c.set_position_target(velocity=(2.0, 0.0, 0.0), yaw=0.0)
+        ls.fleet.advance(0.05)
+    entry = ls.fleet.truth(0)
+    assert ls.set_mode("AUTO.LOITER") == ACCEPTED
+    v = entry.velocity[0]
+    expected = v * (v / (2 * 3.0) + 0.6)
+    north = []
+    for _ in range(160):  # 8 s
+        ls.fleet.advance(0.05)
+        north.append(ls.fleet.truth(0).position[0] - entry.position[0])
+    assert north[-1] == pytest.approx(expected, abs=0.3)
+    # it did not come back from past its entry point's braking stop: the hold point is ahead
+    # (the old model held the entry point, 1.9 m behind the stop). PX4 reaches it on a
+    # jerk-limited path; the simulator's position step overshoots it by ~0.3 m.
+    assert max(north) < north[-1] + 0.4
+    assert math.hypot(*ls.fleet.truth(0).velocity[:2]) < 0.05
 
 
 @pytest.mark.timeout(30)

@@ -163,6 +163,12 @@ def _environment_options(p: argparse.ArgumentParser) -> None:
     env.add_argument(
         "--gps-delay", type=float, default=0.0, help="seconds until GPS fix (no home / arming refused before)"
     )
+    env.add_argument(
+        "--manual-control",
+        action="store_true",
+        help="PX4: a pilot's RC is connected, sticks centred (position/altitude modes can run; "
+        "without it offboard loss falls back to RTL, as in PX4 SITL without a joystick)",
+    )
 
 
 def _simulation_options(p: argparse.ArgumentParser) -> None:
@@ -213,6 +219,7 @@ def _specs_from_args(args: argparse.Namespace) -> tuple[list[VehicleSpec], GeoPo
         spec.flavor = flavors[i % len(flavors)]
         spec.params = dict(params)
         spec.gps_delay = args.gps_delay
+        spec.manual_control = args.manual_control
     return specs, origin
 
 

@@ -74,6 +74,7 @@ def build_vehicle(
         noise=spec.noise or d.noise,
         params=dict(spec.params),
         seed=d.seed * 1000 + i,
+        manual_control=spec.manual_control,
     )
     vehicle = FLAVORS[flavor](cfg)
     imp = spec.impairment or d.impairment

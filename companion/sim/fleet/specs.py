@@ -38,6 +38,10 @@ class VehicleSpec:
     wind: WindSpec | None = None
     noise: NoiseSpec | None = None
     impairment: Impairment | None = None  # applied to both directions of both links
+    #: A pilot's RC link, connected, sticks centred (PX4): position and altitude modes can run,
+    #: commanded or as the offboard-loss fallback. Without it (PX4 SITL without a joystick)
+    #: both need manual control and are refused, and COM_OBL_RC_ACT 0-2 fall back to RTL.
+    manual_control: bool = False
 
 
 def mission_specs(mission: Any, flavor: str = "px4") -> tuple[GeoPoint, list[VehicleSpec]]:

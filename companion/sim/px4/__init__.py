@@ -34,7 +34,11 @@ What a client sees (as with PX4 v1.14/1.15 SITL, no RC connected):
   ignored) except REQUEST_AUTOPILOT_CAPABILITIES / REQUEST_PROTOCOL_VERSION; SET_MODE is
   acknowledged with command 176 (PX4 turns it into DO_SET_MODE).
 * Failsafe (armed only): in OFFBOARD, no setpoint for COM_OF_LOSS_T (default 1 s) ->
-  COM_OBL_RC_ACT (default 0: POSCTL, which with centred sticks brakes and holds).
+  COM_OBL_RC_ACT (default 0: POSCTL, which with centred sticks brakes and holds). POSCTL and
+  ALTCTL need manual control (mode_requirements.cpp): without a pilot's RC
+  (``VehicleSpec.manual_control``, off by default as in SITL without a joystick) they are
+  refused when commanded, and actions 0-2 fall back to RTL (failsafe.cpp checkModeFallback),
+  or to Land without a home.
 * After disarming, the mode returns to the last commanded mode that does not prevent
   arming (UserModeIntention::onDisarm): a vehicle that landed in AUTO.LAND after a
   takeoff is back in AUTO.LOITER.

@@ -11,6 +11,7 @@ from companion.mavlink.modes import (
     PX4_HOLD,
     PX4_LAND,
     PX4_OFFBOARD,
+    PX4_POSCTL,
     PX4_RTL,
     PX4_TAKEOFF,
     Px4Mode,
@@ -72,7 +73,9 @@ class Px4Commands(Px4Setpoints):
 
     def arming_blockers(self) -> list[str]:
         blockers = super().arming_blockers()
-        if self.mode.main in _MANUAL_MAIN_MODES:
+        if self.mode.main in _MANUAL_MAIN_MODES or (
+            self.mode in (PX4_POSCTL, PX4_ALTCTL) and not self.cfg.manual_control
+        ):
             blockers.append("no manual control input")
         if self.mode == PX4_OFFBOARD and not self._offboard_available():
             blockers.append("no offboard setpoint")

@@ -39,6 +39,7 @@ from .config import (
     OBL_ALTITUDE,
     OBL_DISARM,
     OBL_LAND,
+    OBL_MANUAL,
     OBL_POSITION,
     OBL_RETURN,
     OBL_TERMINATE,
@@ -118,7 +119,28 @@ class Px4Modes(SimVehicle):
             return _Offboard(self.external)
         if mode in (PX4_POSCTL, PX4_ALTCTL) and not self.landed:
             return self._brake()
+        if mode == PX4_HOLD and not self.landed:
+            return self._loiter_at_braking_stop()
         return self._hold_here()
+
+    def _loiter_at_braking_stop(self) -> Behaviour:
+        """AUTO.LOITER entered in flight: navigator's Loiter::on_activation holds a multirotor at
+        its braking stop (Navigator::calculate_breaking_stop: "otherwise the vehicle will
+        overshoot and go back"), ahead along the course over ground by TrajMath's
+        computeBrakingDistanceFromVelocity(v, MPC_JERK_AUTO, MPC_ACC_HOR, 0.6 MPC_JERK_AUTO)
+        = v (v / (2 MPC_ACC_HOR) + 0.6 s), at the current altitude (3.3 m at 3 m/s). PX4 flies
+        there on a jerk-limited path; here the hold point is a position step, which overshoots
+        it by ~0.3 m from 2 m/s (sitl_tests/test_sim_px4_refusals.py)."""
+        est = self.estimate()
+        p = self.params
+        vx, vy = float(est.velocity[0]), float(est.velocity[1])
+        speed = math.hypot(vx, vy)
+        # (accel_delay_max / jerk = 0.6 MPC_JERK_AUTO / MPC_JERK_AUTO: 0.6 s whatever the jerk)
+        distance = speed * (speed / (2.0 * p["MPC_ACC_HOR"]) + 0.6)
+        x, y, z = (float(c) for c in est.position)
+        if speed > 0.0:
+            x, y = x + distance * vx / speed, y + distance * vy / speed
+        return Hold((x, y, z), est.yaw)
 
     def _takeoff_behaviour(self, alt_amsl: float) -> Behaviour:
         """navigator/takeoff.cpp set_takeoff_position: param7 is AMSL; below home +
@@ -173,7 +195,10 @@ class Px4Modes(SimVehicle):
         if not self.armed:
             return None  # UserModeIntention::change: always allowed while disarmed
         if mode.main in _MANUAL_MAIN_MODES:
-            return "no manual control input (no RC in the simulator)"
+            return "no manual control input (the simulator flies no manual or attitude mode)"
+        if mode in (PX4_POSCTL, PX4_ALTCTL) and not self.cfg.manual_control:
+            # mode_requirements.cpp: both need manual control
+            return "no manual control input (no RC: VehicleSpec.manual_control)"
         if mode == PX4_MISSION:
             return "no valid mission"
         if mode != PX4_LAND and mode != PX4_ALTCTL and not self.gps_fix:
@@ -243,17 +268,23 @@ class Px4Modes(SimVehicle):
         self._auto_disarm()
 
     def _offboard_lost(self) -> None:
-        """commander failsafe framework (failsafe.cpp fromOfflossActParam): 0 position mode,
-        1 altitude mode, 2 manual (no RC here: Hold), 3 RTL, 4 land, 5 Hold, 6/7 disarm."""
+        """commander's failsafe (failsafe.cpp fromOffboardLossActParam, checkModeFallback):
+        0 position mode, 1 altitude mode, 2 stabilized, 3 RTL, 4 land, 5 Hold, 6/7 disarm.
+        Position, altitude and stabilized need manual control (mode_requirements.cpp): without
+        an RC they fall back to RTL (checkModeFallback's last check), and RTL without a home to
+        Land (getSelectedAction's fallthrough). Stabilized is not flown here: Hold."""
         action = int(self.params["COM_OBL_RC_ACT"])
         reason = "failsafe: offboard setpoints lost"
         self.set_failsafe("offboard setpoint loss")
+        manual = action in (OBL_POSITION, OBL_ALTITUDE, OBL_MANUAL)
+        if manual and not self.cfg.manual_control:
+            action = OBL_RETURN
         if action in (OBL_TERMINATE, OBL_DISARM):
             self._set_mode(PX4_HOLD, reason)
             self.set_armed(False, "offboard loss failsafe")
         elif action == OBL_RETURN and self.home is not None:
             self._set_mode(PX4_RTL, reason)
-        elif action == OBL_LAND:
+        elif action in (OBL_RETURN, OBL_LAND):  # (RTL cannot run without a home: Land)
             self._set_mode(PX4_LAND, reason)
         elif action == OBL_POSITION:
             # Position mode with centred sticks: brakes from the current velocity, holds.

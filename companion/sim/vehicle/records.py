@@ -47,6 +47,7 @@ class VehicleConfig:
     noise: NoiseSpec = field(default_factory=NoiseSpec)
     params: Mapping[str, float] = field(default_factory=dict)  # parameter overrides
     seed: int = 0
+    manual_control: bool = False  # a pilot's RC link, sticks centred (VehicleSpec.manual_control)
 
 
 @dataclass(frozen=True)
