@@ -26,7 +26,8 @@ The loop stops, converged, when
   could still gain: stopping there cost a swap 3 % of its flight time), unless the model was
   exact on that step (its prediction within ``tolerance`` of the actual decrease) and its point
   meets the constraints: then the linearisation did not bend under it, and the next model, at
-  its point, sees what this one saw. A dense-refinement round of an 8-vehicle swap stops after one step instead of two.
+  its point, sees what this one saw. A dense-refinement round of an 8-vehicle swap stops after
+  one step instead of two.
 
 Refinements of Mao et al.'s update, each against a measured stall (README, "How the planner
 works"):

@@ -282,8 +282,8 @@ class ScvxSteps:
         """The step was predicted to lower the merit by no more than tolerance +
         relative_tolerance x |J(zr)|, or the model was exact on it (``model_exact``, see
         _model_exact), and it changes the cost by no more than tolerance + relative_tolerance x
-        |cost|, and the trust region did not hold it back (the step stayed inside it, or at least in the frozen groups, which carry
-        a free-time problem's cost).
+        |cost|, and the trust region did not hold it back (the step stayed inside it, or at
+        least in the frozen groups, which carry a free-time problem's cost).
 
         The predicted-merit part keeps the loop from stopping after a step that mostly removed
         violation while the linearisation was still bending under it: the model at such a point

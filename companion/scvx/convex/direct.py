@@ -2,8 +2,9 @@
 
 Clarabel solves ``min x'Px/2 + q'x  s.t.  A x + s = b, s in K``. Every cost is linear or a norm
 in epigraph form; P is the proximal term's diagonal ``2 w`` on the trust region's variables
-(``w ||z - zr||^2``: P and ``q -= 2 w zr``; ScvxSettings.proximal_weight). Every row is written ``M x + c in K`` (A = -M, b = c), in the order
-Clarabel wants the cones: zero, non-negative, second-order. The variable x is::
+(``w ||z - zr||^2``: P and ``q -= 2 w zr``; ScvxSettings.proximal_weight). Every row is
+written ``M x + c in K`` (A = -M, b = c), in the order Clarabel wants the cones: zero,
+non-negative, second-order. The variable x is::
 
     [ z | t: one per norm (see FORMULATIONS) | nu_eq (mirror form) | e: |nu_eq| <= e | nu_in
       | trust-region auxiliaries (1- and 2-norm blocks only) ]
@@ -290,8 +291,8 @@ class DirectSubproblem:
 
     def _push(self) -> clarabel.DefaultSolver:
         """Hand the current data to Clarabel: an in-place update of A's values, b and, if lambda,
-        the instance or the proximal term changed, q (and P if its weight did); into a new solver the first time (and every refresh_every
-        solves). Returns the solver."""
+        the instance or the proximal term changed, q (and P if its weight did); into a new
+        solver the first time (and every refresh_every solves). Returns the solver."""
         solver = self._solver
         if solver is None or (self.refresh_every and self._solves % self.refresh_every == 0):
             A = sp.csc_matrix((self._data.copy(), self._indices, self._indptr), shape=(self.m, self.n_x))
