@@ -259,3 +259,26 @@ def test_two_pillars_whose_keep_outs_overlap_are_passed_as_one_wall():
     m, plan = _plan(OVERLAPPING_PILLARS)
     _sound(m, plan)
     assert plan.iterations <= 20
+
+
+def test_the_proximal_term_keeps_steps_off_the_optimal_face():
+    """rod_045 of the bench's sweep (seed 0): without the proximal term every step from the
+    fourth on walks along the subproblem's optimal face into the rod's curvature and is
+    rejected (21 iterations); with it the plan converges in a few and flies no longer."""
+    draft = [d for d in robustness.generate(50, 0, kinds=("rod",)) if d.name == "rod_045"][0]
+    m = draft.mission
+    with_term = plan_mission(m)
+    scvx = dataclasses.replace(m.planner.scvx, proximal_weight=0.0)
+    without = plan_mission(dataclasses.replace(m, planner=dataclasses.replace(m.planner, scvx=scvx)))
+    assert with_term.feasible and with_term.converged and without.feasible
+    assert with_term.iterations <= 10 < 15 <= without.iterations
+    assert with_term.final_time <= without.final_time * (1 + 1e-6)
+
+
+def test_the_exact_model_stop_needs_a_point_that_meets_the_constraints():
+    """pillars_067 (seed 2): stopping on an exact-model step whose point still missed the
+    constraints left it to a finishing restoration, whose residue, of one sign, re-integrated
+    4.5e-5 m off the plan; the independent re-check flagged it. It must pass the re-check."""
+    draft = [d for d in robustness.generate(100, 2, kinds=("pillars",)) if d.name == "pillars_067"][0]
+    outcome = robustness.run_one(draft)
+    assert outcome.result == "feasible", outcome.detail
