@@ -114,7 +114,10 @@ def test_daemon_killed_in_flight_restarted_takes_nothing_over(tmp_path):
         cfg = DaemonConfig(
             vehicles=tuple(vehicles), log_dir=tmp_path / "second", mission_dir=tmp_path, health_timeout_s=30.0
         )
-        time.sleep(2.0)  # stopped at the hold point
+        # stopped at the hold point (a state to wait for, not a time: the machine may be busy)
+        assert fleet.wait_until(
+            lambda f: all(np.linalg.norm(f.truth(i).velocity) < 0.05 for i in range(2)), timeout=15.0
+        ), [fleet.truth(i).velocity for i in range(2)]
         settled = [np.array(fleet.mission_position(i)) for i in range(2)]
         with Daemon(cfg, run_name="restarted") as daemon:
             assert wait_for(lambda: len(daemon.events.find("vehicle_found_flying")) == 2, 10.0), (
