@@ -144,10 +144,25 @@ class DirectSubproblem:
         self._solves = 0
         self._weight: float | None = None
         self._q_dirty = True
+        self._changing_entries()
 
     @property
     def nnz(self) -> int:
         return self._nnz
+
+    def _changing_entries(self) -> None:
+        """What a solve changes, as lists for Clarabel's partial updates: A's Jacobian entries
+        (when each has a place of its own in A) and b's linearised and trust-region rows. The
+        rest (the convex rows, their constants) changes only on bind, which pushes everything."""
+        lay = self._lay
+        rows = np.arange(self.m)
+        changed = [rows[r].ravel() for slots in (lay.jac_eq, lay.jac_in) for _, _, r in slots]
+        changed += [rows[x].ravel() for *_, lo, hi, cap in lay.trust_rows for x in (lo, hi, cap) if x is not None]
+        b_rows = np.unique(np.concatenate(changed)) if changed else np.zeros(0, dtype=np.int64)
+        self._b_rows, self._b_rows_list = b_rows, b_rows.tolist()
+        a_entries = np.unique(np.concatenate(self._jac_pos)) if self._jac_pos else np.zeros(0, dtype=np.int64)
+        self._a_entries, self._a_entries_list = a_entries, a_entries.tolist()
+        self._full_push = True
 
     def _scatter(self) -> None:
         if self._unique:
@@ -173,6 +188,7 @@ class DirectSubproblem:
         self._scatter()
         self._eq_pat, self._in_pat = problem.equality_pattern, problem.inequality_pattern
         self._weight, self._q_dirty = None, True
+        self._changing_entries()  # and a full push next: the description's values changed too
         return self
 
     # --- one solve -----------------------------------------------------------------------------
@@ -309,9 +325,20 @@ class DirectSubproblem:
             # data by repeated scaling, an update applies the final scaling at once, which rounds
             # differently. Every solve then sees its data as an update does, so a re-plan on the
             # cached subproblem repeats the first plan to the last bit.
-            self._q_dirty = self._P_dirty = True
-        # Python lists: Clarabel's binding reads a list about twice as fast as an ndarray
-        data = {"A": self._data.tolist(), "b": self._b.tolist()}
+            self._q_dirty = self._P_dirty = self._full_push = True
+        # Python lists: Clarabel's binding reads a list about twice as fast as an ndarray. After
+        # the first push (and a bind), only what a solve changes: A's Jacobian entries and b's
+        # linearised and trust-region rows, as (index, value) partial updates. Clarabel scales
+        # each entry alone by the equilibration fixed at construction, so a partial update
+        # leaves the solver's data exactly as a full one would (a re-plan repeats to the bit).
+        if self._full_push or not self._unique:
+            data = {"A": self._data.tolist(), "b": self._b.tolist()}
+            self._full_push = False
+        else:
+            data = {
+                "A": (self._a_entries_list, self._data[self._a_entries].tolist()),
+                "b": (self._b_rows_list, self._b[self._b_rows].tolist()),
+            }
         if self._q_dirty:
             q = self._q
             if self._q_prox is not None:
