@@ -15,6 +15,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -46,11 +47,21 @@ class GroupPlan:
     iterations: int
     history: list[dict]
     plan_time_s: float
-    # positions of every SCvx iterate (accepted or not), for the iteration plot
-    iterate_positions: list[dict[str, np.ndarray]] = field(default_factory=list)
+    #: every SCvx iterate (accepted or not), scaled, and the problem that reads them: for the
+    #: iteration plot, which alone needs their positions (iterate_positions, unpacked on demand)
+    iterates: list[np.ndarray] = field(default_factory=list, repr=False)
+    problem: TrajectoryProblem | None = field(default=None, repr=False)
     #: the final SCvx point meets the non-linear constraints at the nodes (False: SCvx
     #: converged to an infeasible point, the seed's warning; the reason says so)
     feasible_point: bool = True
+
+    @cached_property
+    def iterate_positions(self) -> list[dict[str, np.ndarray]]:
+        """The positions (N, 3) of every iterate, by vehicle name."""
+        if self.problem is None:
+            return []
+        unpack = self.problem.unpack
+        return [dict(zip(self.vehicles, unpack(z)["p"])) for z in self.iterates]
 
 
 @dataclass
@@ -248,7 +259,6 @@ def plan_mission(
             problem, settings, vehicles, report, scale, z0
         )
         trajectories.update(flown if flown is not None else trajectories_from(problem, result.z, vehicles))
-        positions = [{v.name: p for v, p in zip(vehicles, problem.unpack(z)["p"])} for z in iterates]
         groups.append(
             GroupPlan(
                 names,
@@ -257,7 +267,8 @@ def plan_mission(
                 len(history),
                 history,
                 time.perf_counter() - t0,
-                positions,
+                iterates,
+                problem,
                 feasible_point=result.feasible,
             )
         )
