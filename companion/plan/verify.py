@@ -78,11 +78,13 @@ SAMPLES_PER_INTERVAL = DENSE_SAMPLES_PER_INTERVAL
 #: the same guarantee as a golden-section step). The bracket shrinks by ZOOM_INTERVALS / 2 per
 #: call where golden-section search shrinks it by 0.618 per call: the calls, not the points,
 #: are what the checks pay for (each is a few numpy operations on small arrays).
-ZOOM_INTERVALS = 16
-#: ... ZOOM_STEPS times: (2/16)^10 = 9e-10, the 40 golden-section steps' 0.618^40 = 4e-9 or
+ZOOM_INTERVALS = 64
+#: ... ZOOM_STEPS times: (2/64)^6 = 9e-10, the 40 golden-section steps' 0.618^40 = 4e-9 or
 #: better, so a 40 ms bracket ends below 40 ps (a margin changing at 10 m/s then moves by less
-#: than a nanometre across it, and at a smooth minimum by far less).
-ZOOM_STEPS = 10
+#: than a nanometre across it, and at a smooth minimum by far less). Six calls of 65 points
+#: cost less than ten of 17 (measured: the rod mission's dense checks, 30 % less), for the same
+#: final bracket.
+ZOOM_STEPS = 6
 #: Only local minima of a sampled margin below this (m) are refined: between two samples of
 #: this grid a margin cannot fall by anything near 0.1 m (that would take a curvature of
 #: thousands of m/s^2), so higher ones cannot hide a violation. Hold phases and parallel
