@@ -157,7 +157,9 @@ class DirectSubproblem:
         lay = self._lay
         rows = np.arange(self.m)
         changed = [rows[r].ravel() for slots in (lay.jac_eq, lay.jac_in) for _, _, r in slots]
-        changed += [rows[x].ravel() for *_, lo, hi, cap in lay.trust_rows for x in (lo, hi, cap) if x is not None]
+        changed += [
+            rows[x].ravel() for *_, lo, hi, cap in lay.trust_rows for x in (lo, hi, cap) if x is not None
+        ]
         b_rows = np.unique(np.concatenate(changed)) if changed else np.zeros(0, dtype=np.int64)
         self._b_rows, self._b_rows_list = b_rows, b_rows.tolist()
         a_entries = np.unique(np.concatenate(self._jac_pos)) if self._jac_pos else np.zeros(0, dtype=np.int64)
