@@ -29,8 +29,17 @@ Two measurements (convex solves through cvxpy + Clarabel, as the reference backe
    only, against the solves of the planner's first SCvx run (before any dense-refinement round).
    It prints the iterations and the smallest rho seen: with linear dynamics and halfspaces that
    are inner approximations of the separation, no step can be worse than its model predicts.
+   Two stops: the absolute tolerance alone, and companion's relative test as well.
 
-    python tools/time_scaled_study.py [--swaps 20]
+Measured (2026-12-13, 10 swaps): one vehicle, the planner's T to 1e-6 s in one solve instead
+of three; swaps, rho = 1.000 on every step, iterations (median / p90 / max) 5 / 14 / 20 with the
+absolute stop, 3.5 / 5 / 6 with the relative stop but T up to 2.5 % longer, against the
+planner's first run at 6 / 11 / 12 with T within 0.7 % of the absolute stop's. The swaps'
+crawl is the halfspace linearisation of the separation turning a little per step, whatever
+the dynamics' form; the time-scaled form removes the rejected steps and, for obstacle-free
+rest-to-rest flights, the iterations altogether.
+
+    python tools/time_scaled_study.py [--swaps 10]
 """
 
 from __future__ import annotations
