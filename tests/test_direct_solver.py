@@ -224,6 +224,32 @@ def test_the_other_formulations_solve_the_same_subproblem(formulation):
     assert b.status == "optimal" and b.linear_cost == pytest.approx(a.linear_cost, rel=1e-7)
 
 
+def test_partial_updates_solve_exactly_what_full_updates_solve(monkeypatch):
+    """After its first push the direct path hands Clarabel only the entries a solve changes;
+    the plans must be those of pushing everything every time, to the bit (rods, keep-outs and
+    the dense-refinement round of rod_around_pillar; the separation rows of swap4)."""
+    missions = [load_mission(MISSION_CONFIGS / f"{n}.yaml") for n in ("rod_around_pillar", "swap4")]
+
+    def plans():
+        subproblem.clear_cache()
+        return [plan_mission(m) for m in missions for _ in range(2)]  # a first plan and a re-plan
+
+    partial = plans()
+    original = DirectSubproblem._push
+
+    def always_full(self):
+        self._full_push = True
+        return original(self)
+
+    monkeypatch.setattr(DirectSubproblem, "_push", always_full)
+    full = plans()
+    for a, b in zip(partial, full):
+        assert a.iterations == b.iterations and a.feasible and b.feasible
+        for name, tr in a.trajectories.items():
+            assert np.array_equal(tr.position, b.trajectories[name].position)
+            assert np.array_equal(tr.thrust_accel, b.trajectories[name].thrust_accel)
+
+
 def test_rebinding_changes_every_instance_number_including_matrix_values():
     """A fixed-time problem's dynamics coefficients (dt) are values of A: a cached subproblem
     rebound to another final time and other limits solves that problem, not the first one."""
