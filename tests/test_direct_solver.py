@@ -250,6 +250,15 @@ def test_partial_updates_solve_exactly_what_full_updates_solve(monkeypatch):
             assert np.array_equal(tr.thrust_accel, b.trajectories[name].thrust_accel)
 
 
+def test_both_backends_give_clarabel_one_thread():
+    """The companion computer's other core belongs to the setpoint stream: faer's supernodal
+    factorisation (Clarabel's pick for large fleets) must not take every core."""
+    from companion.scvx.convex.direct import SETTINGS
+    from companion.scvx.convex.reference import SOLVER_OPTIONS
+
+    assert SETTINGS["max_threads"] == 1 and SOLVER_OPTIONS["CLARABEL"]["max_threads"] == 1
+
+
 def test_rebinding_changes_every_instance_number_including_matrix_values():
     """A fixed-time problem's dynamics coefficients (dt) are values of A: a cached subproblem
     rebound to another final time and other limits solves that problem, not the first one."""

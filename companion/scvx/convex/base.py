@@ -15,6 +15,18 @@ from companion.scvx.problem import Evaluation, ScvxProblem
 #: The backends by name; "direct" is the default (see companion.scvx.subproblem).
 BACKENDS = ("direct", "cvxpy")
 
+#: Clarabel's options on both backends:
+#:
+#: * iterative refinement off saves ~40 % of the solve and still meets the plan's 1e-6 m defect
+#:   tolerance by orders of magnitude (tests check the defects of every returned plan);
+#: * one thread. Clarabel picks faer's supernodal factorisation for the larger KKT systems (its
+#:   "auto" rule: factor flops / factor nonzeros >= 40, which separated fleets of 9-10 vehicles
+#:   and more reach), and faer then takes every core. On the companion computer the setpoint
+#:   stream and the MAVLink links need a core, and on this 2-core machine the threads lose
+#:   anyway: the 10-, 12- and 16-vehicle swaps (N = 30) plan in 2.6 / 4.7 / 7.2 s on one
+#:   thread against 6.0 / 7.9 / 10.9 s on all. Smaller problems get QDLDL, single-threaded.
+CLARABEL_OPTIONS = {"iterative_refinement_enable": False, "max_threads": 1}
+
 
 @dataclass
 class SubproblemSolution:

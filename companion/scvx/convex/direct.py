@@ -50,16 +50,17 @@ import numpy as np
 import scipy.sparse as sp
 
 from companion.scvx.convex.assembly import write
-from companion.scvx.convex.base import BUILDS, SubproblemSolution, trust_radius
+from companion.scvx.convex.base import BUILDS, CLARABEL_OPTIONS, SubproblemSolution, trust_radius
 from companion.scvx.problem import ConvexDescription, Evaluation, ScvxProblem
 
-#: The reference backend's Clarabel options, with presolve off (data updates need it off).
+#: The reference backend's Clarabel options (CLARABEL_OPTIONS), with presolve off (data
+#: updates need it off) and what else data updates need.
 SETTINGS = {
     "verbose": False,
     "presolve_enable": False,
-    "iterative_refinement_enable": False,
     "chordal_decomposition_enable": False,
     "input_sparse_dropzeros": False,
+    **CLARABEL_OPTIONS,
 }
 
 #: How the subproblem is written as a conic program (every one is the same optimisation problem):

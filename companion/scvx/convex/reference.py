@@ -25,14 +25,13 @@ import cvxpy as cp
 import numpy as np
 import scipy.sparse as sp
 
-from companion.scvx.convex.base import BUILDS, SubproblemSolution, trust_radius
+from companion.scvx.convex.base import BUILDS, CLARABEL_OPTIONS, SubproblemSolution, trust_radius
 from companion.scvx.problem import Evaluation, ScvxProblem, SparsityPattern
 
 #: Per-solver options. Clarabel: ``accept_unknown`` returns the iterate of an "insufficient
-#: progress" end as OPTIMAL_INACCURATE (the SCvx merit test then judges it like any step);
-#: iterative refinement off saves ~40 % of the solve and still meets the plan's 1e-6 m defect
-#: tolerance by orders of magnitude (tests check the defects of every returned plan).
-SOLVER_OPTIONS = {"CLARABEL": {"accept_unknown": True, "iterative_refinement_enable": False}}
+#: progress" end as OPTIMAL_INACCURATE (the SCvx merit test then judges it like any step), and
+#: the options both backends give it (CLARABEL_OPTIONS: no iterative refinement, one thread).
+SOLVER_OPTIONS = {"CLARABEL": {"accept_unknown": True, **CLARABEL_OPTIONS}}
 
 
 def _gather_and_sum(pattern: SparsityPattern, n: int) -> tuple[sp.csr_matrix, sp.csr_matrix]:
