@@ -191,7 +191,9 @@ class DirectSubproblem:
         self._scatter()
         self._eq_pat, self._in_pat = problem.equality_pattern, problem.inequality_pattern
         self._weight, self._q_dirty = None, True
-        self._changing_entries()  # and a full push next: the description's values changed too
+        # (the same structure: what a solve changes is where it was; the description's values
+        # and constants changed, so the next push is a full one)
+        self._full_push = True
         return self
 
     # --- one solve -----------------------------------------------------------------------------
