@@ -23,8 +23,9 @@ BACKENDS = ("direct", "cvxpy")
 #:   "auto" rule: factor flops / factor nonzeros >= 40, which separated fleets of 9-10 vehicles
 #:   and more reach), and faer then takes every core. On the companion computer the setpoint
 #:   stream and the MAVLink links need a core, and on this 2-core machine the threads lose
-#:   anyway: the 10-, 12- and 16-vehicle swaps (N = 30) plan in 2.6 / 4.7 / 7.2 s on one
-#:   thread against 6.0 / 7.9 / 10.9 s on all. Smaller problems get QDLDL, single-threaded.
+#:   anyway: the 10-, 12- and 16-vehicle swaps (N = 30) plan in 2.7 / 3.4-4.7 / 6.0-7.2 s on
+#:   one thread (across runs) against 6.0 / 7.9 / 10.9 s on all. Smaller problems get QDLDL,
+#:   which is single-threaded: their plans are the same to the bit.
 CLARABEL_OPTIONS = {"iterative_refinement_enable": False, "max_threads": 1}
 
 
