@@ -57,8 +57,8 @@ class VehicleTrajectory:
 
     def position_at(self, times) -> np.ndarray:
         """Positions (M, 3) at the given times: exactly ``sample(times).position`` (the same
-        arithmetic), without the rest of the state. The dense checks call this some ten
-        times per constraint (each zoom step of continuous_minimum), on small
+        arithmetic), without the rest of the state. The dense checks call this seven times per
+        constraint (the sampled grid, then each of continuous_minimum's ZOOM_STEPS), on small
         arrays, so it avoids numpy's slower generic calls (np.clip)."""
         t = np.asarray(times, dtype=float).reshape(-1)
         first, last = self.t[0], self.t[-1]
