@@ -109,8 +109,8 @@ class AffineRows:
         return AffineRows(
             np.arange(m),
             index,
-            np.broadcast_to(np.asarray(coef, float), (m,)).copy(),
-            np.broadcast_to(np.asarray(const, float), (m,)).copy(),
+            np.full(m, coef, dtype=float),  # (np.full broadcasts, and copies)
+            np.full(m, const, dtype=float),
         )
 
     @staticmethod
@@ -122,9 +122,9 @@ class AffineRows:
         if other.n_rows != self.n_rows:
             raise ValueError("adding affine rows of different lengths")
         return AffineRows(
-            np.r_[self.rows, other.rows],
-            np.r_[self.cols, other.cols],
-            np.r_[self.vals, other.vals],
+            np.concatenate((self.rows, other.rows)),
+            np.concatenate((self.cols, other.cols)),
+            np.concatenate((self.vals, other.vals)),
             self.const + other.const,
         )
 

@@ -96,9 +96,9 @@ def _write_equalities(prog: Program, lay: Layout, eq_pat: SparsityPattern, subst
             for sign in (-1.0, 1.0):  # e + sign * (J z + off) >= 0
                 blk = prog.rows(
                     "nonneg",
-                    np.r_[eq_pat.rows, r],
-                    np.r_[eq_pat.cols, e + r],
-                    np.r_[np.zeros(eq_pat.nnz), np.ones(me)],
+                    np.concatenate((eq_pat.rows, r)),
+                    np.concatenate((eq_pat.cols, e + r)),
+                    np.concatenate((np.zeros(eq_pat.nnz), np.ones(me))),
                     np.zeros(me),
                 )
                 lay.eq_slots.append((blk, sign))
@@ -107,16 +107,26 @@ def _write_equalities(prog: Program, lay: Layout, eq_pat: SparsityPattern, subst
             e = prog.variables(me)
             blk = prog.rows(
                 "zero",
-                np.r_[eq_pat.rows, r],
-                np.r_[eq_pat.cols, nu + r],
-                np.r_[np.zeros(eq_pat.nnz), -np.ones(me)],
+                np.concatenate((eq_pat.rows, r)),
+                np.concatenate((eq_pat.cols, nu + r)),
+                np.concatenate((np.zeros(eq_pat.nnz), -np.ones(me))),
                 np.zeros(me),
             )
             lay.eq_slots.append((blk, 1.0))
             prog.rows(
-                "nonneg", np.r_[r, r], np.r_[e + r, nu + r], np.r_[np.ones(me), -np.ones(me)], np.zeros(me)
+                "nonneg",
+                np.concatenate((r, r)),
+                np.concatenate((e + r, nu + r)),
+                np.concatenate((np.ones(me), -np.ones(me))),
+                np.zeros(me),
             )
-            prog.rows("nonneg", np.r_[r, r], np.r_[e + r, nu + r], np.ones(2 * me), np.zeros(me))
+            prog.rows(
+                "nonneg",
+                np.concatenate((r, r)),
+                np.concatenate((e + r, nu + r)),
+                np.ones(2 * me),
+                np.zeros(me),
+            )
             lay.nu_eq = slice(nu, nu + me)
         lay.eq_penalty = e + r
     else:
@@ -132,9 +142,9 @@ def _write_inequalities(prog: Program, lay: Layout, in_pat: SparsityPattern) -> 
         nu = prog.variables(mi)
         blk = prog.rows(
             "nonneg",
-            np.r_[in_pat.rows, r],
-            np.r_[in_pat.cols, nu + r],
-            np.r_[np.zeros(in_pat.nnz), np.ones(mi)],
+            np.concatenate((in_pat.rows, r)),
+            np.concatenate((in_pat.cols, nu + r)),
+            np.concatenate((np.zeros(in_pat.nnz), np.ones(mi))),
             np.zeros(mi),
         )
         lay.in_slots.append((blk, -1.0))
@@ -157,8 +167,16 @@ def _write_trust_group(prog: Program, group: TrustGroup, norm: str) -> TrustBloc
         return (group, "box", idx, lo, hi, None)
     elif norm == "1":
         w = prog.variables(m)
-        lo = prog.rows("nonneg", np.r_[r, r], np.r_[w + r, idx], np.r_[np.ones(m), -np.ones(m)], np.zeros(m))
-        hi = prog.rows("nonneg", np.r_[r, r], np.r_[w + r, idx], np.ones(2 * m), np.zeros(m))
+        lo = prog.rows(
+            "nonneg",
+            np.concatenate((r, r)),
+            np.concatenate((w + r, idx)),
+            np.concatenate((np.ones(m), -np.ones(m))),
+            np.zeros(m),
+        )
+        hi = prog.rows(
+            "nonneg", np.concatenate((r, r)), np.concatenate((w + r, idx)), np.ones(2 * m), np.zeros(m)
+        )
         cap = prog.rows("nonneg", np.repeat(np.arange(nb), bs), w + r, -np.ones(m), np.zeros(nb))
         return (group, "l1", idx, lo, hi, cap)
     elif norm == "2":
@@ -168,8 +186,8 @@ def _write_trust_group(prog: Program, group: TrustGroup, norm: str) -> TrustBloc
         body = (r // bs) * (bs + 1) + r % bs + 1
         cone = prog.rows(
             "soc",
-            np.r_[heads, body],
-            np.r_[t + np.arange(nb), idx],
+            np.concatenate((heads, body)),
+            np.concatenate((t + np.arange(nb), idx)),
             np.ones(nb + m),
             np.zeros(nb * (bs + 1)),
             (bs + 1,) * nb,

@@ -52,7 +52,7 @@ class Program:
     def rows(self, cone: str, rows, cols, vals, const, soc_dims=()) -> Block:
         const = np.asarray(const, float).ravel()
         rows = np.asarray(rows, np.int64).ravel()
-        vals = np.broadcast_to(np.asarray(vals, float), rows.shape).astype(float)
+        vals = np.full(rows.shape, vals, dtype=float)  # (broadcast, and a copy of its own)
         block = Block(cone, rows, np.asarray(cols, np.int64).ravel(), vals, const, tuple(soc_dims))
         self.blocks.append(block)
         return block
@@ -62,7 +62,13 @@ class Program:
         if extra is None:
             return self.rows(cone, a.rows, a.cols, a.vals, a.const)
         r, c, v = extra
-        return self.rows(cone, np.r_[a.rows, r], np.r_[a.cols, c], np.r_[a.vals, v], a.const)
+        return self.rows(
+            cone,
+            np.concatenate((a.rows, r)),
+            np.concatenate((a.cols, c)),
+            np.concatenate((a.vals, v)),
+            a.const,
+        )
 
     def finish(self):
         """Rows numbered in cone order; returns (rows, cols, vals, b, cones)."""
@@ -107,5 +113,11 @@ def norm_cone_rows(nr, head_rows: AffineRows):
     at = np.arange(v.n_rows)
     const[(at // dim) * (dim + 1) + at % dim + 1] = v.const
     const[np.arange(k) * (dim + 1)] = head_rows.const
-    rows = np.r_[local_v, head_rows.rows * (dim + 1)]
-    return rows, np.r_[v.cols, head_rows.cols], np.r_[v.vals, head_rows.vals], const, (dim + 1,) * k
+    rows = np.concatenate((local_v, head_rows.rows * (dim + 1)))
+    return (
+        rows,
+        np.concatenate((v.cols, head_rows.cols)),
+        np.concatenate((v.vals, head_rows.vals)),
+        const,
+        (dim + 1,) * k,
+    )

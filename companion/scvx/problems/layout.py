@@ -4,10 +4,14 @@ the stacked non-convex rows."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from companion.scvx.problem import Evaluation, SparsityPattern
+
+#: The quantities of every vehicle and node, in their order in z.
+QUANTITIES = {"p": 0, "v": 1, "a": 2}
 
 
 @dataclass(frozen=True)
@@ -28,9 +32,20 @@ class Layout:
         return self.n_vehicles * self.per_vehicle + (1 if self.free_time else 0)
 
     def block(self, k: int, what: str) -> np.ndarray:
-        """Index array (N, 3) of vehicle k's 'p', 'v' or 'a'."""
-        base = k * self.per_vehicle + {"p": 0, "v": 3, "a": 6}[what] * self.nodes
-        return base + np.arange(3 * self.nodes).reshape(self.nodes, 3)
+        """Index array (N, 3) of vehicle k's 'p', 'v' or 'a' (read-only: one array serves
+        every caller)."""
+        return self._blocks[k, QUANTITIES[what]]
+
+    @cached_property
+    def _blocks(self) -> np.ndarray:
+        """Every index of the vehicles' part of z as (K, quantity, N, 3), read-only."""
+        idx = np.arange(self.n_vehicles * self.per_vehicle).reshape(self.n_vehicles, 3, self.nodes, 3)
+        idx.flags.writeable = False
+        return idx
+
+    def states(self, z: np.ndarray) -> np.ndarray:
+        """z's p, v and a as one (K, quantity, N, 3) view (QUANTITIES numbers the quantities)."""
+        return z[: self.n_vehicles * self.per_vehicle].reshape(self.n_vehicles, 3, self.nodes, 3)
 
     @property
     def dt_index(self) -> int:

@@ -159,9 +159,8 @@ class TrajectoryProblem(ScvxProblem):
     def unpack(self, z: np.ndarray) -> dict:
         """Physical arrays: p, v, a of shape (K, N, 3), dt scalar, t (N,)."""
         lay = self.layout
-        p = np.stack([self.centre + self.L * z[lay.block(k, "p")] for k in range(self.K)])
-        v = np.stack([self.Vs * z[lay.block(k, "v")] for k in range(self.K)])
-        a = np.stack([self.As * z[lay.block(k, "a")] for k in range(self.K)])
+        x = lay.states(z)
+        p, v, a = self.centre + self.L * x[:, 0], self.Vs * x[:, 1], self.As * x[:, 2]
         # dt >= 0 holds to solver precision only; a time step is never negative
         dt = max(self.tau * z[lay.dt_index], 0.0) if lay.free_time else self.tau
         return {"p": p, "v": v, "a": a, "dt": float(dt), "t": float(dt) * np.arange(self.N)}
