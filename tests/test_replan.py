@@ -68,3 +68,42 @@ def test_a_state_for_an_unknown_vehicle_is_refused() -> None:
     mission = load_mission(ROOT / "mission_configs" / "min_time_single.yaml")
     with pytest.raises(KeyError, match="ghost"):
         mission_from_states(mission, {"ghost": MeasuredState((0.0, 0.0, -1.0))})
+
+
+def test_a_replan_from_inside_a_keep_out_is_refused_at_once_and_says_why() -> None:
+    """A gust that pushes a vehicle into a keep-out leaves no plan that the verification can
+    pass (every plan keeps the start as its first node): the planner says so without solving.
+    Measured before: the rigid triangle pushed 0.39 m into a pillar's keep-out took 79
+    iterations to end infeasible."""
+    mission = load_mission(ROOT / "mission_configs" / "triangle_payload.yaml")
+    first = plan_mission(mission)
+    at = first.final_time / 3
+    states = _disturbed(first, at)  # bravo ends 0.91 m from the pillar's axis (keep-out 1.3 m)
+    again = replan(mission, first.trajectories, at, states)
+    assert again.status == "infeasible" and again.iterations == 0
+    (group,) = again.groups
+    assert not group.planned and not group.converged
+    assert "bravo enters obstacle 0 keep-out by 0.386 m (start)" in group.reason
+    assert "rod alpha-bravo enters obstacle 0 keep-out" in group.reason
+    assert any("not planned" in r for r in again.reasons)
+    # the trajectories are the guess from the measured states, for the record, never flown
+    np.testing.assert_allclose(again.trajectories["bravo"].position[0], states["bravo"].position)
+
+
+def test_boundary_violations_name_every_end_state_no_plan_can_keep() -> None:
+    from companion.plan.verify import boundary_violations
+    from tests.helpers import mission, vehicle
+
+    ok = mission(
+        [vehicle("a", (0, 0, -3), (10, 0, -3)), vehicle("b", (0, 3, -3), (10, 3, -3))], separation=1.0
+    )
+    assert boundary_violations(ok) == []
+    close = mission(
+        [vehicle("a", (0, 0, -3), (10, 0, -3)), vehicle("b", (0, 0.5, -3), (10, 3, -3))], separation=1.0
+    )
+    assert boundary_violations(close) == ["a and b closer than separation 1 m by 0.500 m (start)"]
+    fast = mission([vehicle("a", (0, 0, -3), (10, 0, -3), v0=(20, 0, 0))])
+    (message,) = boundary_violations(fast)
+    assert message.startswith("a: start speed 20.000000 m/s exceeds max_speed")
+    plan = plan_mission(fast)
+    assert plan.status == "infeasible" and plan.iterations == 0

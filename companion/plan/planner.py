@@ -24,7 +24,7 @@ from companion.plan.flown import trajectories_from
 from companion.plan.history import history_units
 from companion.plan.repair import solve_with_dense_refinement
 from companion.plan.trajectory import VehicleTrajectory
-from companion.plan.verify import Tolerances, Verification, verify
+from companion.plan.verify import Tolerances, Verification, boundary_violations, verify
 from companion.scvx import solver as scvx
 from companion.scvx.graph import connected_components
 from companion.scvx.problems.couplings import CylinderSpec, RodSpec, SeparationSpec
@@ -54,6 +54,10 @@ class GroupPlan:
     #: the final SCvx point meets the non-linear constraints at the nodes (False: SCvx
     #: converged to an infeasible point, the seed's warning; the reason says so)
     feasible_point: bool = True
+    #: False when the group was not planned: a start or goal state breaks a constraint that
+    #: every plan keeps at its end nodes (verify.boundary_violations; the reason says which).
+    #: Its trajectories are the planner's initial guess, never a plan to fly.
+    planned: bool = True
 
     @cached_property
     def iterate_positions(self) -> list[dict[str, np.ndarray]]:
@@ -95,7 +99,8 @@ class Plan:
         "infeasible" (converged, but the plan misses the true constraints: reasons say where)."""
         if self.feasible:
             return "feasible"
-        return "infeasible" if self.converged else "not_converged"
+        # (a group refused before planning is infeasible as posed, whatever SCvx would do)
+        return "infeasible" if all(g.converged or not g.planned for g in self.groups) else "not_converged"
 
     @property
     def reasons(self) -> list[str]:
@@ -105,6 +110,13 @@ class Plan:
             if not (g.converged and g.feasible_point)
         ]
         return out + self.verification.violations
+
+
+def _group_mission(mission: Mission, vehicles: Sequence[Vehicle]) -> Mission:
+    """The mission as one coupled group sees it: its vehicles and the rods between them."""
+    names = {v.name for v in vehicles}
+    links = tuple(link for link in mission.links if set(link.between) <= names)
+    return dataclasses.replace(mission, vehicles=tuple(vehicles), links=links)
 
 
 def coupled_groups(mission: Mission) -> list[list[Vehicle]]:
@@ -243,6 +255,20 @@ def plan_mission(
             )
             continue
         problem = build_problem(mission, vehicles)
+        refused = boundary_violations(_group_mission(mission, vehicles))
+        if refused:
+            trajectories.update(trajectories_from(problem, problem.initial_guess(), vehicles))
+            reason = (
+                "not planned: no plan can pass the verification from these boundary states ("
+                + "; ".join(refused)
+                + ")"
+            )
+            groups.append(
+                GroupPlan(
+                    names, False, reason, 0, [], time.perf_counter() - t0, [], problem, False, planned=False
+                )
+            )
+            continue
         label = ",".join(names)
         # history costs in SI: T [s] for minimum time, mean |a| [m/s^2] for minimum energy
         scale = problem.T_ref if problem.layout.free_time else problem.As

@@ -194,6 +194,28 @@ def verify(
     return Verification(not c.violations, c.margins, c.violations)
 
 
+def boundary_violations(mission: Mission, tol: Tolerances = Tolerances()) -> list[str]:
+    """What no plan of ``mission`` can pass: :func:`verify`'s node checks at the vehicles'
+    start and goal states, which every plan keeps exactly (its first and last nodes), and their
+    speeds. The loader refuses a mission file with any of these (companion.mission.checks); a
+    mission made from measured states (companion.plan.warm.replan: a gust can push a vehicle
+    into a keep-out, or a rod through one) is checked here, so that the planner can say so at
+    once instead of spending its iterations on a point the verification must reject (a rigid
+    triangle pushed into a pillar: 79 iterations, then infeasible)."""
+    c = _Checker()
+    for end in ("start", "goal"):
+        states = {v.name: getattr(v, end) for v in mission.vehicles}
+        for v in mission.vehicles:
+            speed = float(np.linalg.norm(states[v.name].velocity))
+            if speed > v.limits.max_speed * (1 + tol.limit_rel):
+                c.fail(f"{v.name}: {end} speed {speed:.6f} m/s exceeds max_speed {v.limits.max_speed:g}")
+        nodes = {name: np.array([state.position], float) for name, state in states.items()}
+        _check_obstacles(c, mission, nodes, end, tol)
+        _check_links(c, mission, nodes, end, tol)
+        _check_separation(c, mission, nodes, end, tol)
+    return c.violations
+
+
 def _check_obstacles_continuous(
     c: _Checker, mission: Mission, tracks: dict[str, VehicleTrajectory], times: np.ndarray, tol: Tolerances
 ) -> None:
@@ -304,7 +326,7 @@ def _check_obstacles(
 def _check_links(
     c: _Checker, mission: Mission, pos: dict[str, np.ndarray], where: str, tol: Tolerances
 ) -> None:
-    rel = tol.rod_node_rel if where == "nodes" else tol.rod_dense_rel
+    rel = tol.rod_dense_rel if where == "dense" else tol.rod_node_rel  # nodes, start or goal
     for link in mission.links:
         a, b = link.between
         diff = pos[a] - pos[b]
@@ -313,7 +335,7 @@ def _check_links(
         if err > rel * link.length:
             c.fail(f"rod {a}-{b} length off by {err:.4f} m ({where}; allowed {rel * link.length:.4f})")
         allowed = link.max_height_difference
-        if allowed is not None and where == "nodes":
+        if allowed is not None and where != "dense":
             slope_margin = (allowed - np.abs(diff[:, 2])).min()
             c.worst("rod_slope_margin_m", slope_margin)
             if slope_margin < -tol.clearance_m:
