@@ -29,7 +29,7 @@ def test_replan_after_a_half_metre_disturbance(name: str) -> None:
     assert first.feasible
     at = first.final_time / 3
     states = _disturbed(first, at)
-    again = replan(mission, first.trajectories, at, states)
+    again = replan(mission, first, at, states)
     assert again.feasible and all(g.converged for g in again.groups), [g.reason for g in again.groups]
     for v in mission.vehicles:
         tr = again.trajectories[v.name]
@@ -107,3 +107,22 @@ def test_boundary_violations_name_every_end_state_no_plan_can_keep() -> None:
     assert message.startswith("a: start speed 20.000000 m/s exceeds max_speed")
     plan = plan_mission(fast)
     assert plan.status == "infeasible" and plan.iterations == 0
+
+
+def test_a_replan_from_the_plan_carries_its_dense_repairs() -> None:
+    """The rod pair's plan needs one dense-refinement round (a chord cuts the pillar's keep-out
+    by 1.8 mm until its node bounds are inflated by 2.8 mm). A replan given the Plan starts with
+    those inflations and needs no round; given only the trajectories it finds them again."""
+    mission = load_mission(ROOT / "mission_configs" / "rod_around_pillar.yaml")
+    first = plan_mission(mission)
+    inflated = [t.inflation for t in first.groups[0].problem.inequality_terms]
+    assert max(inflated) > 1e-3
+    at = first.final_time / 3
+    states = _disturbed(first, at)
+    carried = replan(mission, first, at, states)
+    found_again = replan(mission, first.trajectories, at, states)
+    assert carried.feasible and found_again.feasible
+    now = [t.inflation for t in carried.groups[0].problem.inequality_terms]
+    assert all(n >= i for n, i in zip(now, inflated))
+    assert carried.iterations < found_again.iterations
+    assert carried.final_time == pytest.approx(found_again.final_time, rel=5e-4)

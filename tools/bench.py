@@ -255,8 +255,9 @@ DISTURBANCE_M = np.array([0.3, 0.4, 0.0])
 def replan_table(repeats: int) -> None:
     """A replan in flight: at a third of the plan, every vehicle is DISTURBANCE_M off its plan
     (at its planned velocity); the plan from there to the goals, warm-started from the rest of
-    the flown plan (companion.plan.warm.replan), against the cold plan of the mission (first of
-    its shape) and a replan from the planner's own initial guess (same cached subproblem)."""
+    the flown plan and its dense repairs (companion.plan.warm.replan), against the cold plan of
+    the mission (first of its shape) and a replan from the planner's own initial guess (same
+    cached subproblem)."""
     print("## Replanning after a 0.5 m disturbance (at T/3; warm start from the rest of the plan)")
     print()
     print(
@@ -281,7 +282,7 @@ def replan_table(repeats: int) -> None:
         warm, scratch = [], []
         for _ in range(repeats):  # interleaved: a shared machine's load falls on both alike
             start = time.perf_counter()
-            again = replan(mission, first.trajectories, at, states)
+            again = replan(mission, first, at, states)
             warm.append(time.perf_counter() - start)
             start = time.perf_counter()
             fresh = plan_mission(moved)

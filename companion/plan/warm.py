@@ -20,6 +20,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from ..mission.model import BoundaryState, Mission, Vehicle
+from ..scvx.problems.trajectory import TrajectoryProblem
 from .planner import Plan, ProgressCallback, plan_mission
 from .trajectory import VehicleTrajectory
 
@@ -83,21 +84,42 @@ def remainder_guess(
 
 def replan(
     mission: Mission,
-    previous: Mapping[str, VehicleTrajectory],
+    previous: Plan | Mapping[str, VehicleTrajectory],
     at: float,
     states: Mapping[str, MeasuredState],
     on_iteration: ProgressCallback | None = None,
 ) -> Plan:
     """Plan ``mission`` again from the vehicles' measured ``states``, ``at`` seconds into the
-    flight of ``previous`` (trajectories by name, mission frame), warm-started from its
-    remainder. Vehicles without a state start where ``mission`` says. Returns a Plan, verified
-    like any other; the new plan's time 0 is the moment of the states."""
+    flight of ``previous`` (its Plan, or its trajectories by name, mission frame), warm-started
+    from its remainder. Given the Plan, the warm start also carries its dense repairs
+    (:func:`carry_inflations`). Vehicles without a state start where ``mission`` says. Returns
+    a Plan, verified like any other; the new plan's time 0 is the moment of the states."""
     moved = mission_from_states(mission, states)
     starts = {v.name: v.start for v in moved.vehicles}
+    flown = previous.trajectories if isinstance(previous, Plan) else previous
 
     def guess(problem, vehicles) -> np.ndarray | None:
         names = [v.name for v in vehicles]
-        found = remainder_guess(previous, names, at, starts, problem.N)
+        if isinstance(previous, Plan):
+            carry_inflations(previous, problem, names)
+        found = remainder_guess(flown, names, at, starts, problem.N)
         return None if found is None else problem.pack(*found)
 
     return plan_mission(moved, on_iteration, initial_guess=guess)
+
+
+def carry_inflations(previous: Plan, problem: TrajectoryProblem, names: Sequence[str]) -> bool:
+    """Start ``problem`` (the group ``names``) with the node-bound inflations its group's
+    problem in ``previous`` ended with: what the dense refinement found the nodes need so that
+    the chords between them clear the keep-outs and separations (companion.plan.repair). The
+    remainder is flown on the same number of nodes over less time, so its chords are shorter
+    and the inflations (millimetres) are if anything generous; the refinement still checks the
+    new plan and adds to them where they fall short. Without them a replan repeats the round
+    that found them: the rod pair's replan took 3 + 1 iterations. Only between problems of one
+    structure (the same terms in the same order). True when they were carried."""
+    old = next((g.problem for g in previous.groups if list(g.vehicles) == list(names)), None)
+    if old is None or old.structure_key() != problem.structure_key():
+        return False
+    for before, now in zip(old.inequality_terms, problem.inequality_terms, strict=True):
+        now.inflation = before.inflation
+    return True
