@@ -68,14 +68,10 @@ def mission(
 
 
 def spec_of(v: Vehicle) -> VehicleSpec:
-    return VehicleSpec(
-        np.array(v.start.position),
-        np.array(v.start.velocity),
-        np.array(v.goal.position),
-        np.array(v.goal.velocity),
-        v.limits.max_speed,
-        v.limits.max_thrust_accel,
-    )
+    """The planner's own translation (its tilt bound included)."""
+    from companion.plan.planner import vehicle_spec
+
+    return vehicle_spec(v)
 
 
 def fixed_time_feasible(v: Vehicle, nodes: int, T: float) -> bool:

@@ -90,7 +90,12 @@ def test_zero_time_mission_plans_cleanly(tmp_path):
 
 
 def test_no_convergence_is_exit_1_with_the_reason(tmp_path, capsys):
-    text = GOOD.replace("nodes: 20}", "nodes: 20, scvx: {max_iterations: 2}}")
+    # (arriving at speed: from rest to rest SCvx starts at the exact optimum and needs one solve)
+    text = GOOD.replace("nodes: 20}", "nodes: 20, scvx: {max_iterations: 2}}").replace(
+        "goal:  {position: [8, 3, -4], velocity: [0, 0, 0]}",
+        "goal:  {position: [8, 3, -4], velocity: [2, 0, 0]}",
+    )
+    assert text.count("velocity: [2, 0, 0]") == 1
     out = tmp_path / "plan.json"
     assert main(["plan", _write(tmp_path, text), "--out", str(out)]) == 1
     assert "no convergence in 2 iterations" in capsys.readouterr().err

@@ -45,8 +45,11 @@ planner: {{final_time: free, nodes: 40{extra}}}
 vehicles:
   - name: alpha
     start: {{position: [0, 0, -2], velocity: [0, 0, 0]}}
-    goal:  {{position: {goal}, velocity: [0, 0, 0]}}
+    goal:  {{position: {goal}, velocity: {vf}}}
 """
+#: The hint tests arrive at 1 m/s: from rest to rest a lone vehicle starts at its exact optimum
+#: (companion.plan.exact) and no hint reaches SCvx.
+ARRIVING = "[1, 0, 0]"
 
 ROD = """\
 name: rod
@@ -85,19 +88,22 @@ def _sound(m, plan) -> None:
 def test_a_1_mm_leg_is_a_short_feasible_flight():
     """It used to "converge" to T = 5e-14 s with the leg flown by virtual control (the position
     scale was floored at 1 m, so teleporting 1 mm cost 1/1000 of flying it)."""
-    m, plan = _plan(MIN_TIME.format(name="one_mm", extra="", goal="[0.001, 0, -2]"))
-    _sound(m, plan)
+    m, exact_start = _plan(MIN_TIME.format(name="one_mm", extra="", goal="[0.001, 0, -2]", vf="[0, 0, 0]"))
+    # and SCvx from its own straight-line guess (where the scale bug was), not the exact start
+    own = plan_mission(m, initial_guess=lambda problem, vehicles: problem.initial_guess())
     t_star = bisect_min_time(m.vehicles[0], m.planner.nodes)
-    assert 0.0 < plan.final_time <= 1.005 * t_star
-    assert plan.final_time >= t_star * (1 - 2e-4)
-    assert plan.iterations <= 10
+    for plan in (exact_start, own):
+        _sound(m, plan)
+        assert 0.0 < plan.final_time <= 1.005 * t_star
+        assert plan.final_time >= t_star * (1 - 2e-4)
+        assert plan.iterations <= 10
 
 
 def test_a_sub_millimetre_leg_far_from_the_origin_is_flown_not_hovered():
     """A 0.1 mm leg 36 m from the origin passed np.allclose's relative tolerance as 'already at
     the goal' and got a hover plan that ended 0.1 mm off (reported infeasible)."""
     m, plan = _plan(
-        MIN_TIME.format(name="far", extra="", goal="[20.0001, 30, -2]").replace(
+        MIN_TIME.format(name="far", extra="", goal="[20.0001, 30, -2]", vf="[0, 0, 0]").replace(
             "position: [0, 0, -2]", "position: [20, 30, -2]"
         )
     )
@@ -108,7 +114,7 @@ def test_a_sub_millimetre_leg_far_from_the_origin_is_flown_not_hovered():
 @pytest.fixture(scope="module")
 def unhinted():
     return {
-        "single": _plan(MIN_TIME.format(name="nohint", extra="", goal="[20, 8, -6]"))[1],
+        "single": _plan(MIN_TIME.format(name="nohint", extra="", goal="[20, 8, -6]", vf=ARRIVING))[1],
         "rod": _plan(ROD)[1],
     }
 
@@ -118,7 +124,7 @@ def test_a_time_guess_is_only_a_hint(unhinted, hint):
     """time_guess 1e-12 s used to converge to T ~ 1e-21 s with metre-sized defects, and 1e6 s
     to a failed subproblem: the hint was the time scale itself. Now the scale is physical and
     the hint is clamped into [lower bound, 2 x estimate]: same answer as without it."""
-    m, plan = _plan(MIN_TIME.format(name="hint", extra="", goal="[20, 8, -6]"), time_guess=hint)
+    m, plan = _plan(MIN_TIME.format(name="hint", extra="", goal="[20, 8, -6]", vf=ARRIVING), time_guess=hint)
     _sound(m, plan)
     assert plan.final_time == pytest.approx(unhinted["single"].final_time, rel=5e-3)
     assert plan.iterations <= 10
@@ -146,7 +152,9 @@ def test_boundary_velocities_that_force_a_turn_round():
 
 @pytest.mark.parametrize("hint", [0.05, 600.0])
 def test_the_loaders_extreme_hints_are_harmless(unhinted, hint):
-    m, plan = _plan(MIN_TIME.format(name="hint", extra=f", time_guess: {hint:g}", goal="[20, 8, -6]"))
+    m, plan = _plan(
+        MIN_TIME.format(name="hint", extra=f", time_guess: {hint:g}", goal="[20, 8, -6]", vf=ARRIVING)
+    )
     _sound(m, plan)
     assert plan.final_time == pytest.approx(unhinted["single"].final_time, rel=5e-3)
 
@@ -231,10 +239,12 @@ def test_a_fleet_swap_that_crawled_converges_in_few_iterations():
 def test_a_slow_time_hint_costs_no_iteration(unhinted):
     """A hint slower than the physical estimate (10 s for a 3.3 s flight) only made the first
     guess hover; it is taken no slower than the estimate, so the plan is the unhinted one."""
-    m, plan = _plan(MIN_TIME.format(name="hint", extra=", time_guess: 10", goal="[20, 8, -6]"))
+    m, plan = _plan(MIN_TIME.format(name="hint", extra=", time_guess: 10", goal="[20, 8, -6]", vf=ARRIVING))
     _sound(m, plan)
     assert plan.iterations <= unhinted["single"].iterations
-    assert plan.final_time == pytest.approx(unhinted["single"].final_time, rel=1e-9)
+    # (the same plan, to the solver's rounding: the cached subproblem keeps the equilibration of
+    # the mission it was built for, so bits differ with what was planned before)
+    assert plan.final_time == pytest.approx(unhinted["single"].final_time, rel=1e-7)
 
 
 OVERLAPPING_PILLARS = """\

@@ -25,11 +25,16 @@ def chain_count(monkeypatch):
     return calls
 
 
+def _own_guess(problem, vehicles):
+    return problem.initial_guess()
+
+
 @pytest.mark.parametrize("name", ["min_time_single", "rod_around_pillar"])
 def test_subproblem_is_canonicalised_once_per_plan(chain_count, name):
     subproblem.clear_cache()
     builds_before = subproblem.BUILD_COUNT
-    plan = plan_mission(load_mission(MISSION_CONFIGS / f"{name}.yaml"))
+    # (SCvx from its own straight-line guess: a lone vehicle's exact start needs one solve)
+    plan = plan_mission(load_mission(MISSION_CONFIGS / f"{name}.yaml"), initial_guess=_own_guess)
     assert plan.iterations >= 3  # several solves ...
     assert subproblem.BUILD_COUNT - builds_before == len(plan.groups) == 1  # ... of one problem
     # canonicalised once and re-solved with new parameters (cvxpy); the direct backend never
@@ -37,7 +42,7 @@ def test_subproblem_is_canonicalised_once_per_plan(chain_count, name):
     chains = 1 if subproblem.current_backend() == "cvxpy" else 0
     assert chain_count["chain"] == chains
     # a re-plan of the same shape reuses the canonicalised subproblem
-    again = plan_mission(load_mission(MISSION_CONFIGS / f"{name}.yaml"))
+    again = plan_mission(load_mission(MISSION_CONFIGS / f"{name}.yaml"), initial_guess=_own_guess)
     assert subproblem.BUILD_COUNT - builds_before == 1 and chain_count["chain"] == chains
     assert again.final_time == pytest.approx(plan.final_time, rel=1e-9)
 

@@ -132,13 +132,15 @@ def bench(mission: Mission, repeats: int, cold_repeats: dict) -> dict:
         n = max(len(sols), 1)
         assembly = sum(s.assembly_time_s for s in sols)
         solver = sum(s.solver_time_s for s in sols if math.isfinite(s.solver_time_s))
+        # (and the convex solve of a lone rest-to-rest vehicle's exact start, companion.plan.exact)
+        solver += sum(g.guess_solver_time_s for g in plan.groups)
         sub_wall = sum(s.wall_time_s for s in sols)
         out[b] = {
             "cold_ms": 1e3 * statistics.median(cold[b]),
             "warm_ms": 1e3 * statistics.median(walls),
             "warm_min_ms": 1e3 * min(walls),
             "iterations": plan.iterations,
-            "solves": len(sols),
+            "solves": len(sols) + sum(g.guess_solver_time_s > 0 for g in plan.groups),
             "T": plan.final_time,
             "feasible": plan.feasible,
             "assembly_ms": 1e3 * assembly / n,

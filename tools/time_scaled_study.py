@@ -37,7 +37,9 @@ absolute stop, 3.5 / 5 / 6 with the relative stop but T up to 2.5 % longer, agai
 planner's first run at 6 / 11 / 12 with T within 0.7 % of the absolute stop's. The swaps'
 crawl is the halfspace linearisation of the separation turning a little per step, whatever
 the dynamics' form; the time-scaled form removes the rejected steps and, for obstacle-free
-rest-to-rest flights, the iterations altogether.
+rest-to-rest flights, the iterations altogether. (The planner now starts a lone rest-to-rest
+vehicle at that exact optimum: companion/plan/exact.py; the single-vehicle rows below are
+measured against its SCvx from the straight-line guess.)
 
     python tools/time_scaled_study.py [--swaps 10]
 """
@@ -223,7 +225,8 @@ def main() -> int:
     for n in (20, 40, 80):
         m = dataclasses.replace(single, planner=dataclasses.replace(single.planner, nodes=n))
         T, solve_ms, _ = single_exact(m)
-        plan = plan_mission(m)
+        # SCvx from its own straight-line guess (plan_mission alone starts it at this optimum)
+        plan = plan_mission(m, initial_guess=lambda problem, vehicles: problem.initial_guess())
         print(f"| {n} | {T:.6f} | {plan.final_time:.6f} | 1 | {plan.iterations} | {solve_ms:.1f} |")
     print()
     print(f"## Separated swaps, node constraints only ({args.swaps} missions, seed 0)")

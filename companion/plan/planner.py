@@ -20,6 +20,7 @@ from functools import cached_property
 import numpy as np
 
 from companion.mission.model import Mission, Vehicle
+from companion.plan import exact
 from companion.plan.flown import trajectories_from
 from companion.plan.history import history_units
 from companion.plan.repair import solve_with_dense_refinement
@@ -58,6 +59,9 @@ class GroupPlan:
     #: every plan keeps at its end nodes (verify.boundary_violations; the reason says which).
     #: Its trajectories are the planner's initial guess, never a plan to fly.
     planned: bool = True
+    #: Clarabel's time on the convex solve that gave SCvx its start (companion.plan.exact), 0
+    #: without one: solver time outside SCvx's history
+    guess_solver_time_s: float = 0.0
 
     @cached_property
     def iterate_positions(self) -> list[dict[str, np.ndarray]]:
@@ -281,8 +285,15 @@ def plan_mission(
                 on_iteration(_label, dataclasses.replace(rec, iteration=_count[0]), rec.cost * _scale)
 
         z0 = initial_guess(problem, vehicles) if initial_guess is not None else None
+        group_settings, guess_solver_time = settings, 0.0
+        found = exact.rest_to_rest(problem) if z0 is None else None
+        if found is not None:
+            # a lone vehicle from rest to rest: its exact optimum, from one convex solve, which
+            # meets every constraint, so SCvx judges its first step and confirms it in one
+            z0, guess_solver_time = found.z, found.solver_time_s
+            group_settings = dataclasses.replace(settings, initial_guess_feasible=True)
         result, history, iterates, flown = solve_with_dense_refinement(
-            problem, settings, vehicles, report, scale, z0
+            problem, group_settings, vehicles, report, scale, z0
         )
         trajectories.update(flown if flown is not None else trajectories_from(problem, result.z, vehicles))
         groups.append(
@@ -296,6 +307,7 @@ def plan_mission(
                 iterates,
                 problem,
                 feasible_point=result.feasible,
+                guess_solver_time_s=guess_solver_time,
             )
         )
     ordered = {v.name: trajectories[v.name] for v in mission.vehicles}
