@@ -83,3 +83,17 @@ def test_scvx_confirms_it_in_one_solve_where_the_straight_line_guess_takes_three
     own = plan_mission(m, initial_guess=lambda problem, vehicles: problem.initial_guess())
     assert own.feasible and own.iterations >= 3
     assert plan.final_time == pytest.approx(own.final_time, rel=1e-6)
+
+
+def test_a_solver_built_for_another_mission_of_the_shape_gives_the_same_start():
+    """One Clarabel solver per shape, its numbers updated per mission (as SCvx's subproblems)."""
+    first = mission([vehicle("a", (0, 0, -3), (12, 9, -6), vmax=6.0, amax=13.0)], nodes=NODES)
+    other = mission([vehicle("a", (5, 0, -3), (-12, 9, -1), vmax=4.0, amax=18.0)], nodes=NODES)
+    p_first, p_other = (build_problem(m, m.vehicles) for m in (first, other))
+    exact._cache().clear()
+    fresh = exact.rest_to_rest(p_other)
+    exact.rest_to_rest(p_first)  # the shape's solver now holds another mission's numbers
+    again = exact.rest_to_rest(p_other)
+    assert fresh is not None and again is not None
+    assert len(exact._cache()) == 1
+    np.testing.assert_allclose(again.z, fresh.z, rtol=0, atol=1e-9)

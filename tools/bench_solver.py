@@ -18,7 +18,11 @@ a warm plan's time goes, per SCvx iteration:
   Clarabel, unpacking; cvxpy: building the Clarabel solver objects, unpacking the solution);
 * outside: the rest of the plan, per iteration (the SCvx loop's function and Jacobian
   evaluations and merit tests, building the problem, the dense chord check and the final
-  verification).
+  verification; for a lone rest-to-rest vehicle also writing its exact start's SOCP and
+  handing it to Clarabel).
+
+The exact start's solve (companion.plan.exact) counts as a solve: "solves" includes it, and its
+Clarabel time is in the Clarabel column (per solve) and in the share.
 
 "non-solver share" = 1 - Clarabel / plan wall time, for the median warm plan. Warm plans of the
 two backends are interleaved, so that the load of a shared machine falls on both alike; the
@@ -131,22 +135,25 @@ def bench(mission: Mission, repeats: int, cold_repeats: dict) -> dict:
         wall, sols, plan = sorted(runs[b], key=lambda run: run[0])[len(walls) // 2]  # the median plan's split
         n = max(len(sols), 1)
         assembly = sum(s.assembly_time_s for s in sols)
-        solver = sum(s.solver_time_s for s in sols if math.isfinite(s.solver_time_s))
-        # (and the convex solve of a lone rest-to-rest vehicle's exact start, companion.plan.exact)
-        solver += sum(g.guess_solver_time_s for g in plan.groups)
+        scvx_solver = sum(s.solver_time_s for s in sols if math.isfinite(s.solver_time_s))
+        # the convex solve of a lone rest-to-rest vehicle's exact start (companion.plan.exact)
+        # is a solve too: Clarabel's time, its setup outside
+        starts = [g.guess_solver_time_s for g in plan.groups if g.guess_solver_time_s > 0]
+        solver = scvx_solver + sum(starts)
+        solves = len(sols) + len(starts)
         sub_wall = sum(s.wall_time_s for s in sols)
         out[b] = {
             "cold_ms": 1e3 * statistics.median(cold[b]),
             "warm_ms": 1e3 * statistics.median(walls),
             "warm_min_ms": 1e3 * min(walls),
             "iterations": plan.iterations,
-            "solves": len(sols) + sum(g.guess_solver_time_s > 0 for g in plan.groups),
+            "solves": solves,
             "T": plan.final_time,
             "feasible": plan.feasible,
             "assembly_ms": 1e3 * assembly / n,
-            "clarabel_ms": 1e3 * solver / n,
-            "rest_ms": 1e3 * (sub_wall - assembly - solver) / n,
-            "outside_ms": 1e3 * (wall - sub_wall) / n,
+            "clarabel_ms": 1e3 * solver / max(solves, 1),
+            "rest_ms": 1e3 * (sub_wall - assembly - scvx_solver) / n,
+            "outside_ms": 1e3 * (wall - sub_wall - sum(starts)) / n,
             "non_solver_share": 1.0 - solver / wall,
         }
     return out

@@ -31,7 +31,9 @@ NED, SI, g = [0, 0, +9.80665]; the paper's a is specific thrust, recovered as u/
 from __future__ import annotations
 
 import math
+import threading
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import clarabel
@@ -41,12 +43,20 @@ import scipy.sparse as sp
 from companion.scvx.convex.program import Program
 from companion.scvx.problems.dynamics import G_NED
 from companion.scvx.problems.trajectory import TrajectoryProblem
+from companion.scvx.settings import SUBPROBLEM_CACHE_SIZE
 
 #: Clarabel's options here. Unlike SCvx's subproblems (companion.scvx.convex.base), iterative
 #: refinement stays on: without it this problem's last interior-point steps stall
 #: ("InsufficientProgress" at T 1e-7 short); with it, 13 iterations to "Solved". One thread,
-#: as everywhere in the planner.
-SETTINGS = {"verbose": False, "max_threads": 1}
+#: as everywhere in the planner. A solver is built once per shape and updated (:func:`_solver`).
+SETTINGS = {
+    "verbose": False,
+    "max_threads": 1,
+    # what data updates need (companion.scvx.convex.direct.SETTINGS says why)
+    "presolve_enable": False,
+    "chordal_decomposition_enable": False,
+    "input_sparse_dropzeros": False,
+}
 #: Clarabel's answers whose point is taken.
 SOLVED = ("Solved", "AlmostSolved")
 
@@ -73,26 +83,66 @@ def rest_to_rest(problem: TrajectoryProblem) -> ExactStart | None:
     if not applies(problem):
         return None
     program, layout = _program(problem)
-    rows, cols, vals, b, cones = program.finish()
-    A = sp.csc_matrix((-vals, (rows, cols)), shape=(program.m, program.n_x))
-    q = np.zeros(program.n_x)
-    q[layout["s"]] = 1.0
-    settings = clarabel.DefaultSettings()
-    for key, value in SETTINGS.items():
-        setattr(settings, key, value)
     try:
-        solver = clarabel.DefaultSolver(sp.csc_matrix((program.n_x, program.n_x)), q, A, b, cones, settings)
+        solver = _solver(problem, program, layout["s"])
         tick = time.perf_counter()
         result = solver.solve()
         solver_time = time.perf_counter() - tick
     except BaseException as exc:  # a Rust panic reaches Python as a BaseException
         if isinstance(exc, (KeyboardInterrupt, SystemExit)):
             raise
+        _cache().clear()  # rebuilt from the data next time
         return None
     x = np.asarray(result.x, float)
     if str(result.status) not in SOLVED or not np.all(np.isfinite(x)) or not x[layout["s"]] > 0:
         return None
     return ExactStart(_point(problem, x, layout), solver_time)
+
+
+_local = threading.local()
+
+
+def _cache() -> OrderedDict:
+    """This thread's built solvers by shape (a solver is state: never shared between threads)."""
+    cache = getattr(_local, "solvers", None)
+    if cache is None:
+        cache = _local.solvers = OrderedDict()
+    return cache
+
+
+def _solver(problem: TrajectoryProblem, program: Program, s: int):
+    """The Clarabel solver of this shape (nodes, tilt bound or not) holding this problem's data:
+    built once (its equilibration and symbolic factorisation) and then given each mission's
+    numbers by an update, as the SCvx subproblems are (companion.scvx.convex.direct). The data
+    always arrive through update(), so a mission's plan does not depend on whether its shape was
+    built for it (the construction's equilibration rounds differently)."""
+    rows, cols, vals, b, cones = program.finish()
+    key = (problem.N, problem.spec.vehicles[0].max_tilt is not None)
+    cache = _cache()
+    built = cache.get(key)
+    if built is None:
+        A = sp.csc_matrix((-vals, (rows, cols)), shape=(program.m, program.n_x))
+        # where each written entry lands in A's data (the shape fixes the pattern; duplicates add)
+        order = sp.csc_matrix((np.arange(1, vals.size + 1.0), (rows, cols)), shape=A.shape)
+        if order.nnz != vals.size:
+            raise AssertionError("the exact start's program writes an entry twice")
+        place = np.empty(vals.size, np.int64)
+        place[order.data.astype(np.int64) - 1] = np.arange(vals.size)
+        settings = clarabel.DefaultSettings()
+        for name, value in SETTINGS.items():
+            setattr(settings, name, value)
+        q = np.zeros(program.n_x)
+        q[s] = 1.0
+        P = sp.csc_matrix((program.n_x, program.n_x))
+        built = cache[key] = (clarabel.DefaultSolver(P, q, A, b, cones, settings), place)
+        while len(cache) > SUBPROBLEM_CACHE_SIZE:
+            cache.popitem(last=False)
+    cache.move_to_end(key)
+    solver, place = built
+    data = np.empty(vals.size)
+    data[place] = -vals
+    solver.update(A=data.tolist(), b=b.tolist())
+    return solver
 
 
 def _program(problem: TrajectoryProblem) -> tuple[Program, dict]:

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 from typing import Protocol
 
 import cvxpy as cp
@@ -30,6 +30,7 @@ import numpy as np
 from companion.constants import GRAVITY
 from companion.scvx.problem import AffineRows, Evaluation, SparsityPattern
 from companion.scvx.problems.layout import Layout
+from companion.scvx.settings import SUBPROBLEM_CACHE_SIZE
 
 G_NED = np.array([0.0, 0.0, GRAVITY])
 
@@ -157,18 +158,22 @@ def _columns(lay: Layout, entry: Entry) -> np.ndarray:
     return index[:, _node_range(entry, lay.nodes)].reshape(m, 3)
 
 
+@lru_cache(maxsize=SUBPROBLEM_CACHE_SIZE)
 def pattern(lay: Layout) -> SparsityPattern:
     """The free-time dynamics' pattern. Rows: for each vehicle k, interval i = 1..N-1, the
-    families' rows in FAMILIES order; entries: per interval, the table's blocks in order."""
+    families' rows in FAMILIES order; entries: per interval, the table's blocks in order.
+    One per layout, read-only: every plan builds its problem anew, and the planner keeps the
+    subproblems of as many shapes (SUBPROBLEM_CACHE_SIZE)."""
     m = lay.n_vehicles * (lay.nodes - 1)
     first = ROWS_PER_INTERVAL * np.arange(m)[:, None]
     rows = np.stack([first + 3 * FAMILIES.index(e.family) + np.arange(3) for e in JACOBIAN], axis=1)
     cols = np.stack([_columns(lay, e) for e in JACOBIAN], axis=1)
     shared = np.repeat([GROUPS.get(e.value, -1) for e in JACOBIAN], 3)
     coef = np.repeat([e.coef if e.value in SHARED else 0.0 for e in JACOBIAN], 3)
-    return SparsityPattern(
-        rows.ravel(), cols.ravel(), m * ROWS_PER_INTERVAL, shared=np.tile(shared, m), coef=np.tile(coef, m)
-    )
+    arrays = (rows.ravel(), cols.ravel(), np.tile(shared, m), np.tile(coef, m))
+    for array in arrays:
+        array.flags.writeable = False
+    return SparsityPattern(arrays[0], arrays[1], m * ROWS_PER_INTERVAL, shared=arrays[2], coef=arrays[3])
 
 
 def evaluate(s: Scales, x: Intervals) -> Evaluation:
