@@ -34,7 +34,7 @@ MAX_FILE_BYTES = 256 * 1024
 MAX_PROBLEMS = 100
 #: Characters in the mission name and vehicle names (they go into 50-character STATUSTEXTs).
 MAX_NAME_CHARS = 64
-#: Discretisation nodes. The repo's missions use 20-80. One vehicle at 400 nodes: 17 MiB above
+#: Discretisation nodes. The repo's missions use 20-80. One vehicle at 400 nodes: 25 MiB above
 #: the imports through the direct path, 1.4 GiB through cvxpy (measured).
 MAX_NODES = 400
 #: Vehicles in one mission: the daemon streams 50 Hz setpoints to each one.
@@ -155,7 +155,7 @@ def direct_subproblem_estimate(
     ========================================================  =========  ==========  =========
     group (vehicles, rods, separation pairs, obstacles, nodes) nonzeros   measured    estimate
     ========================================================  =========  ==========  =========
-    1 vehicle, 400 nodes (whole plan)                              35 k      17 MiB     36 MiB
+    1 vehicle, 400 nodes (whole plan, with its exact start)        35 k      25 MiB     36 MiB
     1 vehicle, 100 nodes, 64 obstacles (whole plan)                76 k      20 MiB     59 MiB
     1 vehicle, 400 nodes, 64 obstacles, chords (whole plan)       303 k     152 MiB    189 MiB
     8 vehicles, 28 pairs, 40 nodes (whole plan)                    46 k      22 MiB     43 MiB
