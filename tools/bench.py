@@ -77,7 +77,8 @@ def bench(mission, repeats: int) -> dict:
         "final_time": plan.final_time,
         "feasible": plan.feasible,
         "solver_per_iter_ms": 1e3 * solver / max(len(rows), 1),
-        "wall_per_iter_ms": 1e3 * sum(r["wall_time_s"] for r in later) / max(len(later), 1),
+        # (none after the first: a lone rest-to-rest vehicle, confirmed in one solve)
+        "wall_per_iter_ms": 1e3 * sum(r["wall_time_s"] for r in later) / len(later) if later else math.nan,
         "first_solve_ms": 1e3 * first,
         "subproblem_share": solver / wall_it if wall_it else 0.0,
     }
@@ -182,14 +183,16 @@ def timing_table(repeats: int) -> None:
         flag = "" if r["feasible"] else " (infeasible!)"
         print(
             f"| {label}{flag} | {n} | {r['iterations']} | {r['final_time']:.3f} | {1e3 * r['cold_s']:.0f} | "
-            f"{1e3 * r['median_s']:.0f} | {r['solver_per_iter_ms']:.1f} | {r['wall_per_iter_ms']:.1f} |"
+            f"{1e3 * r['median_s']:.0f} | {r['solver_per_iter_ms']:.1f} | "
+            + (f"{r['wall_per_iter_ms']:.1f} |" if math.isfinite(r["wall_per_iter_ms"]) else "– |")
         )
     print()
     bisection_line(cases[1][2], repeats)
     print()
     print("cold = the first plan of its shape in the process (includes building the subproblem);")
     print("warm = a re-plan of the same shape (the subproblem cache skips the build);")
-    print("solver/iter = Clarabel's own time per subproblem;")
+    print("solver/iter = Clarabel's own time per subproblem (SCvx's; a lone rest-to-rest vehicle's")
+    print("  exact start, one more convex solve before them, is in the plan times only);")
     print("wall/iter = one later iteration end to end (data update, solve, linearisation, merit).")
 
 
