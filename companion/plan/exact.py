@@ -122,7 +122,7 @@ def _solver(problem: TrajectoryProblem, program: Program, s: int):
     built = cache.get(key)
     if built is None:
         A = sp.csc_matrix((-vals, (rows, cols)), shape=(program.m, program.n_x))
-        # where each written entry lands in A's data (the shape fixes the pattern; duplicates add)
+        # where each written entry lands in A's data (the shape fixes the pattern; none is written twice)
         order = sp.csc_matrix((np.arange(1, vals.size + 1.0), (rows, cols)), shape=A.shape)
         if order.nnz != vals.size:
             raise AssertionError("the exact start's program writes an entry twice")
