@@ -40,23 +40,17 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
+from companion.scvx.convex.direct import SETTINGS as DIRECT_SETTINGS
 from companion.scvx.convex.program import Program
 from companion.scvx.problems.dynamics import G_NED
 from companion.scvx.problems.trajectory import TrajectoryProblem
 from companion.scvx.settings import SUBPROBLEM_CACHE_SIZE
 
-#: Clarabel's options here. Unlike SCvx's subproblems (companion.scvx.convex.base), iterative
-#: refinement stays on: without it this problem's last interior-point steps stall
-#: ("InsufficientProgress" at T 1e-7 short); with it, 13 iterations to "Solved". One thread,
-#: as everywhere in the planner. A solver is built once per shape and updated (:func:`_solver`).
-SETTINGS = {
-    "verbose": False,
-    "max_threads": 1,
-    # what data updates need (companion.scvx.convex.direct.SETTINGS says why)
-    "presolve_enable": False,
-    "chordal_decomposition_enable": False,
-    "input_sparse_dropzeros": False,
-}
+#: Clarabel's options here: the direct SCvx path's (one thread; what data updates need, as a
+#: solver is built once per shape and updated, :func:`_solver`), but with iterative refinement
+#: on: without it this problem's last interior-point steps stall ("InsufficientProgress" at T
+#: 1e-7 short); with it, 13 iterations to "Solved".
+SETTINGS = {**DIRECT_SETTINGS, "iterative_refinement_enable": True}
 #: Clarabel's answers whose point is taken.
 SOLVED = ("Solved", "AlmostSolved")
 

@@ -269,7 +269,15 @@ def plan_mission(
             )
             groups.append(
                 GroupPlan(
-                    names, False, reason, 0, [], time.perf_counter() - t0, [], problem, False, planned=False
+                    names,
+                    False,
+                    reason,
+                    0,
+                    [],
+                    time.perf_counter() - t0,
+                    problem=problem,
+                    feasible_point=False,
+                    planned=False,
                 )
             )
             continue
