@@ -58,8 +58,10 @@ def test_a_repair_round_that_fails_keeps_the_converged_plan(monkeypatch, case, s
     solves = FailingResumes()
     monkeypatch.setattr(solver, "solve", solves)
     plan = planner.plan_mission(m)
-    first, failed = solves.results
-    assert first.converged and not failed.converged  # the round really failed
+    # (a refinement round of a flight from rest to rest first tries its one-solve attempts at
+    # fixed, stretched time steps: repair.ROUND_TIME_STRETCHES; they fail too)
+    first, *resumed = solves.results
+    assert first.converged and not any(r.converged for r in resumed)  # the round really failed
     group = plan.groups[0]
     # the converged point survives: the group is converged, its plan is the first solve's
     assert group.converged and plan.converged and plan.status == "infeasible"
@@ -72,9 +74,9 @@ def test_a_repair_round_that_fails_keeps_the_converged_plan(monkeypatch, case, s
     assert f"the resumed solve of {stage} did not converge ({FAILED})" in group.reason
     assert "the converged point of the first solve is kept" in group.reason
     # history and iterates keep every round's rows, numbered across the rounds
-    assert group.iterations == len(first.history) + len(failed.history)
+    assert group.iterations == sum(len(r.history) for r in solves.results)
     assert [row["iteration"] for row in group.history] == list(range(1, group.iterations + 1))
-    assert len(group.iterate_positions) == len(first.iterates) + len(failed.iterates)
+    assert len(group.iterate_positions) == sum(len(r.iterates) for r in solves.results)
 
 
 def test_without_the_failure_the_same_missions_repair_and_converge():

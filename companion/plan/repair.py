@@ -54,6 +54,23 @@ INFLATION_FLOOR_M = 1e-4
 #: starts from a converged point of a problem changed only a little (bounds by millimetres, or
 #: lambda), so its steps are short, and a full radius would first be cut back by rejections.
 RESUME_TRUST_REGION_FRACTION = 0.25
+#: A dense-refinement round of a flight from rest to rest first tries one solve at a fixed time
+#: step, for each of these stretches in turn: the converged point flown that much slower
+#: (TrajectoryProblem.time_stretched: the same path, every convex constraint and the dynamics
+#: still met), restored with its time step held (ScvxSettings.restore_first). With dt fixed the
+#: dynamics are linear, so the step meets them exactly, and the separation and keep-out rows
+#: are inner approximations: a step that needs no virtual control is feasible, and the round
+#: has converged in one solve. Its flight is (1 + stretch) x the converged one, and the inflated
+#: problem's optimum is no shorter than that (the inflation only takes away; to SCvx's
+#: tolerances). With dt free a round took two solves or more: its first step moves dt, and the
+#: dt x thrust linearisation leaves dynamics defects of 100-300 x their tolerance for a second
+#: to remove. Why a stretch at all: a minimum-time point has no thrust to spare, and slower it
+#: has (the new thrust is a convex combination of the old and hover's). Measured on the bench
+#: sweep's 50 swaps: 0.1 % is enough for 32 of 56 rounds, 0.4 % for most of the rest; a round
+#: that fails both goes on with dt free, as before. Iterations median / p90 / max 9.5 / 14 / 24
+#: -> 8 / 10 / 17 (with the deferred finishing restoration below), flight times +0.14 %
+#: median, +0.7 % at most; the rod pairs' up to +0.1 %.
+ROUND_TIME_STRETCHES = (1e-3, 4e-3)
 
 
 @dataclass
@@ -89,6 +106,12 @@ def solve_with_dense_refinement(
       node-level bound inflated by the deficit (with 50 % extra), or by the dip between the
       two nodes around the worst point if that is more, at most DENSE_REFINEMENT_ROUNDS times.
 
+    A round of a flight from rest to rest first tries one solve at a fixed, slightly longer time
+    step (ROUND_TIME_STRETCHES). With terms to check between the nodes the first solve leaves
+    its finishing restoration (ScvxSettings.finish_restoration) to what follows the dense
+    check: the round's solve restores the point as it repairs it, or, with nothing to repair,
+    one solve at the same time step restores it.
+
     Every converged result is a candidate, and the one returned is the best (_kept): a repair
     round that does not converge does not lose the converged point it started from. History
     and iterates hold every round's rows. The final verification is the judge; this only
@@ -96,31 +119,51 @@ def solve_with_dense_refinement(
     trajectories if the dense check made them, else None).
     """
     sub = scvx.subproblem_for(problem, norm=settings.trust_region_norm)
-    result = scvx.solve(problem, settings, z0=z0, subproblem=sub, on_iteration=report)
+    dense = _has_dense_terms(problem)
+    # With terms to check between the nodes, a converged cost's finishing restoration waits
+    # for the dense check: a refinement round restores the point in the solve that repairs it.
+    deferring = dataclasses.replace(settings, finish_restoration=not dense)
+    result = scvx.solve(problem, deferring, z0=z0, subproblem=sub, on_iteration=report)
     history = [history_entry(rec, scale) for rec in result.history]
     iterates = list(result.iterates)
     weight = settings.virtual_control_weight or problem.default_virtual_control_weight()
     escalations = rounds = 0
     candidates: list[_Candidate] = []
     stage = "the first solve"
+
+    def record(part: scvx.ScvxResult) -> None:
+        done = len(history)
+        history.extend(
+            dict(history_entry(rec, scale), iteration=done + n + 1) for n, rec in enumerate(part.history)
+        )
+        iterates.extend(part.iterates)
+
     while result.converged:
-        if not result.feasible and escalations < LAMBDA_ESCALATIONS:
+        stretches: tuple[float, ...] = ()
+        if not result.feasible and not result.restoration_due and escalations < LAMBDA_ESCALATIONS:
             candidates.append(_Candidate(result, False, stage))
             escalations += 1
             weight *= LAMBDA_ESCALATION_FACTOR
             stage = f"lambda escalation {escalations}"
         else:
             # (nothing to check between the nodes: no keep-out, rod or separation terms)
-            flown = trajectories_from(problem, result.z, vehicles) if _has_dense_terms(problem) else None
+            flown = trajectories_from(problem, result.z, vehicles) if dense else None
             deficits = _dense_deficits(problem, flown) if flown is not None else []
             short = any(deficit > 0 for _, deficit, _ in deficits)
             candidates.append(_Candidate(result, result.feasible and not short, stage, flown))
-            if not short or rounds >= DENSE_REFINEMENT_ROUNDS:
-                break
-            if not _inflate(deficits):
-                break
-            rounds += 1
-            stage = f"dense refinement round {rounds}"
+            if not short or rounds >= DENSE_REFINEMENT_ROUNDS or not _inflate(deficits):
+                if not result.restoration_due:
+                    break
+                # the deferred finishing restoration: one solve at the same time step
+                stretches = (0.0,)
+                stage += ", restored"
+            else:
+                rounds += 1
+                stage = f"dense refinement round {rounds}"
+                if problem.rests_at_both_ends():
+                    stretches = ROUND_TIME_STRETCHES
+                elif result.restoration_due:
+                    stretches = (0.0,)
         # the converged point satisfies every convex constraint: judge its first step normally
         resumed = dataclasses.replace(
             settings,
@@ -128,12 +171,23 @@ def solve_with_dense_refinement(
             initial_guess_feasible=True,
             virtual_control_weight=weight,
         )
-        result = scvx.solve(problem, resumed, z0=result.z, subproblem=sub, on_iteration=report)
-        history += [
-            dict(history_entry(rec, scale), iteration=len(history) + n + 1)
-            for n, rec in enumerate(result.history)
-        ]
-        iterates += result.iterates
+        for stretch in stretches:
+            # one solve at a fixed, slightly longer time step (see ROUND_TIME_STRETCHES)
+            attempt = scvx.solve(
+                problem,
+                dataclasses.replace(resumed, restore_first=True, max_iterations=1),
+                z0=problem.time_stretched(result.z, 1.0 + stretch),
+                subproblem=sub,
+                on_iteration=report,
+            )
+            record(attempt)
+            if attempt.converged:
+                result = attempt
+                break
+        else:
+            # (with the engine's own finishing restoration: this solve ends restored or not)
+            result = scvx.solve(problem, resumed, z0=result.z, subproblem=sub, on_iteration=report)
+            record(result)
     kept = _kept(problem, candidates, result, stage)
     flown = next((c.trajectories for c in candidates if c.result.z is kept.z), None)
     return kept, history, iterates, flown

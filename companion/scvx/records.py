@@ -58,6 +58,9 @@ class ScvxResult:
     feasible: bool = False
     wall_time_s: float = 0.0
     iterates: list[np.ndarray] = field(default_factory=list)  # each subproblem's solution
+    #: converged in cost at a point that misses the non-linear constraints by a linearisation
+    #: error, its finishing restoration left to the caller (ScvxSettings.finish_restoration)
+    restoration_due: bool = False
 
 
 @dataclass
@@ -101,6 +104,7 @@ class ScvxState:
     #: (violation, cost) of the references that filter-taken steps left behind
     filter: list[tuple[float, float]] = field(default_factory=list)
     filtered: int = 0  # steps taken by the filter
+    restoration_due: bool = False  # see ScvxResult.restoration_due
     done: bool = False
     converged: bool = False
     reason: str = ""

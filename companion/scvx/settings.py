@@ -58,6 +58,15 @@ class ScvxSettings:
     # Trust groups held fixed in a restoration step (the trajectory problem's time step: with it
     # fixed the dynamics are linear, so the step meets them exactly).
     frozen_groups: tuple[str, ...] = ("time",)
+    # The first solve is a finishing restoration of the starting point (the frozen groups held,
+    # inside the initial radius): converged at once if its point meets the non-linear
+    # constraints at no more cost (companion/plan/repair.py's refinement rounds).
+    restore_first: bool = False
+    # False: a converged cost at a point that misses the non-linear constraints ends the solve,
+    # converged with ScvxResult.restoration_due, instead of taking the finishing restoration
+    # step: for a caller that may change the problem first (companion/plan/repair.py, whose
+    # refinement round restores the point as it repairs it, in the same solve).
+    finish_restoration: bool = True
     # A rejected step that lowers the cost, whose violation x lambda is within filter_ratio x
     # that gain and that no earlier (violation, cost) pair dominates, is taken without its
     # restoration, at most filter_steps times per solve (0: never).

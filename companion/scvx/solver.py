@@ -40,6 +40,11 @@ works"):
   a step that shortens T by 0.2 % leaves 11 x its gain in L1 defects (the re-timing error, summed
   over every interval of every vehicle), so rho = -10 and Mao et al.'s rule cut the radius to
   1e-3; the restored point keeps the whole gain (rho = 1.000).
+* **Restoration on the caller's terms.** ``finish_restoration=False`` ends a solve whose cost
+  has converged at a point that misses the constraints (``restoration_due``) instead of taking
+  the finishing restoration; ``restore_first`` starts a solve with that restoration, from z0.
+  The planner's dense refinement uses both: it checks the point between the nodes first, and
+  its round restores the point in the solve that repairs it (companion/plan/repair.py).
 * **Filter.** A rejected step that lowers the cost, with its violation (times lambda) within
   ``filter_ratio`` x the gain and not dominated by an earlier (violation, cost) pair, is taken
   as the new reference without its restoration, at most ``filter_steps`` times per solve (the
@@ -78,6 +83,7 @@ on plain numbers :mod:`companion.scvx.rules`.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 
@@ -85,7 +91,7 @@ import numpy as np
 
 from companion.scvx.merit import merit, violation_ratio
 from companion.scvx.problem import ScvxProblem
-from companion.scvx.records import IterationCallback, IterationRecord, ScvxResult, ScvxState
+from companion.scvx.records import IterationCallback, IterationRecord, Pending, ScvxResult, ScvxState
 from companion.scvx.settings import ScvxSettings
 from companion.scvx.steps import NEAR_FEASIBLE, ScvxSteps
 from companion.scvx.subproblem import ConvexBackend, ConvexSubproblem, subproblem_for
@@ -129,7 +135,7 @@ class ScvxEngine(ScvxSteps):
         ref_eval = (problem.equalities(z_ref), problem.inequalities(z_ref))
         j_ref, viol_ref = merit(problem, z_ref, weight, ref_eval)
         convex = problem.equality_pattern.n_rows + problem.inequality_pattern.n_rows == 0
-        return ScvxState(
+        state = ScvxState(
             z_ref=z_ref,
             ref_eval=ref_eval,
             j_ref=j_ref,
@@ -139,6 +145,10 @@ class ScvxEngine(ScvxSteps):
             judged=settings.initial_guess_feasible,
             convex=convex,
         )
+        if settings.restore_first and not convex:
+            # (no step to judge it against: rho is not defined, the restoration its own judge)
+            state.pending = Pending("finish", z_ref, ref_eval, math.nan, math.nan, 1.0, settings.trust_region)
+        return state
 
     def result(self, state: ScvxState) -> ScvxResult:
         """The state's reference as a result; ``converged`` only once the loop has ended so."""
@@ -154,6 +164,7 @@ class ScvxEngine(ScvxSteps):
             feasible=self._ratio(state.ref_eval) <= 1.0,
             wall_time_s=state.elapsed_s,
             iterates=list(state.iterates),
+            restoration_due=converged and state.restoration_due,
         )
 
     def run(

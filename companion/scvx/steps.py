@@ -191,6 +191,10 @@ class ScvxSteps:
             # (nearer than that, the next step meets them as well, and a restoration's own
             # residue is at the solver's precision: whether it passes is then the backend's
             # arithmetic, not the method's)
+            if not self.settings.finish_restoration:  # the caller restores it
+                state.restoration_due = True
+                self._finish(state, True, "converged in cost; the restoration left to the caller")
+                return rec
             state.pending = Pending(
                 "finish", state.z_ref, state.ref_eval, t.predicted, rho, t.used, t.radius * min(t.used, 1.0)
             )

@@ -176,6 +176,23 @@ class TrajectoryProblem(ScvxProblem):
             z[lay.dt_index] = dt / self.tau
         return z
 
+    def rests_at_both_ends(self) -> bool:
+        """Every vehicle starts and ends at rest (what :meth:`time_stretched` needs)."""
+        return all(not np.any(v.start_velocity) and not np.any(v.goal_velocity) for v in self.spec.vehicles)
+
+    def time_stretched(self, z: np.ndarray, factor: float) -> np.ndarray:
+        """z flown ``factor`` (>= 1) times slower along the same path: dt x factor, v / factor,
+        and the kinematic acceleration a + g / factor^2 (NED, a the specific thrust), so the
+        zero-order-hold dynamics still hold exactly and the positions are z's. The new thrust
+        c a + (1 - c)(-g), c = 1 / factor^2, is a convex combination of z's thrust and hover's,
+        so it keeps the thrust and tilt limits (hover meets both); the speeds shrink. Only the
+        boundary velocities change (divided by factor): for vehicles at rest at both ends
+        (:meth:`rests_at_both_ends`) the stretched point meets every convex constraint z meets."""
+        if not self.layout.free_time or factor < 1.0:
+            raise ValueError("a time stretch needs a free-time problem and a factor >= 1")
+        x = self.unpack(z)
+        return self.pack(x["p"], x["v"] / factor, (x["a"] + G_NED) / factor**2 - G_NED, x["dt"] * factor)
+
     # --- convex part -----------------------------------------------------------------------
     def cost_expression(self, z: cp.Variable) -> cp.Expression:
         return convex.cost_expression(self, z)
