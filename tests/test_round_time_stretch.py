@@ -145,3 +145,54 @@ def test_the_first_solve_leaves_its_finishing_restoration_to_the_caller():
     assert restored.converged and restored.feasible and restored.iterations == 1
     assert problem.cost(restored.z) == pytest.approx(problem.cost(deferred.z), rel=1e-9)  # held
     assert problem.cost(restored.z) == pytest.approx(problem.cost(own.z), rel=1e-6)
+
+
+ROD_STALL = """
+name: rod_stall
+origin: {lat: 47.397742, lon: 8.545594, alt: 488.0}
+defaults:
+  limits: {max_speed: 4.330049, max_thrust_accel: 15.678020}
+planner: {final_time: free, nodes: 30}
+vehicles:
+  - name: a
+    start: {position: [2.690192, 6.530581, -4.828464], velocity: [0, 0, 0]}
+    goal:  {position: [-7.890061, 9.294238, -4.828464], velocity: [0, 0, 0]}
+  - name: b
+    start: {position: [2.962934, 7.574733, -4.828464], velocity: [0, 0, 0]}
+    goal:  {position: [-7.617319, 10.338390, -4.828464], velocity: [0, 0, 0]}
+links:
+  - {between: [a, b], length: 1.079186, max_slope_deg: 25.060604}
+obstacles:
+  - {type: cylinder, center: [-2.557445, 8.075074], radius: 1.092941, margin: 0.104039}
+separation: 1.0
+"""
+
+
+def test_an_inaccurate_solve_with_a_small_gap_is_trusted():
+    """A rod pair (the bench sweep's rod_002 at seed 1) whose subproblems from the second on
+    end "AlmostSolved": feasibility met in full, the objective gap stalled at ~5e-7 (Clarabel's
+    full tolerance is 1e-8). Not believing their predictions (1e-6, below the tolerance), SCvx
+    repeated one rejected step at the smallest radius to 50 iterations; with the gap reported
+    (SubproblemSolution.gap) and within 1 % of the tolerance, it converges."""
+    plan = planner.plan_mission(parse_mission(ROD_STALL, "<rod stall>"))
+    statuses = [row["status"] for row in plan.groups[0].history]
+    assert "optimal_inaccurate" in statuses  # the case this is about
+    assert plan.feasible and plan.converged and plan.iterations <= 8
+
+
+def test_the_gap_decides_whether_an_inaccurate_solve_is_trusted():
+    from companion.scvx.convex.base import SubproblemSolution
+    from companion.scvx.steps import TRUSTED_GAP_FRACTION
+
+    problem, _ = _converged_swap()
+    engine = solver.ScvxEngine(problem, ScvxSettings())
+    tol = engine.settings.tolerance
+
+    def sol(status, gap):
+        return SubproblemSolution(np.zeros(1), np.zeros(0), np.zeros(0), 0.0, status, 0.0, 0.0, gap=gap)
+
+    assert engine._trusted(sol("optimal", float("nan")))
+    assert engine._trusted(sol("optimal_inaccurate", 0.5 * TRUSTED_GAP_FRACTION * tol))
+    assert not engine._trusted(sol("optimal_inaccurate", 2 * TRUSTED_GAP_FRACTION * tol))
+    assert not engine._trusted(sol("optimal_inaccurate", float("nan")))  # residuals not met, or unknown
+    assert not engine._trusted(sol("infeasible", 0.0))

@@ -36,6 +36,10 @@ MAX_FAILED_SOLVES = 3
 #: them: after two, the loop goes on with ordinary steps (and stops by their own tests) rather
 #: than spend a solve per step on a restoration that does not meet the constraints.
 MAX_FAILED_FINISHES = 2
+#: An inaccurate solve is trusted (ScvxSteps._trusted) when its objective gap is within this
+#: fraction of the tolerance: the prediction it gives is then accurate to 1 % of what the
+#: stopping test resolves.
+TRUSTED_GAP_FRACTION = 0.01
 #: At a model optimum with violation left, "the model met the constraints" when the virtual
 #: control (x its tolerance) is within tolerance or within this fraction of what is left at the
 #: point: what is left is then the last step's linearisation error (polish), not an infeasible
@@ -104,7 +108,7 @@ class ScvxSteps:
             state.judged = True
             return rec
         # (An inaccurate solve never declares convergence: its prediction is not trusted.)
-        if trial.predicted <= self.settings.tolerance and sol.status == "optimal":
+        if trial.predicted <= self.settings.tolerance and self._trusted(sol):
             return self._at_model_optimum(state, trial)
         return self._judge(state, trial)
 
@@ -141,7 +145,7 @@ class ScvxSteps:
         no finish, no filter, no restoration from an untrusted solve."""
         s = self.settings
         rho = t.actual / t.predicted if t.predicted > 0 else -math.inf
-        inaccurate = t.sol.status != "optimal"
+        inaccurate = not self._trusted(t.sol)
         if not inaccurate:
             if (
                 rho >= s.rho0
@@ -315,6 +319,19 @@ class ScvxSteps:
         solver's precision rather than a step's: on one random pillar mission that residue, of
         one sign all along, re-integrated to 4.5e-5 m off the plan.)"""
         return abs(t.actual - t.predicted) <= self.settings.tolerance and self._ratio(t.evaluation) <= 1.0
+
+    def _trusted(self, sol: SubproblemSolution) -> bool:
+        """The solve's point and prediction can be judged as an optimal solve's: it is optimal,
+        or it ended short of the solver's full accuracy ("optimal_inaccurate") with its
+        feasibility met in full and an objective gap within TRUSTED_GAP_FRACTION x tolerance,
+        so the model's optimum is no further from its point than that. Measured: one random rod
+        pair (bench sweep, seed 1) whose every subproblem from the second on stalled at a gap
+        of 5e-7 (the full tolerance is 1e-8) never converged: predicted decreases of 1e-6,
+        below the tolerance, were not believed, and 47 solves repeated one rejected step at
+        the smallest radius."""
+        if sol.status == "optimal":
+            return True
+        return sol.status == "optimal_inaccurate" and sol.gap <= TRUSTED_GAP_FRACTION * self.settings.tolerance
 
     def _filter_takes(self, state: ScvxState, z: np.ndarray, j_new: float) -> bool:
         """A rejected step the filter takes: it lowers the cost, its violation x lambda is

@@ -42,6 +42,11 @@ class SubproblemSolution:
     #: (direct: Jacobian scatter, offsets, bounds; cvxpy: parameter values and cvxpy's
     #: parameter-to-data mapping, its "compilation")
     assembly_time_s: float = math.nan
+    #: the solver's primal - dual objective gap (the subproblem's objective units: scaled merit)
+    #: when it met its primal and dual feasibility tolerances in full; nan when it did not, or
+    #: does not say. An "optimal_inaccurate" end with a small gap is one whose only shortfall
+    #: is the last digits of the gap (companion.scvx.steps.ScvxSteps._trusted).
+    gap: float = math.nan
 
 
 @runtime_checkable

@@ -80,6 +80,10 @@ SETTINGS = {
 FORMULATIONS = ("mirror", "reduced", "compact")
 DEFAULT_FORMULATION = "mirror"
 
+#: Clarabel's tol_feas (SETTINGS' or its default): a solve whose primal and dual residuals are
+#: within it reports its objective gap (SubproblemSolution.gap).
+FEASIBILITY_TOLERANCE = SETTINGS.get("tol_feas", clarabel.DefaultSettings().tol_feas)
+
 # Clarabel's statuses in cvxpy's words (the reference backend's), with accept_unknown: an
 # "insufficient progress" end returns its iterate as optimal_inaccurate.
 _STATUS = {
@@ -226,7 +230,7 @@ class DirectSubproblem:
         elif self._q_prox is not None:
             self._q_prox, self._q_dirty = None, True
         assembly = time.perf_counter() - start
-        x, status, solver_time = self._run_clarabel()
+        x, status, solver_time, gap = self._run_clarabel()
         if x is None:
             wall = time.perf_counter() - start
             nan = np.full(self.problem.n, np.nan)
@@ -236,7 +240,9 @@ class DirectSubproblem:
         z, nu_eq, nu_in = self._unpack(x, z_ref, eq)
         linear_cost = self.problem.cost(z) + weight * (np.abs(nu_eq).sum() + nu_in.sum())
         wall = time.perf_counter() - start
-        return SubproblemSolution(z, nu_eq, nu_in, float(linear_cost), status, solver_time, wall, assembly)
+        return SubproblemSolution(
+            z, nu_eq, nu_in, float(linear_cost), status, solver_time, wall, assembly, gap=gap
+        )
 
     def _linearise(self, z_ref: np.ndarray, eq: Evaluation, ineq: Evaluation) -> None:
         """The Jacobian entries into A and the linearisation offsets into b."""
@@ -272,9 +278,10 @@ class DirectSubproblem:
             else:
                 b[lo], b[cap] = -zr, r
 
-    def _run_clarabel(self) -> tuple[np.ndarray | None, str, float]:
-        """(x or None when there is no solution, status in cvxpy's words, Clarabel's time)."""
-        solver_time = math.nan
+    def _run_clarabel(self) -> tuple[np.ndarray | None, str, float, float]:
+        """(x or None when there is no solution, status in cvxpy's words, Clarabel's time, the
+        objective gap if Clarabel met its feasibility tolerances, else nan)."""
+        solver_time = gap = math.nan
         try:
             solver = self._push()
             tick = time.perf_counter()
@@ -283,6 +290,9 @@ class DirectSubproblem:
             solver_time = time.perf_counter() - tick
             raw = str(result.status)
             status = _STATUS.get(raw, f"solver_error: Clarabel {raw}")
+            # (Clarabel's residuals are relative, as its tol_feas is)
+            if max(result.r_prim, result.r_dual) <= FEASIBILITY_TOLERANCE:
+                gap = abs(result.obj_val - result.obj_val_dual)
         except BaseException as exc:  # a Rust panic reaches Python as a BaseException
             if isinstance(exc, (KeyboardInterrupt, SystemExit)):
                 raise
@@ -290,8 +300,8 @@ class DirectSubproblem:
             status = f"solver_error: {type(exc).__name__}: {exc}"
         self._solves += 1
         if status not in ("optimal", "optimal_inaccurate"):
-            return None, status, solver_time
-        return np.asarray(result.x, dtype=float), status, solver_time
+            return None, status, solver_time, math.nan
+        return np.asarray(result.x, dtype=float), status, solver_time, gap
 
     def _unpack(self, x: np.ndarray, z_ref: np.ndarray, eq: Evaluation):
         """(z, nu_eq, nu_in) from Clarabel's x."""
