@@ -331,7 +331,9 @@ class ScvxSteps:
         the smallest radius."""
         if sol.status == "optimal":
             return True
-        return sol.status == "optimal_inaccurate" and sol.gap <= TRUSTED_GAP_FRACTION * self.settings.tolerance
+        return (
+            sol.status == "optimal_inaccurate" and sol.gap <= TRUSTED_GAP_FRACTION * self.settings.tolerance
+        )
 
     def _filter_takes(self, state: ScvxState, z: np.ndarray, j_new: float) -> bool:
         """A rejected step the filter takes: it lowers the cost, its violation x lambda is
