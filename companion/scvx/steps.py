@@ -107,7 +107,7 @@ class ScvxSteps:
             self._take_trial(state, trial)
             state.judged = True
             return rec
-        # (An inaccurate solve never declares convergence: its prediction is not trusted.)
+        # (An untrusted solve never declares convergence: see _trusted.)
         if trial.predicted <= self.settings.tolerance and self._trusted(sol):
             return self._at_model_optimum(state, trial)
         return self._judge(state, trial)
@@ -197,7 +197,7 @@ class ScvxSteps:
             # arithmetic, not the method's)
             if not self.settings.finish_restoration:  # the caller restores it
                 state.restoration_due = True
-                self._finish(state, True, "converged in cost; the restoration left to the caller")
+                self._finish(state, True, "converged in cost (its finishing restoration left to the caller)")
                 return rec
             state.pending = Pending(
                 "finish", state.z_ref, state.ref_eval, t.predicted, rho, t.used, t.radius * min(t.used, 1.0)
