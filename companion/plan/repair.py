@@ -69,7 +69,8 @@ RESUME_TRUST_REGION_FRACTION = 0.25
 #: sweep's 50 swaps: 0.1 % is enough for 32 of 56 rounds, 0.4 % for most of the rest; a round
 #: that fails both goes on with dt free, as before. Iterations median / p90 / max 9.5 / 14 / 24
 #: -> 8 / 10 / 17 (with the deferred finishing restoration below), flight times +0.14 %
-#: median, +0.7 % at most; the rod pairs' up to +0.1 %.
+#: median, +0.7 % at most (seed 1's swaps: +0.10 %, +1.4 %, where the old rounds' free solves
+#: went on optimising past the first solve's relative stop); the rod pairs' up to +0.1-0.4 %.
 ROUND_TIME_STRETCHES = (1e-3, 4e-3)
 
 
