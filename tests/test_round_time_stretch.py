@@ -74,7 +74,7 @@ def test_a_time_stretch_flies_the_same_path_slower_within_every_limit():
     np.testing.assert_allclose(after["v"], before["v"] / factor, atol=1e-12)
     # the kinematic acceleration a + g (NED, a the specific thrust) slows by factor^2
     np.testing.assert_allclose(after["a"] + G_NED, (before["a"] + G_NED) / factor**2, atol=1e-12)
-    # the dynamics still hold (the defects stay within their tolerances), rods and all
+    # the dynamics still hold (the defects stay within their tolerances)
     eq_tol, _ = problem.feasibility_tolerances()
     assert np.all(np.abs(problem.equalities(stretched).values) <= eq_tol)
     # every limit of every vehicle is kept: thrust, speed; and the flight still rests at both ends
