@@ -11,7 +11,9 @@ Definitions (``period = 1 / rate``):
   the daemon stamps ``time_boot_ms`` with its ``time.monotonic()`` in ms at send time, and a
   tick is sent within one period of its grid time, so ``k = floor((boot_ms + 1 ms - t0_mono)
   / period)``. Without that clock (``t0_mono`` None) the tick is the nearest grid point to the
-  arrival time, which is right as long as latency + lateness stays under half a period.
+  arrival time, which is right as long as latency + lateness stays under half a period. A
+  tick sent nearly a period late and the next one sent right after it look like one tick by
+  time: :func:`by_tick` gives the earlier one the tick before.
 * **achieved rate** of one vehicle: ``(n - 1) / (last - first arrival)`` within the window.
 * **jitter**: ``|dt - period|`` over consecutive arrivals of one vehicle.
 * **tick spread**: for each tick every vehicle received, the latest minus the earliest arrival.
@@ -122,28 +124,46 @@ def jitter(arrivals: Sequence[float], period: float) -> list[float]:
     return [abs((b - a) - period) for a, b in zip(arrivals, arrivals[1:])]
 
 
-def tick_of(sp: WireSetpoint, period: float, t0_unix: float, t0_mono: float | None) -> int:
-    """The executor tick a setpoint was sent on (see module docstring)."""
-    if t0_mono is None:
-        return int(round((sp.arrival - t0_unix) / period))
-    # time_boot_ms is monotonic ms modulo 2**32: unwrap it next to t0.
+def _sent(sp: WireSetpoint, t0_mono: float) -> float:
+    """The daemon's monotonic send time of a setpoint, s (time_boot_ms, modulo 2**32 ms,
+    unwrapped next to t0)."""
     diff_ms = (sp.time_boot_ms - int(t0_mono * 1000)) % (1 << 32)
     if diff_ms >= 1 << 31:
         diff_ms -= 1 << 32
-    sent = int(t0_mono * 1000) / 1000.0 + diff_ms / 1000.0
-    return int(math.floor((sent + 0.001 - t0_mono) / period + 1e-9))
+    return int(t0_mono * 1000) / 1000.0 + diff_ms / 1000.0
+
+
+def tick_of(sp: WireSetpoint, period: float, t0_unix: float, t0_mono: float | None) -> int:
+    """The executor tick a setpoint was sent on, from its own time alone (see module
+    docstring; :func:`by_tick` settles the one case this cannot)."""
+    if t0_mono is None:
+        return int(round((sp.arrival - t0_unix) / period))
+    return int(math.floor((_sent(sp, t0_mono) + 0.001 - t0_mono) / period + 1e-9))
 
 
 def by_tick(
     setpoints: Sequence[WireSetpoint], period: float, t0_unix: float, t0_mono: float | None
 ) -> dict[int, WireSetpoint]:
-    """tick -> setpoint for one vehicle; raises ValueError if two land on one tick."""
+    """tick -> setpoint for one vehicle.
+
+    A tick sent late by nearly a period is followed at once by the next, on time (the executor
+    keeps its grid): the two are sent microseconds apart, and by their time alone both are the
+    later tick (seen in one CI run: arrivals 33 us apart on one tick). The executor sends its
+    ticks in order, one setpoint each, so the ticks are assigned from the last setpoint back,
+    each its own tick or one below the next setpoint's, whichever is earlier. A setpoint
+    received twice (same time stamp, same values: a duplicating link) counts once."""
+    if t0_mono is not None:  # in the order they were sent, which a link may have changed
+        ordered = sorted(setpoints, key=lambda sp: _sent(sp, t0_mono))
+    else:
+        ordered = list(setpoints)
     out: dict[int, WireSetpoint] = {}
-    for sp in setpoints:
-        k = tick_of(sp, period, t0_unix, t0_mono)
-        if k in out:
-            raise ValueError(f"two setpoints on tick {k} (arrivals {out[k].arrival:.6f}, {sp.arrival:.6f})")
-        out[k] = sp
+    below = math.inf
+    last: WireSetpoint | None = None
+    for sp in reversed(ordered):
+        if last is not None and (sp.time_boot_ms, sp.values) == (last.time_boot_ms, last.values):
+            continue
+        k = int(min(tick_of(sp, period, t0_unix, t0_mono), below - 1))
+        out[k], below, last = sp, k, sp
     return out
 
 
@@ -206,10 +226,7 @@ def stream_report(
     start = t0_unix - period / 2
     windows = {n: in_window(sps, start, end_unix) for n, sps in setpoints.items()}
     clock = "time_boot_ms" if t0_mono is not None else "arrival"
-    try:
-        ticks = {n: by_tick(w, period, t0_unix, t0_mono) for n, w in windows.items()}
-    except ValueError:
-        clock, ticks = "arrival", {n: by_tick(w, period, t0_unix, None) for n, w in windows.items()}
+    ticks = {n: by_tick(w, period, t0_unix, t0_mono) for n, w in windows.items()}
     vehicles = {}
     for n, w in windows.items():
         arrivals = [s.arrival for s in w]
