@@ -103,15 +103,14 @@ def test_wire_stats_on_synthetic_arrivals():
 
 def test_a_tick_sent_late_and_the_next_sent_at_once_are_two_ticks():
     """Seen in one CI run: the executor sent tick 170 nearly a period late and tick 171 at once
-    after it (it keeps its grid); by time alone both were tick 171, and the report raised. And
-    a setpoint a link delivered twice counts once."""
+    after it (it keeps its grid); by time alone both were tick 171, and the report raised."""
     period, t0_unix, t0_mono = 0.02, 1000.0, 50.0
     sps = []
     for k in range(0, 10):
         late = 0.0197 if k == 4 else 0.0  # tick 4 sent 19.7 ms late: next to tick 5
         sent = t0_mono + k * period + late
         sps.append(_sp(t0_unix + k * period + late + 0.0003, int(sent * 1000), (float(k),) + (0.0,) * 10))
-    sps.insert(7, sps[6])  # a duplicate of tick 6's setpoint, as a duplicating link delivers it
+    sps[7], sps[8] = sps[8], sps[7]  # and two that arrived in the other order
     for clock in (t0_mono, None):
         ticks = wire_stats.by_tick(sps, period, t0_unix, clock)
         assert sorted(ticks) == list(range(10))

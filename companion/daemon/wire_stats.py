@@ -149,21 +149,21 @@ def by_tick(
     A tick sent late by nearly a period is followed at once by the next, on time (the executor
     keeps its grid): the two are sent microseconds apart, and by their time alone both are the
     later tick (seen in one CI run: arrivals 33 us apart on one tick). The executor sends its
-    ticks in order, one setpoint each, so the ticks are assigned from the last setpoint back,
-    each its own tick or one below the next setpoint's, whichever is earlier. A setpoint
-    received twice (same time stamp, same values: a duplicating link) counts once."""
-    if t0_mono is not None:  # in the order they were sent, which a link may have changed
-        ordered = sorted(setpoints, key=lambda sp: _sent(sp, t0_mono))
-    else:
-        ordered = list(setpoints)
+    ticks in order, one setpoint each, so the setpoints are put in order of their tick by time
+    (and their time within it), and the ticks assigned from the last back: each its own tick,
+    or one below the next setpoint's if that is earlier."""
+
+    def when(sp: WireSetpoint) -> float:
+        return _sent(sp, t0_mono) if t0_mono is not None else sp.arrival
+
+    timed = sorted(
+        ((tick_of(sp, period, t0_unix, t0_mono), when(sp), sp) for sp in setpoints), key=lambda e: e[:2]
+    )
     out: dict[int, WireSetpoint] = {}
     below = math.inf
-    last: WireSetpoint | None = None
-    for sp in reversed(ordered):
-        if last is not None and (sp.time_boot_ms, sp.values) == (last.time_boot_ms, last.values):
-            continue
-        k = int(min(tick_of(sp, period, t0_unix, t0_mono), below - 1))
-        out[k], below, last = sp, k, sp
+    for k, _, sp in reversed(timed):
+        k = int(min(k, below - 1))
+        out[k], below = sp, k
     return out
 
 
