@@ -182,7 +182,7 @@ class TrajectoryProblem(ScvxProblem):
 
     def time_stretched(self, z: np.ndarray, factor: float) -> np.ndarray:
         """z flown ``factor`` (>= 1) times slower along the same path: dt x factor, v / factor,
-        and the kinematic acceleration a + g / factor^2 (NED, a the specific thrust), so the
+        and the kinematic acceleration (a + g) / factor^2 (NED, a the specific thrust), so the
         zero-order-hold dynamics still hold exactly and the positions are z's. The new thrust
         c a + (1 - c)(-g), c = 1 / factor^2, is a convex combination of z's thrust and hover's,
         so it keeps the thrust and tilt limits (hover meets both); the speeds shrink. Only the
