@@ -147,6 +147,48 @@ def test_the_first_solve_leaves_its_finishing_restoration_to_the_caller():
     assert problem.cost(restored.z) == pytest.approx(problem.cost(own.z), rel=1e-6)
 
 
+ROD_TURN = """
+name: rod_turn
+origin: {lat: 47.397742, lon: 8.545594, alt: 488.0}
+defaults:
+  limits: {max_speed: 4.491272, max_thrust_accel: 17.368324, max_tilt_deg: 44.733559}
+planner: {final_time: free, nodes: 30}
+vehicles:
+  - name: a
+    start: {position: [-4.068488, 4.164369, -5.016725], velocity: [0, 0, 0]}
+    goal:  {position: [5.737326, 23.243838, -5.016725], velocity: [0, 0, 0]}
+  - name: b
+    start: {position: [-2.455607, 3.409409, -5.016725], velocity: [0, 0, 0]}
+    goal:  {position: [6.665018, 24.763949, -5.016725], velocity: [0, 0, 0]}
+links:
+  - {between: [a, b], length: 1.780828, max_slope_deg: 29.007093}
+obstacles:
+  - {type: cylinder, center: [1.544874, 13.860139], radius: 0.718356, margin: 0.140545}
+separation: 1.0
+"""
+
+
+def test_a_deferred_restoration_that_cannot_move_at_its_own_time_step_is_flown_slower(monkeypatch):
+    """A rod pair round a pillar (the bench sweep's rod_036, seed 1): its first solve converges
+    in cost with the rod's clearance missed by a linearisation error, nothing to repair between
+    the nodes. The restoration at the same time step cannot meet it (the minimum-time point has
+    no thrust to spare); 0.1 % slower, one solve does, and no solve with dt free follows."""
+    spy = Spy()
+    monkeypatch.setattr(solver, "solve", spy)
+    plan = planner.plan_mission(parse_mission(ROD_TURN, "<rod_turn>"))
+    assert plan.feasible and plan.verification.feasible
+    first = spy.calls[0][2]
+    assert first.converged and first.restoration_due
+    attempts = [r for s, _, r in spy.calls[1:] if s.restore_first]
+    assert len(spy.calls) == 1 + len(attempts)  # no resumed solve with dt free
+    assert [r.converged for r in attempts] == [False, True]
+    assert repair.DEFERRED_RESTORATION_STRETCHES[:2] == (0.0, repair.ROUND_TIME_STRETCHES[0])
+    problem = plan.groups[0].problem
+    t_first = problem.unpack(first.z)["t"][-1]
+    assert plan.final_time == pytest.approx((1 + repair.ROUND_TIME_STRETCHES[0]) * t_first, rel=1e-9)
+    assert plan.iterations == len(first.history) + 2
+
+
 ROD_STALL = """
 name: rod_stall
 origin: {lat: 47.397742, lon: 8.545594, alt: 488.0}

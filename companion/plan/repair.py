@@ -72,6 +72,15 @@ RESUME_TRUST_REGION_FRACTION = 0.25
 #: median, +0.7 % at most (seed 1's swaps: +0.10 %, +1.4 %, where the old rounds' free solves
 #: went on optimising past the first solve's relative stop); the rod pairs' up to +0.1-0.4 %.
 ROUND_TIME_STRETCHES = (1e-3, 4e-3)
+#: The deferred finishing restoration (nothing to repair between the nodes) of a flight from
+#: rest to rest tries the same time step first (no flight time lost), then the round's
+#: stretches (ROUND_TIME_STRETCHES), for the same reason as a round: a minimum-time point
+#: may have no thrust to spare at its own time step, and a restoration that cannot move the
+#: nodes cannot meet what the linearisation left. Found on a rod pair (bench sweep, seed 1,
+#: rod_036): its same-dt restoration made the rod-clearance residue worse (126 -> 209 x its
+#: tolerance), and the fallback's resumed solve took 14 more iterations (37 in all); at 0.1 %
+#: longer it is restored in one solve (24 in all, T + 0.1 %).
+DEFERRED_RESTORATION_STRETCHES = (0.0,) + ROUND_TIME_STRETCHES
 
 
 @dataclass
@@ -155,8 +164,9 @@ def solve_with_dense_refinement(
             if not short or rounds >= DENSE_REFINEMENT_ROUNDS or not _inflate(deficits):
                 if not result.restoration_due:
                     break
-                # the deferred finishing restoration: one solve at the same time step
-                stretches = (0.0,)
+                # the deferred finishing restoration: one solve at the same time step (and for
+                # a flight from rest to rest, if that cannot, slightly slower)
+                stretches = DEFERRED_RESTORATION_STRETCHES if problem.rests_at_both_ends() else (0.0,)
                 stage += ", restored"
             else:
                 rounds += 1
