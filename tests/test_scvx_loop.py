@@ -10,6 +10,7 @@ import pytest
 from companion.plan.planner import plan_mission
 from companion.scvx import solver
 from companion.scvx.problem import Evaluation, ScvxProblem, SparsityPattern, TrustGroup
+from companion.scvx.rules import updated_radius
 from companion.scvx.settings import ScvxSettings
 from tests.helpers import mission, vehicle
 
@@ -144,6 +145,33 @@ def test_a_rejected_step_is_restored_and_judged_against_its_prediction():
         assert restoration.accepted == (restoration.rho >= settings.rho0)
     expected = -np.array([1.0, 0.5]) / np.hypot(1.0, 0.5)
     assert result.converged and np.allclose(result.z, expected, atol=2e-3)
+
+
+def test_a_taken_restoration_updates_the_radius_from_the_rejected_steps_length():
+    """The model over-reached at the rejected step's length, not at the radius: a restored point
+    that is taken sets the next radius by its rho from that length (Mao et al.'s rule at the
+    boundary), never from the larger radius the rejected step came from."""
+    settings = ScvxSettings(
+        trust_region=2.0,
+        tolerance=1e-7,
+        max_iterations=60,
+        initial_guess_feasible=True,
+        virtual_control_weight=10.0,
+        filter_steps=0,
+    )
+    result = solver.solve(OnUnitCircle(start=(0.9, 1.2)), settings)
+    h = result.history
+    triples = [
+        (a, b, c)
+        for a, b, c in zip(h, h[1:], h[2:])
+        if a.kind == "step" and not a.accepted and b.kind == "restoration" and b.accepted
+    ]
+    assert triples
+    for step, restoration, after in triples:
+        length = min(step.trust_region, restoration.trust_region)  # the rejected step's length
+        assert restoration.trust_region < step.trust_region  # it stayed inside the radius
+        assert after.trust_region == pytest.approx(updated_radius(settings, length, restoration.rho, 1.0))
+    assert result.converged
 
 
 def test_no_convergence_is_reported_not_hidden():

@@ -36,10 +36,12 @@ works"):
   and thrust: with the time step held the dynamics are linear, and a step then meets them
   exactly. A rejected step is followed by a restoration step from it (linearised at the trial
   point, ``frozen_groups`` held, inside the trial's own length) and the restored point is judged
-  against the trial's prediction. Measured on an 8-vehicle swap: from an exactly feasible point
-  a step that shortens T by 0.2 % leaves 11 x its gain in L1 defects (the re-timing error, summed
-  over every interval of every vehicle), so rho = -10 and Mao et al.'s rule cut the radius to
-  1e-3; the restored point keeps the whole gain (rho = 1.000).
+  against the trial's prediction. Measured on an 8-vehicle swap: from an exactly feasible
+  point a step that shortens T by 0.2 % leaves 11 x its gain in L1 defects (the re-timing
+  error, summed over every interval of every vehicle), so rho = -10 and Mao et al.'s rule cut
+  the radius to 1e-3; the restored point keeps the whole gain (rho = 1.000). A restored point
+  that is taken updates the radius from the trial's length, where the model over-reached, not
+  from the radius the trial came from.
 * **Restoration on the caller's terms.** ``finish_restoration=False`` ends a solve whose cost
   has converged at a point that misses the constraints (``restoration_due``) instead of taking
   the finishing restoration; ``restore_first`` starts a solve with that restoration, from z0.

@@ -271,7 +271,11 @@ class ScvxSteps:
                 state, pend.z, pend.step, pend.predicted
             )
             self._take_trial(state, t)
-            self._update_radius(state, rho, max(t.used, pend.step))
+            # The trial was rejected at its own length (pend.radius): the radius over-reached,
+            # so the correction's rho updates the radius from that length. From the radius
+            # itself, a rho of 0.25-0.7 held it, and the next step, as long or longer, was
+            # rejected again (a rod pair, sweep seed 1: 16 -> 12 iterations; no swap changed).
+            state.radius = updated_radius(self.settings, min(state.radius, pend.radius), rho, 1.0)
             if converged:
                 self._finish(state, True, "converged")
         else:
