@@ -342,13 +342,14 @@ def test_subproblem_estimate_bounds_the_combination(direct_backend) -> None:
     parse_mission(_fleet(64, nodes=100, extra="links:\n" + _chain(0, 63)))  # 6400 coupled
     # what grows is obstacles x nodes x coupled vehicles: 8 in a rod chain at 400 nodes around
     # 64 obstacles measure 1.7 GiB above the imports (1.8 GiB in all), estimated 2041 MiB
+    # (2109 since the rods' mid-interval bands: 42 nonzeros more per rod and node)
     chain = _fleet(8, nodes=400, extra="links:\n" + _chain(0, 7))
     message = _refused(
         chain + _pillars(64),
         5,
         "planner.nodes",
         "planning v0, v1, v2, v3 and 4 more (8 coupled vehicle(s), 7 rod(s), 0 separation "
-        "pair(s), 64 obstacle(s), 400 nodes) needs about 2041 MiB to build and factorise its "
+        "pair(s), 64 obstacle(s), 400 nodes) needs about 2109 MiB to build and factorise its "
         "convex subproblem, more than the limit of 1536 MiB",
     )
     assert len(message.splitlines()) == 1
@@ -363,11 +364,11 @@ def test_groups_of_different_shapes_are_counted_together(direct_backend) -> None
         chains + _pillars(64),
         5,
         "planner.nodes",
-        "these 2 need about 1701 MiB together, more than the limit of 1536 MiB",
+        "these 2 need about 1750 MiB together, more than the limit of 1536 MiB",
         "v0, v1 and 2 more (4 coupled vehicle(s), 3 rod(s)",
-        "~983 MiB",
+        "~1012 MiB",
         "v4, v5 and 1 more (3 coupled vehicle(s), 2 rod(s)",
-        "~718 MiB",
+        "~738 MiB",
     )
     assert len(message.splitlines()) == 1
     parse_mission(chains + _pillars(32))
@@ -512,7 +513,8 @@ def test_subproblem_estimate_counts_match_cvxpy() -> None:
     for k, n, sep, obstacles, rods in CALIBRATION_GROUPS:
         mission, counts = _group_mission(k, n, sep, obstacles, rods)
         group = max(coupled_groups(mission), key=len)
-        sub = ConvexSubproblem(build_problem(mission, group), norm="inf")
+        # (with the rods' mid-interval bands: the costliest subproblem the planner may build)
+        sub = ConvexSubproblem(build_problem(mission, group).with_rod_bands(), norm="inf")
         data, _, _ = sub.cvx.get_problem_data("CLARABEL")
         variables = data["A"].shape[1]
         parameters = sum(p.size for p in sub.cvx.parameters())
@@ -534,7 +536,8 @@ def test_direct_nonzeros_bound_the_built_matrix(options: str) -> None:
     for k, n, sep, obstacles, rods in CALIBRATION_GROUPS:
         mission, counts = _group_mission(k, n, sep, obstacles, rods, options)
         group = max(coupled_groups(mission), key=len)
-        sub = DirectSubproblem(build_problem(mission, group), norm=mission.planner.scvx.trust_region_norm)
+        problem = build_problem(mission, group).with_rod_bands()  # the costliest the planner builds
+        sub = DirectSubproblem(problem, norm=mission.planner.scvx.trust_region_norm)
         bound, size = LIM.direct_subproblem_estimate(*counts)
         assert sub.nnz <= bound, (counts, options, sub.nnz, bound)
         assert size == LIM.DIRECT_FIXED_BYTES + LIM.DIRECT_BYTES_PER_NONZERO * bound

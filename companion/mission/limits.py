@@ -125,7 +125,9 @@ def direct_subproblem_nonzeros(vehicles: int, rods: int, pairs: int, obstacles: 
     rod and node) and the 1-norm trust region (+9, or +27 with the state trust region; the
     2-norm 1-3 fewer). Per vehicle and node 87 (dynamics and their virtual control, speed and thrust
     cones, the thrust trust region), and 30 more when rods, separation or obstacles couple or
-    bend the paths (the state trust region); per rod and node 15; per separation pair and node
+    bend the paths (the state trust region); per rod and node 57 (15, and 42 for the two rows of
+    its mid-interval length band, couplings.RodMidLength, 19 entries each with their virtual
+    control; counted before the band: 15); per separation pair and node
     8; per obstacle, vehicle and node 10 (a node keep-out row, 2 entries, and a chord keep-out
     row, 4 entries, each with its virtual control; chord rows exist where the nodes are coarse
     beside the keep-out radius, counted always); per obstacle, rod and node 6. The negative
@@ -134,7 +136,7 @@ def direct_subproblem_nonzeros(vehicles: int, rods: int, pairs: int, obstacles: 
     coupled = 30 if (rods or pairs or obstacles) else 0
     return (
         (87 + coupled) * kn
-        + 15 * rods * nodes
+        + 57 * rods * nodes
         + 8 * pairs * nodes
         + 10 * obstacles * kn
         + 6 * obstacles * rods * nodes
@@ -174,7 +176,9 @@ def direct_subproblem_estimate(
     16 vehicles, 15 rods, 400 nodes, 64 obstacles                7239 k    3416 MiB   4158 MiB
     ========================================================  =========  ==========  =========
 
-    (~: Clarabel capped at 2 interior-point iterations, +10 % as measured where both were run.)
+    (~: Clarabel capped at 2 interior-point iterations, +10 % as measured where both were run.
+    The rows with rods were measured before the rods' mid-interval bands, 42 nonzeros per rod
+    and node more, which the estimate counts.)
     Memory is linear in the nonzeros: 460-530 bytes per counted nonzero from 0.2 M to 7 M of
     them, whatever couples the group; the model's 600 bytes and fixed 16 MiB are above every
     measured point. The fixed-time and smaller trust-region options have fewer nonzeros than
@@ -199,7 +203,9 @@ def cvxpy_subproblem_estimate(
 
     Calibrated on this planner: per vehicle and node ~23 cvxpy variables (state, thrust,
     virtual control, slacks) and ~17 parameters; per rod or separation pair and node 1
-    variable (its virtual control) and 7 parameters (6 Jacobian entries and a value); per
+    variable (its virtual control) and 7 parameters (6 Jacobian entries and a value), and per
+    rod and node 2 more variables and 40 more parameters (its mid-interval length band: two rows
+    of 19 Jacobian entries and a value, couplings.RodMidLength); per
     obstacle, vehicle and node 2 rows (node keep-out and chord keep-out) with 2 variables and 8
     parameters; per obstacle, rod and node 1 and 5; and when anything couples or bends the
     paths (rods, separation, obstacles) the state trust region adds ~6 parameters per vehicle
@@ -222,8 +228,9 @@ def cvxpy_subproblem_estimate(
     around, rod_around = obstacles * kn, obstacles * rods * nodes
     state_trust = 6 * kn if (rods or pairs or obstacles) else 0
     proximal = 3 * kn + state_trust + 1
-    variables = 23 * kn + coupling + 2 * around + rod_around + proximal
-    parameters = 17 * kn + 7 * coupling + 8 * around + 5 * rod_around + state_trust + proximal + 1
+    band = rods * nodes
+    variables = 23 * kn + coupling + 2 * band + 2 * around + rod_around + proximal
+    parameters = 17 * kn + 7 * coupling + 40 * band + 8 * around + 5 * rod_around + state_trust + proximal + 1
     factor = 1.0 if free_time else max(1.0, vehicles / 5)
     return variables, parameters, CVXPY_BYTES_PER_PRODUCT * variables * parameters * factor
 

@@ -230,6 +230,9 @@ def build_problem(mission: Mission, vehicles: Sequence[Vehicle]) -> TrajectoryPr
         defect_tolerance_m=tol.defect_m,
         defect_tolerance_mps=tol.defect_mps,
         rod_tolerance_rel=tol.rod_node_rel,
+        # half what the verifier allows between the nodes: the rest is for the points off the
+        # intervals' middles, where the band does not reach
+        rod_mid_band_rel=0.5 * tol.rod_dense_rel,
         clearance_tolerance_m=tol.clearance_m,
     )
     return TrajectoryProblem(spec)
@@ -300,7 +303,9 @@ def plan_mission(
             # meets every constraint, so SCvx judges its first step and confirms it in one
             z0, guess_solver_time = found.z, found.solver_time_s
             group_settings = dataclasses.replace(settings, initial_guess_feasible=True)
-        result, history, iterates, flown = solve_with_dense_refinement(
+        # (the problem that comes back has the rods' mid-interval bands if the refinement
+        # needed them: the same variables)
+        result, history, iterates, flown, problem = solve_with_dense_refinement(
             problem, group_settings, vehicles, report, scale, z0
         )
         trajectories.update(flown if flown is not None else trajectories_from(problem, result.z, vehicles))

@@ -17,15 +17,19 @@ from companion.plan.history import history_entry
 from companion.plan.trajectory import VehicleTrajectory
 from companion.plan.verify import (
     REFINE_BELOW_M,
+    Tolerances,
     check_times,
     continuous_minimum,
     obstacle_margin,
+    rod_length_margin,
     rod_obstacle_margin,
     separation_margin,
 )
 from companion.scvx import solver as scvx
+from companion.scvx.merit import violation_ratio
 from companion.scvx.problems.trajectory import TrajectoryProblem
 from companion.scvx.settings import ScvxSettings
+from companion.scvx.subproblem import discard
 
 #: Rounds of "inflate the node constraints by what the dense check found, re-solve".
 DENSE_REFINEMENT_ROUNDS = 8
@@ -81,6 +85,10 @@ ROUND_TIME_STRETCHES = (1e-3, 4e-3)
 #: tolerance), and the fallback's resumed solve took 14 more iterations (37 in all); at 0.1 %
 #: longer it is restored in one solve (24 in all, T + 0.1 %).
 DEFERRED_RESTORATION_STRETCHES = (0.0,) + ROUND_TIME_STRETCHES
+#: (gain, near): a round's fixed-time restoration that left at most ``gain`` x the violation it
+#: started from, and at most ``near`` x the tolerance, is followed by a second one from its
+#: point: what is left is the linearisation's second-order residue, which the next one squares.
+SECOND_RESTORATION = (1e-2, 100.0)
 
 
 @dataclass
@@ -103,7 +111,9 @@ def solve_with_dense_refinement(
     report: scvx.IterationCallback,
     scale: float,
     z0: np.ndarray | None = None,
-) -> tuple[scvx.ScvxResult, list[dict], list[np.ndarray], dict[str, VehicleTrajectory] | None]:
+) -> tuple[
+    scvx.ScvxResult, list[dict], list[np.ndarray], dict[str, VehicleTrajectory] | None, TrajectoryProblem
+]:
     """SCvx, then two repairs of a converged point, each resuming SCvx from it on the same,
     already-canonicalised subproblem:
 
@@ -114,7 +124,12 @@ def solve_with_dense_refinement(
       chord that can cut a few millimetres into a keep-out. The plan is checked continuously
       in time, as verify() checks it, and every constraint whose margin goes negative gets its
       node-level bound inflated by the deficit (with 50 % extra), or by the dip between the
-      two nodes around the worst point if that is more, at most DENSE_REFINEMENT_ROUNDS times.
+      two nodes around the worst point if that is more, at most DENSE_REFINEMENT_ROUNDS times;
+    * a rod is imposed its length at the nodes; between them its ends fly parabolas, which a
+      relative thrust well beyond what the rod's turn needs bends in or out. A rod found off its
+      length between the nodes by more than its band (TrajectorySpec.rod_mid_band_rel) gets the
+      band at every interval's midpoint (RodMidLength): the problem and its subproblem are
+      rebuilt with it, in place of the first (the same variables), and the round goes on there.
 
     A round of a flight from rest to rest first tries one solve at a fixed, slightly longer time
     step (ROUND_TIME_STRETCHES). With terms to check between the nodes the first solve leaves
@@ -126,7 +141,9 @@ def solve_with_dense_refinement(
     round that does not converge does not lose the converged point it started from. History
     and iterates hold every round's rows. The final verification is the judge; this only
     makes it pass where it can. Returns (result, history rows, iterates, the result's
-    trajectories if the dense check made them, else None).
+    trajectories if the dense check made them, else None, the problem: ``problem`` or, if a rod
+    was found off its length between the nodes by more than its band, the same problem with
+    the rods' mid-interval bands, TrajectoryProblem.with_rod_bands).
     """
     sub = scvx.subproblem_for(problem, norm=settings.trust_region_norm)
     dense = _has_dense_terms(problem)
@@ -159,9 +176,13 @@ def solve_with_dense_refinement(
             # (nothing to check between the nodes: no keep-out, rod or separation terms)
             flown = trajectories_from(problem, result.z, vehicles) if dense else None
             deficits = _dense_deficits(problem, flown) if flown is not None else []
+            off_band, rod_short = _rods_off_band(problem, flown) if flown is not None else (False, False)
+            band = off_band and not problem.spec.rod_mid_bands  # (see RodMidLength)
             short = any(deficit > 0 for _, deficit, _ in deficits)
-            candidates.append(_Candidate(result, result.feasible and not short, stage, flown))
-            if not short or rounds >= DENSE_REFINEMENT_ROUNDS or not _inflate(deficits):
+            candidates.append(
+                _Candidate(result, result.feasible and not short and not rod_short, stage, flown)
+            )
+            if not (short or band) or rounds >= DENSE_REFINEMENT_ROUNDS or not _inflate(deficits):
                 if not result.restoration_due:
                     break
                 # the deferred finishing restoration: one solve at the same time step (and for
@@ -169,6 +190,12 @@ def solve_with_dense_refinement(
                 stretches = DEFERRED_RESTORATION_STRETCHES if problem.rests_at_both_ends() else (0.0,)
                 stage += ", restored"
             else:
+                if band:
+                    # the rods' mid-interval length bands: the same variables, more rows, so
+                    # another subproblem, built in place of this one (one per group is kept)
+                    discard(problem, norm=settings.trust_region_norm)
+                    problem = problem.with_rod_bands()
+                    sub = scvx.subproblem_for(problem, norm=settings.trust_region_norm)
                 rounds += 1
                 stage = f"dense refinement round {rounds}"
                 if problem.rests_at_both_ends():
@@ -184,12 +211,8 @@ def solve_with_dense_refinement(
         )
         for stretch in stretches:
             # one solve at a fixed, slightly longer time step (see ROUND_TIME_STRETCHES)
-            attempt = scvx.solve(
-                problem,
-                dataclasses.replace(resumed, restore_first=True, max_iterations=1),
-                z0=problem.time_stretched(result.z, 1.0 + stretch),
-                subproblem=sub,
-                on_iteration=report,
+            attempt = _restored(
+                problem, resumed, problem.time_stretched(result.z, 1.0 + stretch), sub, report
             )
             record(attempt)
             if attempt.converged:
@@ -201,11 +224,69 @@ def solve_with_dense_refinement(
             record(result)
     kept = _kept(problem, candidates, result, stage)
     flown = next((c.trajectories for c in candidates if c.result.z is kept.z), None)
-    return kept, history, iterates, flown
+    return kept, history, iterates, flown, problem
+
+
+def _restored(
+    problem: TrajectoryProblem,
+    settings: ScvxSettings,
+    start: np.ndarray,
+    sub,
+    report: scvx.IterationCallback,
+) -> scvx.ScvxResult:
+    """A round's attempt at a fixed time step: the finishing restoration of ``start``, and, when
+    it took the violation most of the way (SECOND_RESTORATION), a second one from its point.
+    The result holds both solves' records."""
+    once = dataclasses.replace(settings, restore_first=True, max_iterations=1)
+    attempt = scvx.solve(problem, once, z0=start, subproblem=sub, on_iteration=report)
+    if attempt.converged or not attempt.iterates or not np.all(np.isfinite(attempt.iterates[-1])):
+        return attempt
+    point = attempt.iterates[-1]
+    before, after = _violation(problem, start, settings), _violation(problem, point, settings)
+    gain, near = SECOND_RESTORATION
+    if not (after <= gain * before and after <= near):
+        return attempt
+    again = scvx.solve(problem, once, z0=point, subproblem=sub, on_iteration=report)
+    return dataclasses.replace(
+        again,
+        history=attempt.history + again.history,
+        iterates=attempt.iterates + again.iterates,
+        iterations=attempt.iterations + again.iterations,
+    )
+
+
+def _violation(problem: TrajectoryProblem, z: np.ndarray, settings: ScvxSettings) -> float:
+    """The worst non-linear violation at z over its tolerance (<= 1: feasible)."""
+    return violation_ratio(
+        problem.equalities(z).values,
+        problem.inequalities(z).values,
+        problem.feasibility_tolerances(),
+        settings.feasibility_tolerance,
+    )
 
 
 def _has_dense_terms(problem: TrajectoryProblem) -> bool:
-    return bool(problem.keep_out_terms or problem.rod_keep_out_terms or problem.separation_terms)
+    return bool(problem.keep_out_terms or problem.rod_terms or problem.separation_terms)
+
+
+def _rods_off_band(
+    problem: TrajectoryProblem, trajectories: dict[str, VehicleTrajectory]
+) -> tuple[bool, bool]:
+    """(a rod is off its length between the nodes by more than its mid-interval band,
+    TrajectorySpec.rod_mid_band_rel; one is off by more than the verifier allows,
+    Tolerances.rod_dense_rel), measured continuously in time as verify() measures it."""
+    if not problem.rod_terms:
+        return False, False
+    tracks = list(trajectories.values())
+    t = check_times(tracks, DENSE_RATE_HZ)
+    band, allowed = problem.spec.rod_mid_band_rel, Tolerances().rod_dense_rel
+    off = short = False
+    for term in problem.rod_terms:
+        a, b, length = tracks[term.rod.i], tracks[term.rod.j], term.rod.length
+        gap, _ = continuous_minimum(rod_length_margin(a, b, length, band * length), t, REFINE_BELOW_M)
+        off |= gap < 0
+        short |= gap < (band - allowed) * length  # off by more than allowed x length
+    return off, short
 
 
 def _inflate(deficits: list) -> bool:

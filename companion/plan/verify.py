@@ -164,6 +164,17 @@ def rod_obstacle_margin(
     return margin
 
 
+def rod_length_margin(
+    tr_a: VehicleTrajectory, tr_b: VehicleTrajectory, length: float, allowed: float
+) -> Callable[[np.ndarray], np.ndarray]:
+    """t -> how far the rod between two vehicles is inside ``length +- allowed`` (m)."""
+
+    def margin(t):
+        return allowed - np.abs(np.linalg.norm(tr_a.position_at(t) - tr_b.position_at(t), axis=1) - length)
+
+    return margin
+
+
 def separation_margin(
     tr_a: VehicleTrajectory, tr_b: VehicleTrajectory, distance: float
 ) -> Callable[[np.ndarray], np.ndarray]:

@@ -136,6 +136,16 @@ class SubproblemCache:
                 self._items.popitem(last=False)
         return sub
 
+    def discard(
+        self, problem: ScvxProblem, norm: str = "inf", solver: str = "CLARABEL", backend: str | None = None
+    ) -> None:
+        """Forget the subproblem of ``problem``'s structure, if one is kept (its holder's stays
+        valid): for a caller about to build one of another structure for the same group, so
+        that the two are not kept at once (the loader's memory check counts one per group)."""
+        backend = backend or self.backend or current_backend()
+        with self._lock:
+            self._items.pop((problem.structure_key(), norm, solver, backend), None)
+
     def clear(self) -> None:
         with self._lock:
             self._items.clear()
@@ -164,6 +174,14 @@ def subproblem_for(
 ) -> ConvexBackend:
     """The subproblem for ``problem`` from this thread's default cache."""
     return default_cache().subproblem_for(problem, norm=norm, solver=solver, backend=backend)
+
+
+def discard(
+    problem: ScvxProblem, norm: str = "inf", solver: str = "CLARABEL", backend: str | None = None
+) -> None:
+    """Forget the subproblem of ``problem``'s structure in this thread's default cache
+    (SubproblemCache.discard)."""
+    default_cache().discard(problem, norm=norm, solver=solver, backend=backend)
 
 
 def clear_cache() -> None:

@@ -64,6 +64,76 @@ class RodLength:
         return (dist[:, 0] - self.rod.length) / self.L, np.concatenate([u, -u], axis=1).ravel()
 
 
+class RodMidLength:
+    """The rod's length at the middle of every interval within ``length x (1 +- band)``: two
+    inequalities per interval, ``length (1 - band) - |d| <= 0`` and ``|d| - length (1 + band)
+    <= 0``, where ``d`` is the ends' offset at the midpoint of the zero-order hold,
+
+        d = dp[i-1] + dv[i-1] dt/2 + da[i] dt^2/8     (dp = p_i - p_j, ...; g cancels)
+
+    At the nodes the rod's length is an equality (:class:`RodLength`); between them its ends fly
+    parabolas, and where the relative thrust is much more than the rod's turn needs, they bend
+    inward or outward by a centimetre (a random rod pair, bench sweep seed 1, rod_047: 1.1 %
+    between nodes that met the length to 0.1 %). A problem has these rows only when the
+    planner's dense check found a rod off by more than the band between the nodes
+    (TrajectoryProblem.with_rod_bands, companion.plan.repair): an ordinary flight is off by 0.1 %
+    or less, and held to the band from the first step, the inner side's linearisation lets a
+    rod turn only acos(1 - band) per step at the midpoints (one rod pair 12 -> 28 iterations);
+    present but switched off, the rows cost the rod-pair benchmark 11 % of its plan time.
+    Unlike the position terms it reads v, a and dt too: its
+    Jacobian is with respect to the scaled p^, v^, a^ and dt^ (p = centre + L p^, v = Vs v^,
+    a = As a^, dt = tau dt^); values are divided by L. NED, SI; ``a`` is the specific thrust,
+    and the kinematic acceleration a + g of the two ends differs by da alone."""
+
+    #: The rows' feasibility tolerance, as a fraction of the band (x length): the band's edge is
+    #: a margin (half what the verifier allows), not a limit to meet to the micrometre.
+    EDGE_TOLERANCE = 0.1
+
+    def __init__(self, rod: RodSpec, band: float, layout, L: float, scales: tuple[float, float, float]):
+        self.rod, self.band, self.L = rod, band, L
+        self.Vs, self.As, self.tau = scales
+        self.inflation = 0.0  # (carried with the other terms'; unused)
+        self.free_time = layout.free_time
+        n = layout.nodes
+        before, thrust = np.arange(0, n - 1), np.arange(1, n)
+        blocks = [
+            layout.block(rod.i, "p")[before],
+            layout.block(rod.j, "p")[before],
+            layout.block(rod.i, "v")[before],
+            layout.block(rod.j, "v")[before],
+            layout.block(rod.i, "a")[thrust],
+            layout.block(rod.j, "a")[thrust],
+        ]
+        if self.free_time:
+            blocks.append(np.full((n - 1, 1), layout.dt_index))
+        rows, cols = _pattern(before, blocks)
+        m = n - 1
+        self.rows = np.concatenate([rows, rows + m])  # the lower bounds, then the upper ones
+        self.cols = np.concatenate([cols, cols])
+        self.n_rows = 2 * m
+        self._before, self._thrust = before, thrust
+
+    def evaluate_states(self, x: dict) -> tuple[np.ndarray, np.ndarray]:
+        """Values and Jacobian entries at the physical state ``x`` (TrajectoryProblem.unpack)."""
+        i, j, dt = self.rod.i, self.rod.j, x["dt"]
+        dp = x["p"][i, self._before] - x["p"][j, self._before]
+        dv = x["v"][i, self._before] - x["v"][j, self._before]
+        da = x["a"][i, self._thrust] - x["a"][j, self._thrust]
+        d = dp + dv * (dt / 2) + da * (dt * dt / 8)
+        dist = np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+        u = d / dist
+        per_row = [u, -u, u * (dt / 2 * self.Vs / self.L), -u * (dt / 2 * self.Vs / self.L)]
+        per_row += [u * (dt * dt / 8 * self.As / self.L), -u * (dt * dt / 8 * self.As / self.L)]
+        if self.free_time:
+            ddt = np.sum(u * (dv / 2 + da * (dt / 4)), axis=1, keepdims=True) * (self.tau / self.L)
+            per_row.append(ddt)
+        grad = np.concatenate(per_row, axis=1)  # d|d|/dz^ / L, one row per interval
+        length = self.rod.length
+        low = (length * (1 - self.band) - dist[:, 0]) / self.L
+        high = (dist[:, 0] - length * (1 + self.band)) / self.L
+        return np.concatenate([low, high]), np.concatenate([-grad, grad]).ravel()
+
+
 class KeepOut:
     """One vehicle clear of one vertical cylinder: keep_out - |p_ne - c| <= 0."""
 

@@ -38,6 +38,10 @@ class TrajectorySpec:
     defect_tolerance_m: float = 1e-6  # position dynamics defect per interval
     defect_tolerance_mps: float = 1e-6  # velocity dynamics defect per interval
     rod_tolerance_rel: float = 1e-3  # rod length at the nodes, relative to the length
+    # rod length at the middle of each interval within (1 +- this) x length (couplings.RodMidLength),
+    # when rod_mid_bands (the planner's dense refinement asks for them where a rod needs them)
+    rod_mid_band_rel: float = 5e-3
+    rod_mid_bands: bool = False
     clearance_tolerance_m: float = 1e-6  # keep-outs and separation
 
     @property

@@ -33,6 +33,7 @@ for the direct path) and ``guess`` (the initial guess).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Hashable
 
@@ -47,6 +48,7 @@ from companion.scvx.problems.couplings import (
     PathKeepOut,
     RodKeepOut,
     RodLength,
+    RodMidLength,
     RodSpec,
     Separation,
     SeparationSpec,
@@ -148,11 +150,17 @@ class TrajectoryProblem(ScvxProblem):
             if spacing > PATH_KEEP_OUT_SPACING * c.keep_out
         ]
         self.separation_terms = [Separation(sp_, lay, L) for sp_ in spec.separations]
-        self.inequality_terms: list[KeepOut | RodKeepOut | PathKeepOut | Separation] = [
+        # (last: the other terms keep their rows)
+        self.rod_mid_terms = [
+            RodMidLength(r, spec.rod_mid_band_rel, lay, L, (self.Vs, self.As, self.tau))
+            for r in (spec.rods if spec.rod_mid_bands else ())
+        ]
+        self.inequality_terms: list[KeepOut | RodKeepOut | PathKeepOut | Separation | RodMidLength] = [
             *self.keep_out_terms,
             *self.rod_keep_out_terms,
             *self.path_keep_out_terms,
             *self.separation_terms,
+            *self.rod_mid_terms,
         ]
 
     # --- unit conversion -------------------------------------------------------------------
@@ -175,6 +183,18 @@ class TrajectoryProblem(ScvxProblem):
         if lay.free_time:
             z[lay.dt_index] = dt / self.tau
         return z
+
+    def with_rod_bands(self) -> TrajectoryProblem:
+        """This problem with every rod's mid-interval length band (couplings.RodMidLength),
+        its other terms' inflations kept: the same variables (a point of one is a point of the
+        other), more rows, another structure."""
+        if self.spec.rod_mid_bands:
+            return self
+        banded = TrajectoryProblem(dataclasses.replace(self.spec, rod_mid_bands=True))
+        # (the bands are the last terms: the others are in the same order)
+        for before, now in zip(self.inequality_terms, banded.inequality_terms):
+            now.inflation = before.inflation
+        return banded
 
     def rests_at_both_ends(self) -> bool:
         """Every vehicle starts and ends at rest (what :meth:`time_stretched` needs)."""
@@ -217,6 +237,7 @@ class TrajectoryProblem(ScvxProblem):
             tuple(v.max_tilt is not None for v in spec.vehicles),
             spec.state_trust_factor,
             spec.time_trust_factor,
+            spec.rod_mid_bands,
         )  # trust groups and their factors
 
     def data(self) -> dict[str, np.ndarray]:
@@ -240,8 +261,13 @@ class TrajectoryProblem(ScvxProblem):
     def inequalities(self, z: np.ndarray) -> Evaluation:
         if not self.inequality_terms:
             return Evaluation.empty()
-        p = self.unpack(z)["p"]
-        return stack_evaluations([Evaluation(*t.evaluate(p)) for t in self.inequality_terms])
+        x = self.unpack(z)
+        return stack_evaluations(
+            [
+                Evaluation(*(t.evaluate_states(x) if isinstance(t, RodMidLength) else t.evaluate(x["p"])))
+                for t in self.inequality_terms
+            ]
+        )
 
     def _dynamics(self, z: np.ndarray) -> Evaluation:
         x = self.unpack(z)
@@ -260,9 +286,22 @@ class TrajectoryProblem(ScvxProblem):
                 )
             )
         eq += [np.full(t.n_rows, spec.rod_tolerance_rel * t.rod.length / self.L) for t in self.rod_terms]
-        n_in = sum(t.n_rows for t in self.inequality_terms)
         eq_tol = half * (np.concatenate(eq) if eq else np.zeros(0))
-        return eq_tol, np.full(n_in, half * spec.clearance_tolerance_m / self.L)
+        # a rod's mid-interval band is itself half what the verifier allows: its edge is met
+        # to a tenth of the band, not to the clearance's micrometres
+        in_tol = [
+            np.full(
+                t.n_rows,
+                (
+                    RodMidLength.EDGE_TOLERANCE * t.band * t.rod.length
+                    if isinstance(t, RodMidLength)
+                    else half * spec.clearance_tolerance_m
+                )
+                / self.L,
+            )
+            for t in self.inequality_terms
+        ]
+        return eq_tol, (np.concatenate(in_tol) if in_tol else np.zeros(0))
 
     def trust_groups(self) -> list[TrustGroup]:
         lay = self.layout
