@@ -274,7 +274,8 @@ def _rods_off_band(
 ) -> tuple[bool, bool]:
     """(a rod is off its length between the nodes by more than its mid-interval band,
     TrajectorySpec.rod_mid_band_rel; one is off by more than the verifier allows,
-    Tolerances.rod_dense_rel), measured continuously in time as verify() measures it."""
+    Tolerances.rod_dense_rel), at the dense check's times, as verify() samples it (a rod's
+    length between two samples a millisecond apart moves by micrometres: no zoom)."""
     if not problem.rod_terms:
         return False, False
     tracks = list(trajectories.values())
@@ -283,7 +284,7 @@ def _rods_off_band(
     off = short = False
     for term in problem.rod_terms:
         a, b, length = tracks[term.rod.i], tracks[term.rod.j], term.rod.length
-        gap, _ = continuous_minimum(rod_length_margin(a, b, length, band * length), t, REFINE_BELOW_M)
+        gap = float(rod_length_margin(a, b, length, band * length)(t).min())
         off |= gap < 0
         short |= gap < (band - allowed) * length  # off by more than allowed x length
     return off, short

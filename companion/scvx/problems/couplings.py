@@ -3,7 +3,8 @@ and appendix A, and fleet separation), imposed at the interior nodes 1..N-2 (the
 fixed by the boundary conditions, which the mission loader checks against every constraint).
 
 Each constraint returns its values and Jacobian entries with respect to the *scaled* positions
-p^ (p = centre + L p^), in a fixed sparsity pattern with local row numbers. Values are divided
+p^ (p = centre + L p^), in a fixed sparsity pattern with local row numbers (RodMidLength, the
+rod's length between the nodes, reads the velocities, thrusts and time step too). Values are divided
 by L (metres -> scaled units), so a unit of violation weighs like a unit of position defect.
 
 Inequalities are ``s <= 0`` when satisfied.
@@ -80,10 +81,11 @@ class RodMidLength:
     or less, and held to the band from the first step, the inner side's linearisation lets a
     rod turn only acos(1 - band) per step at the midpoints (one rod pair 12 -> 28 iterations);
     present but switched off, the rows cost the rod-pair benchmark 11 % of its plan time.
-    Unlike the position terms it reads v, a and dt too: its
-    Jacobian is with respect to the scaled p^, v^, a^ and dt^ (p = centre + L p^, v = Vs v^,
-    a = As a^, dt = tau dt^); values are divided by L. NED, SI; ``a`` is the specific thrust,
-    and the kinematic acceleration a + g of the two ends differs by da alone."""
+
+    Unlike the position terms it reads v, a and dt too (:meth:`evaluate_states`): its Jacobian
+    is with respect to the scaled p^, v^, a^ and dt^ (p = centre + L p^, v = Vs v^, a = As a^,
+    dt = tau dt^); values are divided by L. NED, SI; ``a`` is the specific thrust, and the
+    kinematic accelerations a + g of the two ends differ by da alone."""
 
     #: The rows' feasibility tolerance, as a fraction of the band (x length): the band's edge is
     #: a margin (half what the verifier allows), not a limit to meet to the micrometre.
