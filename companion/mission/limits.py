@@ -125,9 +125,9 @@ def direct_subproblem_nonzeros(vehicles: int, rods: int, pairs: int, obstacles: 
     rod and node) and the 1-norm trust region (+9, or +27 with the state trust region; the
     2-norm 1-3 fewer). Per vehicle and node 87 (dynamics and their virtual control, speed and thrust
     cones, the thrust trust region), and 30 more when rods, separation or obstacles couple or
-    bend the paths (the state trust region); per rod and node 57 (15, and 42 for the two rows of
-    its mid-interval length band, couplings.RodMidLength, 19 entries each with their virtual
-    control; counted before the band: 15); per separation pair and node
+    bend the paths (the state trust region); per rod and node 57 (15 for its length rows, 42 for
+    the two rows of its mid-interval length band, couplings.RodMidLength, 19 entries each with
+    their virtual control, which the planner builds where a rod needs it); per separation pair and node
     8; per obstacle, vehicle and node 10 (a node keep-out row, 2 entries, and a chord keep-out
     row, 4 entries, each with its virtual control; chord rows exist where the nodes are coarse
     beside the keep-out radius, counted always); per obstacle, rod and node 6. The negative

@@ -29,7 +29,7 @@ from companion.scvx import solver as scvx
 from companion.scvx.merit import violation_ratio
 from companion.scvx.problems.trajectory import TrajectoryProblem
 from companion.scvx.settings import ScvxSettings
-from companion.scvx.subproblem import discard
+from companion.scvx.subproblem import ConvexBackend, discard
 
 #: Rounds of "inflate the node constraints by what the dense check found, re-solve".
 DENSE_REFINEMENT_ROUNDS = 8
@@ -231,7 +231,7 @@ def _restored(
     problem: TrajectoryProblem,
     settings: ScvxSettings,
     start: np.ndarray,
-    sub,
+    sub: ConvexBackend,
     report: scvx.IterationCallback,
 ) -> scvx.ScvxResult:
     """A round's attempt at a fixed time step: the finishing restoration of ``start``, and, when
