@@ -122,17 +122,21 @@ def test_a_rejected_step_inside_the_trust_region_cuts_below_its_own_length():
     assert result.converged and result.max_violation < 1e-5
 
 
+#: Restoration on (the default), no filter: every rejected step is followed by its restoration.
+RESTORING = ScvxSettings(
+    trust_region=2.0,
+    tolerance=1e-7,
+    max_iterations=60,
+    initial_guess_feasible=True,
+    virtual_control_weight=10.0,
+    filter_steps=0,
+)
+
+
 def test_a_rejected_step_is_restored_and_judged_against_its_prediction():
     """With restoration on, a rejected step is followed by a restoration solve from its point
     (inside the step's length); the restored point is judged with the step's prediction."""
-    settings = ScvxSettings(
-        trust_region=2.0,
-        tolerance=1e-7,
-        max_iterations=60,
-        initial_guess_feasible=True,
-        virtual_control_weight=10.0,
-        filter_steps=0,
-    )
+    settings = RESTORING
     result = solver.solve(OnUnitCircle(start=(0.9, 1.2)), settings)
     pairs = [
         (a, b) for a, b in zip(result.history, result.history[1:]) if a.kind == "step" and not a.accepted
@@ -151,14 +155,7 @@ def test_a_taken_restoration_updates_the_radius_from_the_rejected_steps_length()
     """The model over-reached at the rejected step's length, not at the radius: a restored point
     that is taken sets the next radius by its rho from that length (Mao et al.'s rule at the
     boundary), never from the larger radius the rejected step came from."""
-    settings = ScvxSettings(
-        trust_region=2.0,
-        tolerance=1e-7,
-        max_iterations=60,
-        initial_guess_feasible=True,
-        virtual_control_weight=10.0,
-        filter_steps=0,
-    )
+    settings = RESTORING
     result = solver.solve(OnUnitCircle(start=(0.9, 1.2)), settings)
     h = result.history
     triples = [
