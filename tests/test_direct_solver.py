@@ -21,6 +21,7 @@ from companion.mission import load_mission
 from companion.mission.model import Cylinder, Link
 from companion.plan.planner import build_problem, plan_mission
 from companion.scvx import subproblem
+from companion.scvx.convex import assembly
 from companion.scvx.convex.direct import DirectSubproblem
 from companion.scvx.problem import Evaluation, ScvxProblem, SparsityPattern, TrustGroup
 from companion.scvx.settings import ScvxSettings
@@ -289,6 +290,33 @@ def test_rebinding_changes_every_instance_number_including_matrix_values():
     assert rebound.status == fresh.status == "optimal"
     assert rebound.linear_cost == pytest.approx(fresh.linear_cost, rel=1e-7)
     assert np.abs(rebound.z - fresh.z).max() < 1e-5
+
+
+@pytest.mark.parametrize("formulation", ["mirror", "compact"])
+def test_a_rebind_writes_the_program_a_fresh_write_would(formulation):
+    """bind() rewrites only the convex rows' values, their constants and the cost: the result is
+    the program write() makes of the other instance, to the bit, and a description of another
+    sparsity is refused."""
+    base = load_mission(MISSION_CONFIGS / "rod_around_pillar.yaml")
+    a, b = base.vehicles
+    slower = dataclasses.replace(a.limits, max_speed=a.limits.max_speed - 1.0, max_tilt_deg=30.0)
+    other = dataclasses.replace(
+        base,
+        vehicles=(dataclasses.replace(a, limits=slower), dataclasses.replace(b, limits=slower)),
+        obstacles=(dataclasses.replace(base.obstacles[0], radius=base.obstacles[0].radius + 0.3),),
+    )
+    first, second = build_problem(base, base.vehicles), build_problem(other, other.vehicles)
+    assert first.structure_key() == second.structure_key()
+    lay = assembly.write(first, first.convex_description(), "inf", formulation)
+    fresh = assembly.write(second, second.convex_description(), "inf", formulation)
+    vals, b_vec, q = assembly.instance_values(second, second.convex_description(), lay)
+    assert not np.array_equal(vals, lay.vals) and not np.array_equal(b_vec, lay.b)  # it changed
+    assert np.array_equal(vals, fresh.vals) and np.array_equal(b_vec, fresh.b) and np.array_equal(q, fresh.q)
+    d = second.convex_description()
+    moved = d.nonneg[0]
+    d.nonneg[0] = dataclasses.replace(moved, cols=np.roll(moved.cols, 1))  # an entry elsewhere
+    with pytest.raises(ValueError, match="sparsity"):
+        assembly.instance_values(second, d, lay)
 
 
 def test_an_infeasible_convex_part_is_reported_alike():

@@ -37,6 +37,12 @@ class Layout:
     n_x: int
     m: int
     q: np.ndarray
+    # the blocks of the problem's convex rows (written first: their entries are the program's
+    # first; row0 set by Program.finish), which are all a rebind changes (see instance_values)
+    convex_blocks: list[Block]
+    convex_rows: np.ndarray
+    convex_cols: np.ndarray
+    compact: bool
     # per-solve value slots, as global indices: (A's entries, sign, b's rows)
     jac_eq: list[tuple[np.ndarray, float, slice]]
     jac_in: list[tuple[np.ndarray, float, slice]]
@@ -51,7 +57,11 @@ def write(problem: ScvxProblem, d: ConvexDescription, norm: str, formulation: st
     prog = Program(problem.n)
     lay = Layout()
     lay.q_parts = []  # (variable index array, values)
-    _write_convex_rows(prog, lay, d, compact=formulation == "compact")
+    lay.compact = formulation == "compact"
+    _write_convex_rows(prog, lay, d, compact=lay.compact)
+    lay.convex_blocks = list(prog.blocks)
+    lay.convex_rows = np.concatenate([blk.rows for blk in prog.blocks])  # (local to each block)
+    lay.convex_cols = np.concatenate([blk.cols for blk in prog.blocks])
     # linearised rows: (block, sign): the block's rows read  e + sign * (J z + offset)  (or, for
     # the mirror's zero rows and nu_in's, J z + offset - nu and nu - (J z + offset))
     lay.eq_slots, lay.in_slots = [], []
@@ -60,6 +70,36 @@ def write(problem: ScvxProblem, d: ConvexDescription, norm: str, formulation: st
     trust = [_write_trust_group(prog, group, norm) for group in problem.trust_groups()]
     _finish(prog, lay, eq_pat, in_pat, trust)
     return lay
+
+
+def instance_values(
+    problem: ScvxProblem, d: ConvexDescription, lay: Layout
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(vals, b, q) of ``lay``'s program for another problem of the same structure, with
+    description ``d``: only the convex rows' entries and constants and the cost come from an
+    instance (the rest of the program is ±1 and zeros, or filled by every solve), so only those
+    are written again, by the same _write_convex_rows, into a scratch program. Raises
+    ValueError if the sparsity is not ``lay``'s (write() from scratch would give another
+    program)."""
+    scratch, parts = Program(problem.n), Layout()
+    parts.q_parts = []
+    _write_convex_rows(scratch, parts, d, compact=lay.compact)
+    old_blocks = lay.convex_blocks
+    if (
+        [(blk.cone, blk.soc_dims, blk.rows.size) for blk in scratch.blocks]
+        != [(blk.cone, blk.soc_dims, blk.rows.size) for blk in old_blocks]
+        or not np.array_equal(np.concatenate([blk.rows for blk in scratch.blocks]), lay.convex_rows)
+        or not np.array_equal(np.concatenate([blk.cols for blk in scratch.blocks]), lay.convex_cols)
+    ):
+        raise ValueError("the convex description's sparsity differs within one structure_key")
+    vals, b = lay.vals.copy(), lay.b.copy()
+    for new, old in zip(scratch.blocks, lay.convex_blocks):
+        vals[old.entry0 : old.entry0 + new.vals.size] = new.vals
+        b[old.row_slice] = new.const
+    q = np.zeros(lay.n_x)
+    for index, values in parts.q_parts:
+        np.add.at(q, index, values)
+    return vals, b, q
 
 
 def _write_convex_rows(prog: Program, lay: Layout, d: ConvexDescription, compact: bool) -> None:

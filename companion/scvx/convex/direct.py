@@ -49,7 +49,7 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
-from companion.scvx.convex.assembly import write
+from companion.scvx.convex.assembly import instance_values, write
 from companion.scvx.convex.base import BUILDS, CLARABEL_OPTIONS, SubproblemSolution, trust_radius
 from companion.scvx.problem import ConvexDescription, Evaluation, ScvxProblem
 
@@ -185,13 +185,19 @@ class DirectSubproblem:
         description = problem.convex_description()
         if description is None:
             raise ValueError("the direct backend needs the problem's convex_description()")
-        lay = write(problem, description, self.norm, self.formulation)
-        if not (np.array_equal(lay.rows, self._lay.rows) and np.array_equal(lay.cols, self._lay.cols)):
-            raise ValueError("the convex description's sparsity differs within one structure_key")
-        self.problem, self._lay = problem, lay
-        self._vals = -lay.vals
-        self._b = lay.b.copy()
-        self._q = lay.q.copy()
+        for new_pat, old_pat in (
+            (problem.equality_pattern, self._eq_pat),
+            (problem.inequality_pattern, self._in_pat),
+        ):
+            if not (
+                np.array_equal(new_pat.rows, old_pat.rows) and np.array_equal(new_pat.cols, old_pat.cols)
+            ):
+                raise ValueError("the Jacobians' sparsity differs within one structure_key")
+        # only the convex rows' values, their constants and the cost are the instance's
+        vals, b, self._q = instance_values(problem, description, self._lay)
+        self.problem = problem
+        self._vals = -vals
+        self._b = b
         self._scatter()
         self._eq_pat, self._in_pat = problem.equality_pattern, problem.inequality_pattern
         self._weight, self._q_dirty = None, True
