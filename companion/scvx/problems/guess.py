@@ -22,7 +22,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 from companion.scvx.graph import connected_components
 from companion.scvx.problems.dynamics import G_NED
@@ -175,7 +175,8 @@ def _rigid_interpolation(paths: np.ndarray, s: np.ndarray) -> np.ndarray:
         # a rod turning right round: align_vectors picks any axis; turn about the vertical
         rotation = Rotation.from_rotvec([0.0, 0.0, np.pi])
     ease = s * s * (3 - 2 * s)
-    turn = Slerp([0.0, 1.0], Rotation.concatenate([Rotation.identity(), rotation]))(ease)
+    # the slerp from the identity: the rotation vector scaled (Slerp's own call costs 0.2 ms)
+    turn = Rotation.from_rotvec(ease[:, None] * rotation.as_rotvec())
     offsets = np.stack([turn.apply(o) for o in start])  # (M, N, 3)
     return centroid[None] + offsets
 
