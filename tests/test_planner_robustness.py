@@ -285,6 +285,22 @@ def test_the_proximal_term_keeps_steps_off_the_optimal_face():
     assert with_term.final_time <= without.final_time * (1 + 1e-6)
 
 
+def test_the_proximal_term_keeps_steps_off_the_face_at_small_radii_too():
+    """rod_033 of the sweep's third seed: its flight time settles in three steps, then its
+    restoring steps run at radii of 0.01-0.05, where 1e-5 x r^2 is at Clarabel's tolerances: the
+    solver returned the face's centre, on the boundary, rejected at rho -0.7 to -3.7 (22
+    iterations). With the weight kept at resolution / r^2 (ScvxSettings.proximal_resolution)
+    the steps stay short and are taken, and the flight is no longer."""
+    draft = [d for d in robustness.generate(34, 2, kinds=("rod",)) if d.name == "rod_033"][0]
+    m = draft.mission
+    resolved = plan_mission(m)
+    scvx = dataclasses.replace(m.planner.scvx, proximal_resolution=0.0)
+    unresolved = plan_mission(dataclasses.replace(m, planner=dataclasses.replace(m.planner, scvx=scvx)))
+    assert resolved.feasible and resolved.converged and unresolved.feasible
+    assert resolved.iterations <= 15 < 20 <= unresolved.iterations
+    assert resolved.final_time <= unresolved.final_time * (1 + 1e-6)
+
+
 def test_the_exact_model_stop_needs_a_point_that_meets_the_constraints():
     """pillars_067 (seed 2): stopping on an exact-model step whose point still missed the
     constraints left it to a finishing restoration, whose residue, of one sign, re-integrated

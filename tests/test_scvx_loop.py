@@ -10,7 +10,7 @@ import pytest
 from companion.plan.planner import plan_mission
 from companion.scvx import solver
 from companion.scvx.problem import Evaluation, ScvxProblem, SparsityPattern, TrustGroup
-from companion.scvx.rules import updated_radius
+from companion.scvx.rules import MAX_PROXIMAL_WEIGHT, proximal_weight, updated_radius
 from companion.scvx.settings import ScvxSettings
 from tests.helpers import mission, vehicle
 
@@ -169,6 +169,38 @@ def test_a_taken_restoration_updates_the_radius_from_the_rejected_steps_length()
         assert restoration.trust_region < step.trust_region  # it stayed inside the radius
         assert after.trust_region == pytest.approx(updated_radius(settings, length, restoration.rho, 1.0))
     assert result.converged
+
+
+def test_the_proximal_weight_keeps_its_term_resolvable_at_the_trust_radius():
+    """w = max(proximal_weight, proximal_resolution / r^2), capped, so that w r^2 (the term for
+    a coordinate moved the whole radius) never falls below the resolution at small radii."""
+    s = ScvxSettings()
+    assert proximal_weight(s, 1.0) == s.proximal_weight  # large radii: the weight as set
+    for r in (0.1, 0.03, 0.01, 2e-3):
+        assert proximal_weight(s, r) * r * r == pytest.approx(s.proximal_resolution)
+    assert proximal_weight(s, 1e-5) == MAX_PROXIMAL_WEIGHT
+    assert proximal_weight(ScvxSettings(proximal_weight=0.0), 0.01) == 0.0  # no term at all
+
+
+def test_every_solve_gets_the_proximal_weight_of_its_own_radius():
+    """Steps (at the state's radius) and restorations (at the rejected step's length) alike."""
+    settings = RESTORING
+    problem = OnUnitCircle(start=(0.9, 1.2))
+    engine = solver.ScvxEngine(problem, settings)
+    asked = []
+    original = engine.sub.solve
+
+    def recording(z, eq, ineq, radius, weight, radius_factors=None, proximal=0.0):
+        asked.append((radius, proximal))
+        return original(z, eq, ineq, radius, weight, radius_factors=radius_factors, proximal=proximal)
+
+    engine.sub.solve = recording
+    result = engine.run(engine.start())
+    assert result.converged and len(asked) == len(result.history)
+    radii = {rec.trust_region for rec in result.history}
+    assert any(r < 0.3 for r in radii)  # where the resolution, not the weight, sets it
+    for (radius, proximal), rec in zip(asked, result.history):
+        assert radius == rec.trust_region and proximal == proximal_weight(settings, radius)
 
 
 def test_no_convergence_is_reported_not_hidden():

@@ -4,6 +4,7 @@ filter's test. companion.scvx.solver's docstring says why each is there."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -58,6 +59,24 @@ def updated_radius(s: ScvxSettings, radius: float, rho: float, used: float) -> f
         new = radius * s.grow
     # Mao et al.: the radius is kept within [r_min, r_max] and the loop goes on
     return min(max(new, s.min_trust_region), s.max_trust_region)
+
+
+#: The largest proximal weight rules.proximal_weight gives (at radii below 1e-3 with the
+#: default resolution): the term's diagonal (2 w) stays of the order of the subproblem's other
+#: data, whose scaling Clarabel fixed when the solver was built (companion.scvx.convex.direct).
+MAX_PROXIMAL_WEIGHT = 1.0
+
+
+def proximal_weight(s: ScvxSettings, radius: float) -> float:
+    """The proximal term's weight for a solve at trust radius ``radius``: proximal_weight, and
+    at least proximal_resolution / radius^2 (ScvxSettings.proximal_resolution), at most
+    MAX_PROXIMAL_WEIGHT; none at all when proximal_weight is 0. The penalty stays exact: the
+    term's slope at the boundary, 2 w r, is at most 2 x max(resolution / r, r), which at the
+    default resolution is 2e-3 at most, far below lambda."""
+    if s.proximal_weight <= 0:
+        return 0.0
+    scaled = s.proximal_resolution / (radius * radius) if radius > 0 else math.inf
+    return min(max(s.proximal_weight, scaled), max(MAX_PROXIMAL_WEIGHT, s.proximal_weight))
 
 
 def filter_admits(filter_: Sequence[tuple[float, float]], theta: float, cost: float) -> bool:

@@ -59,6 +59,11 @@ works"):
   took 21 iterations so, every step from iteration 4 rejected (rho -3 to -30, the radius cut
   to 0.003); with the term it takes 8, and a 0.2 % shorter flight. Over 50 random rod pairs
   the solves fell from 336 to 219. The term vanishes at a fixed point and is not part of L.
+  Its weight is at least ``proximal_resolution / r^2`` at trust radius r (rules.proximal_weight):
+  what the term adds for a coordinate moved the whole radius, w r^2, must stay well above the
+  solver's tolerances, or at small radii the face's centre is back. Two rod pairs (sweep seeds 1
+  and 2) restored their points at radii of 0.01-0.05 for 17 solves so, each step on the
+  boundary and rejected; with the floor they take 11 and 13 iterations instead of 22.
 * **Rejection cuts from the step, not from the radius.** A rejected step that did not reach the
   trust-region boundary is followed by a radius below that step's own length: halving a radius
   the step never touched repeats the same step (the same predicted decrease, eleven times).

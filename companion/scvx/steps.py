@@ -21,7 +21,13 @@ from companion.scvx.records import (
     failed_record,
     make_record,
 )
-from companion.scvx.rules import filter_admits, inside_trust_region, step_length, updated_radius
+from companion.scvx.rules import (
+    filter_admits,
+    inside_trust_region,
+    proximal_weight,
+    step_length,
+    updated_radius,
+)
 from companion.scvx.settings import ScvxSettings
 from companion.scvx.subproblem import ConvexBackend, SubproblemSolution, subproblem_for
 
@@ -88,7 +94,7 @@ class ScvxSteps:
         state.iterations += 1
         radius = state.radius
         # (a convex problem is solved once, exactly: no proximal term to pull it to the guess)
-        proximal = 0.0 if state.convex else self.settings.proximal_weight
+        proximal = 0.0 if state.convex else proximal_weight(self.settings, radius)
         sol = self._solve(state.z_ref, state.ref_eval, radius, state.weight, proximal=proximal)
         if not np.all(np.isfinite(sol.z)):
             return self._failed_solve(state, sol, radius)
@@ -218,7 +224,7 @@ class ScvxSteps:
             pend.radius,
             state.weight,
             radius_factors=frozen,
-            proximal=self.settings.proximal_weight,
+            proximal=proximal_weight(self.settings, pend.radius),
         )
         if not np.all(np.isfinite(sol.z)):
             rec = failed_record(state.iterations, sol, pend.radius, pend.predicted, "restoration")
