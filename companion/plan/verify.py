@@ -192,6 +192,9 @@ def verify(
     c = _Checker()
     for v in mission.vehicles:
         _check_vehicle(c, v, trajectories[v.name], tol)
+    if not (mission.obstacles or mission.links or mission.separation is not None):
+        # (no keep-out, rod or separation: nothing more to check, at the nodes or between them)
+        return Verification(not c.violations, c.margins, c.violations)
     times = check_times(trajectories.values(), tol.dense_rate_hz)
     nodes = {name: tr.position for name, tr in trajectories.items()}
     # Node-wise pairing is valid: a rod or a separation constraint puts both vehicles on one
