@@ -26,3 +26,15 @@ def test_position_at_a_zero_duration_plan_holds_the_start() -> None:
     tr = VehicleTrajectory("v", np.zeros(2), p, np.zeros((2, 3)), np.zeros((2, 3)))
     np.testing.assert_array_equal(tr.position_at([0.0, 1.0, -1.0]), np.tile(p[0], (3, 1)))
     np.testing.assert_array_equal(tr.position_at([0.0, 1.0]), tr.sample([0.0, 1.0]).position)
+
+
+def test_position_at_two_and_three_node_plans_is_sample_position() -> None:
+    """The fewest nodes: one interval (no interior node time to search) and two."""
+    rng = np.random.default_rng(5)
+    for n in (2, 3):
+        t = np.cumsum(np.r_[0.0, rng.uniform(0.5, 1.5, n - 1)])
+        tr = VehicleTrajectory(
+            "v", t, rng.normal(size=(n, 3)), rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+        )
+        times = np.concatenate([rng.uniform(-1.0, t[-1] + 1.0, 50), t])
+        np.testing.assert_array_equal(tr.position_at(times), tr.sample(times).position)

@@ -51,24 +51,31 @@ class VehicleTrajectory:
         return self.thrust_accel + G_NED
 
     @cached_property
-    def _kinematic_accel(self) -> np.ndarray:
-        """``thrust_accel + g`` per node, computed once (position_at's hot path)."""
-        return self.thrust_accel + G_NED
+    def _intervals(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """position_at's tables, computed once: the interior node times (where an interval
+        ends), each interval's start time, and per interval (start position, start velocity,
+        kinematic acceleration ``thrust_accel + g``) stacked, shape (N - 1, 3, 3)."""
+        coefficients = np.stack(
+            (self.position[:-1], self.velocity[:-1], self.thrust_accel[1:] + G_NED), axis=1
+        )
+        return self.t[1:-1], self.t[:-1], coefficients
 
     def position_at(self, times) -> np.ndarray:
         """Positions (M, 3) at the given times: exactly ``sample(times).position`` (the same
         arithmetic), without the rest of the state. The dense checks call this seven times per
         constraint (the sampled grid, then each of continuous_minimum's ZOOM_STEPS), on small
-        arrays, so it avoids numpy's slower generic calls (np.clip)."""
+        arrays, so it is written for few numpy calls: one search over the interior node times
+        gives the interval, one gather its coefficients (the rod pair's plan makes 80 calls)."""
         t = np.asarray(times, dtype=float).reshape(-1)
         first, last = self.t[0], self.t[-1]
         t = np.minimum(np.maximum(t, first), last)
         if last <= first:
             return np.tile(self.position[0], (t.size, 1))
-        i = np.searchsorted(self.t, t, side="right")
-        i = np.minimum(np.maximum(i, 1), self.t.size - 1)
-        s = (t - self.t[i - 1])[:, None]
-        return self.position[i - 1] + self.velocity[i - 1] * s + self._kinematic_accel[i] * s * s / 2
+        interior, starts, coefficients = self._intervals
+        j = np.searchsorted(interior, t, side="right")  # interval j spans t[j]..t[j+1]
+        s = (t - starts[j])[:, None]
+        c = coefficients[j]
+        return c[:, 0] + c[:, 1] * s + c[:, 2] * s * s / 2
 
     def sample(self, times) -> Sample:
         """Exact state at the given times; outside [0, final_time] the vehicle HOLDS the end
