@@ -271,15 +271,21 @@ def test_two_pillars_whose_keep_outs_overlap_are_passed_as_one_wall():
     assert plan.iterations <= 20
 
 
+def _sweep_rod_planned_with_and_without(seed: int, name: str, **change):
+    """A rod pair of the bench sweep (robustness.generate's rods, ``seed``) planned with the
+    default SCvx settings and with ``change`` made to them: (default plan, changed plan)."""
+    count = int(name.split("_")[1]) + 1
+    m = [d for d in robustness.generate(count, seed, kinds=("rod",)) if d.name == name][0].mission
+    scvx = dataclasses.replace(m.planner.scvx, **change)
+    changed = dataclasses.replace(m, planner=dataclasses.replace(m.planner, scvx=scvx))
+    return plan_mission(m), plan_mission(changed)
+
+
 def test_the_proximal_term_keeps_steps_off_the_optimal_face():
     """rod_045 of the bench's sweep (seed 0): without the proximal term every step from the
     fourth on walks along the subproblem's optimal face into the rod's curvature and is
     rejected (21 iterations); with it the plan converges in a few and flies no longer."""
-    draft = [d for d in robustness.generate(50, 0, kinds=("rod",)) if d.name == "rod_045"][0]
-    m = draft.mission
-    with_term = plan_mission(m)
-    scvx = dataclasses.replace(m.planner.scvx, proximal_weight=0.0)
-    without = plan_mission(dataclasses.replace(m, planner=dataclasses.replace(m.planner, scvx=scvx)))
+    with_term, without = _sweep_rod_planned_with_and_without(0, "rod_045", proximal_weight=0.0)
     assert with_term.feasible and with_term.converged and without.feasible
     assert with_term.iterations <= 10 < 15 <= without.iterations
     assert with_term.final_time <= without.final_time * (1 + 1e-6)
@@ -291,11 +297,7 @@ def test_the_proximal_term_keeps_steps_off_the_face_at_small_radii_too():
     solver returned the face's centre, on the boundary, rejected at rho -0.7 to -3.7 (22
     iterations). With the weight kept at resolution / r^2 (ScvxSettings.proximal_resolution)
     the steps stay short and are taken, and the flight is no longer."""
-    draft = [d for d in robustness.generate(34, 2, kinds=("rod",)) if d.name == "rod_033"][0]
-    m = draft.mission
-    resolved = plan_mission(m)
-    scvx = dataclasses.replace(m.planner.scvx, proximal_resolution=0.0)
-    unresolved = plan_mission(dataclasses.replace(m, planner=dataclasses.replace(m.planner, scvx=scvx)))
+    resolved, unresolved = _sweep_rod_planned_with_and_without(2, "rod_033", proximal_resolution=0.0)
     assert resolved.feasible and resolved.converged and unresolved.feasible
     assert resolved.iterations <= 15 < 20 <= unresolved.iterations
     assert resolved.final_time <= unresolved.final_time * (1 + 1e-6)
