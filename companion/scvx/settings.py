@@ -87,7 +87,8 @@ class ScvxSettings:
     # term must choose the face's point at the scale of the step. What it adds for a coordinate
     # moved the whole radius is w r^2; at 1e-5 that falls below 1e-6 once r < 0.3, and near
     # 1e-8 (Clarabel's tolerances on an objective of order one) at the radii a rod pair's
-    # restoring steps take (0.01-0.03), so the solver returned the face's centre again, on the
+    # restoring steps take (0.01-0.05), so the solver returned the face's centre again, on the
     # boundary (steps of 1.000 x r, rejected at rho -0.7 to -3.7 for 17 solves). 1e-6 keeps
-    # w r^2 two orders above the tolerances at every radius; the same effect from 3e-7 to 1e-5.
+    # w r^2 two orders above the tolerances at every radius down to 1e-3 (below it the weight
+    # is capped, rules.MAX_PROXIMAL_WEIGHT); the same effect from 3e-7 to 1e-5.
     proximal_resolution: float = 1e-6
