@@ -115,13 +115,12 @@ class SubproblemCache:
     ) -> ConvexBackend:
         """The subproblem for ``problem``: a cached one rebound to it, or a new one (then cached)."""
         backend = backend or self.backend or current_backend()
-        key = problem.structure_key()
-        if key is None:
+        full = self._key(problem, norm, solver, backend)
+        if full is None:
             sub = build(problem, norm, solver, backend)
             with self._lock:
                 self.builds += 1
             return sub
-        full = (key, norm, solver, backend)
         with self._lock:
             cached = self._items.get(full)
             if cached is not None:
@@ -142,9 +141,16 @@ class SubproblemCache:
         """Forget the subproblem of ``problem``'s structure, if one is kept (its holder's stays
         valid): for a caller about to build one of another structure for the same group, so
         that the two are not kept at once (the loader's memory check counts one per group)."""
-        backend = backend or self.backend or current_backend()
-        with self._lock:
-            self._items.pop((problem.structure_key(), norm, solver, backend), None)
+        full = self._key(problem, norm, solver, backend or self.backend or current_backend())
+        if full is not None:
+            with self._lock:
+                self._items.pop(full, None)
+
+    @staticmethod
+    def _key(problem: ScvxProblem, norm: str, solver: str, backend: str) -> tuple | None:
+        """Where the subproblem of ``problem``'s structure is kept (None: it is never cached)."""
+        key = problem.structure_key()
+        return None if key is None else (key, norm, solver, backend)
 
     def clear(self) -> None:
         with self._lock:
