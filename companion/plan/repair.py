@@ -175,8 +175,12 @@ def solve_with_dense_refinement(
         else:
             # (nothing to check between the nodes: no keep-out, rod or separation terms)
             flown = trajectories_from(problem, result.z, vehicles) if dense else None
-            deficits = _dense_deficits(problem, flown) if flown is not None else []
-            off_band, rod_short = _rods_off_band(problem, flown) if flown is not None else (False, False)
+            # (one grid of the dense check's times for both checks)
+            times = check_times(flown.values(), DENSE_RATE_HZ) if flown is not None else np.zeros(0)
+            deficits = _dense_deficits(problem, flown, times) if flown is not None else []
+            off_band, rod_short = (
+                _rods_off_band(problem, flown, times) if flown is not None else (False, False)
+            )
             band = off_band and not problem.spec.rod_mid_bands  # (see RodMidLength)
             short = any(deficit > 0 for _, deficit, _ in deficits)
             candidates.append(
@@ -270,16 +274,15 @@ def _has_dense_terms(problem: TrajectoryProblem) -> bool:
 
 
 def _rods_off_band(
-    problem: TrajectoryProblem, trajectories: dict[str, VehicleTrajectory]
+    problem: TrajectoryProblem, trajectories: dict[str, VehicleTrajectory], t: np.ndarray
 ) -> tuple[bool, bool]:
     """(a rod is off its length between the nodes by more than its mid-interval band,
     TrajectorySpec.rod_mid_band_rel; one is off by more than the verifier allows,
-    Tolerances.rod_dense_rel), at the dense check's times, as verify() samples it (a rod's
-    length between two samples a millisecond apart moves by micrometres: no zoom)."""
+    Tolerances.rod_dense_rel), at the dense check's times ``t``, as verify() samples it (a
+    rod's length between two samples a millisecond apart moves by micrometres: no zoom)."""
     if not problem.rod_terms:
         return False, False
     tracks = list(trajectories.values())
-    t = check_times(tracks, DENSE_RATE_HZ)
     band, allowed = problem.spec.rod_mid_band_rel, Tolerances().rod_dense_rel
     off = short = False
     for term in problem.rod_terms:
@@ -334,15 +337,17 @@ def _size(term) -> float:
     return term.sep.distance if hasattr(term, "sep") else term.cyl.keep_out
 
 
-def _dense_deficits(problem: TrajectoryProblem, trajectories: dict[str, VehicleTrajectory]) -> list:
+def _dense_deficits(
+    problem: TrajectoryProblem, trajectories: dict[str, VehicleTrajectory], t: np.ndarray
+) -> list:
     """(term, metres short, dip) for each inequality term violated between the nodes, measured
     exactly as verify() measures it (continuous in time), and (term, 0, dip) for each term clear
     by less than its dip (the re-plan that repairs the others may well cut it: it is inflated
     with them, which saves a round). ``dip`` is how far the margin falls between the two nodes
     around the worst point below the smaller of their margins: a node-level bound must be
-    inflated by at least that much to lift the worst point clear."""
+    inflated by at least that much to lift the worst point clear. ``t``: the dense check's
+    times (verify.check_times of the trajectories at DENSE_RATE_HZ)."""
     tracks = list(trajectories.values())
-    t = check_times(tracks, DENSE_RATE_HZ)
     out = []
 
     def judge(term, margin, nodes):
